@@ -1,0 +1,16 @@
+//! Everything the processes of the formation runtime agree on.
+//!
+//! * [`messages`] — the fixed-size `#[repr(C)]` payloads exchanged over iceoryx2,
+//! * [`services`] — the service names of one run, built from its prefix,
+//! * [`geometry`] — angle wrapping and the nalgebra views of the payloads,
+//! * [`scenario`] — the TOML scenario format and its resolution into run parameters,
+//! * [`transport`] — the iceoryx2 plumbing every process shares (config, ports, waits).
+
+pub mod geometry;
+pub mod messages;
+pub mod scenario;
+pub mod services;
+pub mod transport;
+
+/// The largest group a run may have; per-neighbour arrays in payloads are sized to it.
+pub const MAX_ROBOTS: usize = 64;

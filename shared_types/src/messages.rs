@@ -1,0 +1,266 @@
+//! The payloads of the formation runtime (SPEC §13, §16).
+//!
+//! Every payload is a fixed-size `#[repr(C)]` struct of plain numbers, so it can live in
+//! iceoryx2 shared memory unchanged. Each has a stable `type_name`, so processes built
+//! separately still agree on it. Boolean facts travel as bits of a `flags` word.
+
+use crate::MAX_ROBOTS;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// `PlantState::flags`: the base limited the last linear command (|u_v| > v_max).
+pub const LIMITED_LINEAR: u32 = 1 << 0;
+/// `PlantState::flags`: the base limited the last angular command (|u_ω| > ω_max).
+pub const LIMITED_ANGULAR: u32 = 1 << 1;
+/// `PlantState::flags`: the command watchdog fired; the base is braking to a stop.
+pub const WATCHDOG: u32 = 1 << 2;
+/// `PlantState::flags`: the robot is gone from the run (killed, not restarted).
+pub const GONE: u32 = 1 << 3;
+
+/// What the plant tells robot i at the start of tick k (service `state/i`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PlantState")]
+pub struct PlantState {
+    /// Lockstep tick index k; the state is the one at t = k·dt.
+    pub tick: u64,
+    /// Simulated time k·dt, s.
+    pub t_s: f64,
+    /// Robot id (1-based).
+    pub robot: u32,
+    /// Bits: [`LIMITED_LINEAR`], [`LIMITED_ANGULAR`], [`WATCHDOG`], [`GONE`].
+    pub flags: u32,
+    /// True pose from the pose sensor: x, m.
+    pub x: f64,
+    /// True pose: y, m.
+    pub y: f64,
+    /// True pose: heading θ, rad, wrapped to (−π, π].
+    pub theta: f64,
+    /// Odometry: linear velocity v the wheels turn, m/s.
+    pub v: f64,
+    /// Odometry: angular velocity ω, rad/s.
+    pub omega: f64,
+}
+
+/// The velocity command robot i sends to its base for tick k (service `cmd/i`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::VelocityCommand")]
+pub struct VelocityCommand {
+    /// The tick whose state this command answers.
+    pub tick: u64,
+    /// Robot id (1-based).
+    pub robot: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Demanded linear velocity u_v, m/s (the base clamps it).
+    pub u_v: f64,
+    /// Demanded angular velocity u_ω, rad/s (the base clamps it).
+    pub u_w: f64,
+}
+
+/// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (SPEC §8).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("formation::Echo")]
+pub struct Echo {
+    /// 1 when the sender has heard from this neighbour, else 0 and the stamps are unset.
+    pub valid: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Send stamp of that neighbour's newest message, in the neighbour's hardware clock, s.
+    pub sent_clock_s: f64,
+    /// When the sender received it, in the sender's hardware clock, s.
+    pub received_clock_s: f64,
+}
+
+/// One robot's entry of the group error table (SPEC §16, formation feedback).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("formation::ErrorEntry")]
+pub struct ErrorEntry {
+    /// 1 when the entry holds a value.
+    pub valid: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Synchronized time at which the robot measured its error, s.
+    pub stamp_s: f64,
+    /// The robot's tracking error ‖e_q‖, m.
+    pub error_m: f64,
+}
+
+/// `PeerMessage::flags`: the sender has started its reference (τ ≥ t_start).
+pub const STARTED: u32 = 1 << 0;
+
+/// What robot j tells its neighbours once a tick (service `peer/j`, SPEC §16 step 7).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PeerMessage")]
+pub struct PeerMessage {
+    /// The sender's tick index.
+    pub tick: u64,
+    /// Sender's robot id (1-based).
+    pub from: u32,
+    /// Bits: [`STARTED`].
+    pub flags: u32,
+    /// Send stamp in the sender's hardware clock c_j, s.
+    pub clock_s: f64,
+    /// Send stamp in the sender's synchronized clock τ_j, s.
+    pub tau_s: f64,
+    /// The sender's clock correction a_j, s.
+    pub offset_s: f64,
+    /// The sender's estimate ξ_j of the virtual structure (x m, y m, θ rad).
+    pub xi: [f64; 3],
+    /// Its rate ξ̇_j.
+    pub xi_dot: [f64; 3],
+    /// The sender's tracking error e_j = r_j − r_jd, global frame, m.
+    pub e: [f64; 2],
+    /// Virtual time λ_j, s (formation feedback).
+    pub lambda_s: f64,
+    /// Its rate λ̇_j.
+    pub lambda_dot: f64,
+    /// Per robot k (index k − 1): the echo of k's newest message.
+    pub echoes: [Echo; MAX_ROBOTS],
+    /// Per robot q (index q − 1): the newest error the sender knows of.
+    pub errors: [ErrorEntry; MAX_ROBOTS],
+}
+
+impl PeerMessage {
+    /// An all-zero message from robot `from` (the starting point for filling one in).
+    pub fn empty(from: u32) -> Self {
+        Self {
+            tick: 0,
+            from,
+            flags: 0,
+            clock_s: 0.0,
+            tau_s: 0.0,
+            offset_s: 0.0,
+            xi: [0.0; 3],
+            xi_dot: [0.0; 3],
+            e: [0.0; 2],
+            lambda_s: 0.0,
+            lambda_dot: 0.0,
+            echoes: [Echo::default(); MAX_ROBOTS],
+            errors: [ErrorEntry::default(); MAX_ROBOTS],
+        }
+    }
+}
+
+/// Per directed link j → i, as counted by the receiver i.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("formation::LinkStats")]
+pub struct LinkStats {
+    /// Messages j sent that reached i's hold queue.
+    pub sent: u32,
+    /// Of those, how many the link model dropped.
+    pub dropped: u32,
+    /// The largest measured age Δt_ij of a delivered message, s.
+    pub age_max_s: f64,
+}
+
+/// `RobotTelemetry::flags`: the robot has started its reference.
+pub const TELEMETRY_STARTED: u32 = 1 << 0;
+
+/// What robot i reports to the supervisor every tick (service `telemetry/robot/i`).
+/// Used for metrics and logs only, never for control.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::RobotTelemetry")]
+pub struct RobotTelemetry {
+    /// Tick index k.
+    pub tick: u64,
+    /// Robot id (1-based).
+    pub robot: u32,
+    /// Bits: [`TELEMETRY_STARTED`].
+    pub flags: u32,
+    /// Hardware clock c_i, s.
+    pub clock_s: f64,
+    /// Synchronized clock τ_i, s.
+    pub tau_s: f64,
+    /// Virtual time λ_i (reference time), s.
+    pub lambda_s: f64,
+    /// Reference point handed to L2: x_r, m.
+    pub x_ref: f64,
+    /// Reference point handed to L2: y_r, m.
+    pub y_ref: f64,
+    /// Reference heading θ_r, rad.
+    pub theta_ref: f64,
+    /// Kinematic demand u_kv, m/s.
+    pub u_kv: f64,
+    /// Kinematic demand u_kω, rad/s.
+    pub u_kw: f64,
+    /// Command demanded from the base (before its clamp): u_v, m/s.
+    pub u_v: f64,
+    /// Command demanded from the base: u_ω, rad/s.
+    pub u_w: f64,
+    /// The robot's estimate ξ_i.
+    pub xi: [f64; 3],
+    /// Own slot r_id from ξ_i, m.
+    pub slot: [f64; 2],
+    /// Per neighbour j (index j − 1): the link j → i as this robot saw it.
+    pub links: [LinkStats; MAX_ROBOTS],
+}
+
+/// One robot's row inside [`PlantTelemetry`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("formation::PlantRobotRecord")]
+pub struct PlantRobotRecord {
+    /// Flags of the robot's [`PlantState`] at this tick.
+    pub flags: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// True pose x, m.
+    pub x: f64,
+    /// True pose y, m.
+    pub y: f64,
+    /// True heading θ, rad.
+    pub theta: f64,
+    /// Linear velocity v, m/s.
+    pub v: f64,
+    /// Angular velocity ω, rad/s.
+    pub omega: f64,
+}
+
+/// The plant's record of tick k: every robot's state at t = k·dt
+/// (service `telemetry/plant`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::PlantTelemetry")]
+pub struct PlantTelemetry {
+    /// Tick index k.
+    pub tick: u64,
+    /// Simulated time k·dt, s.
+    pub t_s: f64,
+    /// Robots in the run; entries past it are unused.
+    pub robots: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Entry i − 1 is robot i.
+    pub records: [PlantRobotRecord; MAX_ROBOTS],
+}
+
+/// What a [`ControlMessage`] asks for.
+pub mod control_kind {
+    /// The run is over: finish the current tick and exit cleanly.
+    pub const STOP: u32 = 1;
+    /// Robot `robot` is gone from tick `tick` on (killed or died).
+    pub const ROBOT_GONE: u32 = 2;
+    /// Robot `robot` rejoins at tick `tick` (a fresh process).
+    pub const ROBOT_BACK: u32 = 3;
+    /// The supervisor releases the barrier of tick `tick`.
+    pub const RELEASE: u32 = 4;
+}
+
+/// Supervisor → every process (service `control`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::ControlMessage")]
+pub struct ControlMessage {
+    /// One of [`control_kind`].
+    pub kind: u32,
+    /// The robot concerned (1-based), 0 for all.
+    pub robot: u32,
+    /// The tick it applies from.
+    pub tick: u64,
+}

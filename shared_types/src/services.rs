@@ -1,0 +1,143 @@
+//! Service names of one run (SPEC §13).
+//!
+//! Every name starts with the run's prefix, and the same prefix is the iceoryx2
+//! `global.prefix` of every node of the run, so two runs on one machine — parallel tests,
+//! say — share neither services nor files. Only this module spells service names.
+
+use std::fmt;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+/// The per-run prefix: lower-case ASCII letters, digits and `_`, 1–40 characters.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RunPrefix(String);
+
+/// A prefix that cannot name iceoryx2 files.
+#[derive(Debug, thiserror::Error)]
+#[error("invalid run prefix {0:?}: use 1-40 characters of a-z, 0-9 and _")]
+pub struct InvalidPrefix(pub String);
+
+impl RunPrefix {
+    /// Checks and wraps a prefix.
+    pub fn new(prefix: &str) -> Result<Self, InvalidPrefix> {
+        let ok = !prefix.is_empty()
+            && prefix.len() <= 40
+            && prefix
+                .bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_');
+        if ok {
+            Ok(Self(prefix.to_owned()))
+        } else {
+            Err(InvalidPrefix(prefix.to_owned()))
+        }
+    }
+
+    /// A fresh prefix for a new run, `fm_<pid>_<clock>_<count>_`: unique on this machine
+    /// (the pid tells processes apart, the clock and a counter tell runs of one process apart).
+    pub fn unique() -> Self {
+        static RUNS: AtomicU32 = AtomicU32::new(0);
+        let micros = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_micros() as u64 & 0xffff_ffff)
+            .unwrap_or(0);
+        let count = RUNS.fetch_add(1, Ordering::Relaxed);
+        Self(format!("fm_{:x}_{micros:x}_{count:x}_", std::process::id()))
+    }
+
+    /// The prefix as text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for RunPrefix {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Plant → robot i: [`PlantState`](crate::messages::PlantState).
+pub fn state(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/state/{robot}")
+}
+
+/// Robot i → plant: [`VelocityCommand`](crate::messages::VelocityCommand).
+pub fn cmd(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/cmd/{robot}")
+}
+
+/// Robot j → its neighbours: [`PeerMessage`](crate::messages::PeerMessage).
+pub fn peer(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/peer/{robot}")
+}
+
+/// Robot i → supervisor: [`RobotTelemetry`](crate::messages::RobotTelemetry).
+pub fn robot_telemetry(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/telemetry/robot/{robot}")
+}
+
+/// Plant → supervisor: [`PlantTelemetry`](crate::messages::PlantTelemetry).
+pub fn plant_telemetry(prefix: &RunPrefix) -> String {
+    format!("{prefix}/telemetry/plant")
+}
+
+/// Supervisor → all: [`ControlMessage`](crate::messages::ControlMessage).
+pub fn control(prefix: &RunPrefix) -> String {
+    format!("{prefix}/control")
+}
+
+/// Event: the plant has published the state of a new tick (robots listen).
+pub fn tick_event(prefix: &RunPrefix) -> String {
+    format!("{prefix}/event/tick")
+}
+
+/// Event: a robot has published its command (the plant listens; id = robot id).
+pub fn cmd_event(prefix: &RunPrefix) -> String {
+    format!("{prefix}/event/cmd")
+}
+
+/// Event: something for the supervisor (telemetry to drain, a barrier reached).
+pub fn supervisor_event(prefix: &RunPrefix) -> String {
+    format!("{prefix}/event/supervisor")
+}
+
+/// Node names, so that liveness checks can tell who is who.
+pub mod node_names {
+    /// The plant simulator's node.
+    pub const PLANT: &str = "plant";
+    /// The supervisor's node.
+    pub const SUPERVISOR: &str = "supervisor";
+
+    /// Robot i's node.
+    pub fn robot(robot: u32) -> String {
+        format!("robot-{robot}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefixes_are_checked() {
+        assert!(RunPrefix::new("fm_1_2_").is_ok());
+        assert!(RunPrefix::new("").is_err());
+        assert!(RunPrefix::new("Has/Slash").is_err());
+        assert!(RunPrefix::new(&"a".repeat(41)).is_err());
+    }
+
+    #[test]
+    fn unique_prefixes_are_valid_and_differ() {
+        let a = RunPrefix::unique();
+        let b = RunPrefix::unique();
+        assert!(RunPrefix::new(a.as_str()).is_ok());
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn names_carry_the_prefix() {
+        let p = RunPrefix::new("run_a").unwrap();
+        assert_eq!(state(&p, 3), "run_a/state/3");
+        assert_eq!(peer(&p, 1), "run_a/peer/1");
+        assert_ne!(cmd(&p, 1), cmd(&RunPrefix::new("run_b").unwrap(), 1));
+    }
+}

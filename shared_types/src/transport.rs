@@ -1,0 +1,400 @@
+//! The iceoryx2 plumbing every process of a run shares.
+//!
+//! One run = one iceoryx2 `global.prefix` (its [`RunPrefix`]), so its files in `/dev/shm`
+//! and in the iceoryx2 root folder are recognisable and never meet another run's.
+//! Each service kind has one set of QoS settings, defined here, so that whichever
+//! process creates a service, the others can open it.
+//!
+//! iceoryx2 cannot block on a subscriber, so every data service that someone waits for
+//! is paired with an event service (`services::*_event`): the sender notifies after it
+//! sends, the receiver blocks on its listener with a timeout.
+
+use crate::services::RunPrefix;
+use crate::MAX_ROBOTS;
+use core::fmt::Debug;
+use core::time::Duration;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::BackpressureAction;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+
+/// The iceoryx2 service flavour of the runtime: inter-process, single-threaded ports.
+pub type Ipc = ipc::Service;
+/// A publisher of payload `T`.
+pub type Pub<T> = Publisher<Ipc, T, ()>;
+/// A subscriber of payload `T`.
+pub type Sub<T> = Subscriber<Ipc, T, ()>;
+/// An event notifier.
+pub type Notify = Notifier<Ipc>;
+/// An event listener.
+pub type Listen = Listener<Ipc>;
+
+/// Something iceoryx2 refused.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The node could not be created: is `/dev/shm` writable, is the prefix valid?
+    #[error("cannot create the iceoryx2 node {node:?}: {detail}")]
+    Node {
+        /// The node's name.
+        node: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// A service could not be opened or created, or a port on it: usually a limit of
+    /// the service (too many nodes or ports) or another run's leftovers.
+    #[error("iceoryx2 service {service:?}: {detail}")]
+    Service {
+        /// The service's name.
+        service: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+    /// Sending, receiving or waiting failed on an open port.
+    #[error("iceoryx2 {what} on {service:?}: {detail}")]
+    Port {
+        /// send, receive, notify or wait.
+        what: &'static str,
+        /// The service's name.
+        service: String,
+        /// iceoryx2's reason.
+        detail: String,
+    },
+}
+
+/// QoS of one kind of publish/subscribe service.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    /// Samples a subscriber can hold per publisher.
+    pub buffer: usize,
+    /// Overwrite the oldest sample when a subscriber is full (else the publisher waits).
+    pub overflow: bool,
+    /// Publishers at once (a restarted process needs a slot while the dead one is cleaned).
+    pub publishers: usize,
+    /// Subscribers at once.
+    pub subscribers: usize,
+}
+
+/// Slots for processes that died and whose ports are not yet cleaned up.
+const SPARE: usize = 8;
+
+impl Qos {
+    /// Plant → one robot, one sample a tick, read at once.
+    pub const STATE: Qos = Qos {
+        buffer: 4,
+        overflow: true,
+        publishers: 2,
+        subscribers: 4,
+    };
+    /// Robot → plant, one sample a tick.
+    pub const CMD: Qos = Qos {
+        buffer: 4,
+        overflow: true,
+        publishers: 4,
+        subscribers: 2,
+    };
+    /// Robot → its neighbours; the receiver drains it every tick. Per-publisher buffers,
+    /// so a foreign publisher cannot push the real sender's samples out.
+    pub const PEER: Qos = Qos {
+        buffer: 16,
+        overflow: true,
+        publishers: 4,
+        subscribers: MAX_ROBOTS + SPARE,
+    };
+    /// Process → supervisor. Never dropped: when the supervisor lags by this many ticks
+    /// the publisher waits (bounded, see [`Transport::publisher`]).
+    pub const TELEMETRY: Qos = Qos {
+        buffer: 2048,
+        overflow: false,
+        publishers: 4,
+        subscribers: 2,
+    };
+    /// Supervisor → everyone, rare.
+    pub const CONTROL: Qos = Qos {
+        buffer: 64,
+        overflow: false,
+        publishers: 2,
+        subscribers: MAX_ROBOTS + SPARE + 4,
+    };
+}
+
+/// How long a publisher waits for a full, non-overflowing subscriber before it gives up:
+/// a supervisor this far behind is stuck or dead.
+pub const BACKPRESSURE_LIMIT: Duration = Duration::from_secs(10);
+
+/// The iceoryx2 configuration of a run: the default one with the run's prefix.
+pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(prefix.as_str().as_bytes()).map_err(|e| IpcError::Node {
+        node: String::new(),
+        detail: format!("prefix {prefix:?} is not a valid file name: {e:?}"),
+    })?;
+    Ok(cfg)
+}
+
+/// One process's connection to a run.
+#[derive(Debug)]
+pub struct Transport {
+    node: Node<Ipc>,
+    config: Config,
+}
+
+impl Transport {
+    /// Joins the run `prefix` as node `name`. With `handle_signals` iceoryx2 installs its
+    /// SIGINT/SIGTERM handler and [`Transport::termination_requested`] reports them; the
+    /// supervisor passes `false` and handles Ctrl-C itself.
+    pub fn join(prefix: &RunPrefix, name: &str, handle_signals: bool) -> Result<Self, IpcError> {
+        let config = config(prefix)?;
+        let err = |detail: String| IpcError::Node {
+            node: name.to_owned(),
+            detail,
+        };
+        let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let mode = if handle_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(mode)
+            .create::<Ipc>()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(Self { node, config })
+    }
+
+    /// The node, for liveness checks.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The run's iceoryx2 configuration.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// True once SIGINT or SIGTERM arrived (only with `handle_signals`).
+    pub fn termination_requested(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+
+    fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+        ServiceName::new(name).map_err(|e| IpcError::Service {
+            service: name.to_owned(),
+            detail: format!("not a valid service name: {e:?}"),
+        })
+    }
+
+    fn pubsub<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, IpcError>
+    {
+        self.node
+            .service_builder(&Self::service_name(name)?)
+            .publish_subscribe::<T>()
+            .max_publishers(qos.publishers)
+            .max_subscribers(qos.subscribers)
+            .max_nodes(MAX_ROBOTS + 2 * SPARE)
+            .subscriber_max_buffer_size(qos.buffer)
+            .history_size(0)
+            .enable_safe_overflow(qos.overflow)
+            .open_or_create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// A publisher on `name`. On a non-overflowing service a full subscriber makes `send`
+    /// wait (iceoryx2's adaptive wait: spin briefly, then sleep) for at most
+    /// [`BACKPRESSURE_LIMIT`], then fail.
+    pub fn publisher<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Pub<T>, IpcError> {
+        let service = self.pubsub::<T>(name, qos)?;
+        let mut builder = service.publisher_builder().max_loaned_samples(2);
+        if !qos.overflow {
+            builder = builder
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+                    if info.elapsed_time < BACKPRESSURE_LIMIT {
+                        BackpressureAction::Retry
+                    } else {
+                        BackpressureAction::DiscardDataAndFail
+                    }
+                });
+        }
+        builder.create().map_err(|e| IpcError::Service {
+            service: name.to_owned(),
+            detail: format!("publisher: {e:?}"),
+        })
+    }
+
+    /// A subscriber on `name`.
+    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Sub<T>, IpcError> {
+        self.pubsub::<T>(name, qos)?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("subscriber: {e:?}"),
+            })
+    }
+
+    fn event(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, IpcError> {
+        self.node
+            .service_builder(&Self::service_name(name)?)
+            .event()
+            .max_nodes(MAX_ROBOTS + 2 * SPARE)
+            .max_listeners(MAX_ROBOTS + SPARE + 4)
+            .max_notifiers(MAX_ROBOTS + SPARE + 4)
+            .event_id_max_value(255)
+            .open_or_create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// A notifier on event service `name`.
+    pub fn notifier(&self, name: &str) -> Result<Notify, IpcError> {
+        self.event(name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("notifier: {e:?}"),
+            })
+    }
+
+    /// A listener on event service `name`.
+    pub fn listener(&self, name: &str) -> Result<Listen, IpcError> {
+        self.event(name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("listener: {e:?}"),
+            })
+    }
+
+    /// Whether a node named `name` of this run is alive (dead nodes are cleaned up on
+    /// the way, so their ports free their slots).
+    pub fn node_alive(&self, name: &str) -> bool {
+        let mut alive = false;
+        let _ = Node::<Ipc>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = &state {
+                if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                    alive = true;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+
+    /// Removes the resources of every dead node of this run; returns how many it removed.
+    pub fn cleanup_dead_nodes(&self) -> usize {
+        let state = self.node.try_cleanup_dead_nodes();
+        state.cleanups as usize
+    }
+}
+
+/// Sends `value` on `publisher`.
+pub fn send<T: Debug + ZeroCopySend + Copy + 'static>(
+    publisher: &Pub<T>,
+    value: T,
+    service: &str,
+) -> Result<(), IpcError> {
+    let sample = publisher.loan_uninit().map_err(|e| IpcError::Port {
+        what: "loan",
+        service: service.to_owned(),
+        detail: format!("{e:?}"),
+    })?;
+    sample
+        .write_payload(value)
+        .send()
+        .map(|_| ())
+        .map_err(|e| IpcError::Port {
+            what: "send",
+            service: service.to_owned(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Takes every sample waiting on `subscriber`, oldest first, and hands each to `f`.
+pub fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
+    subscriber: &Sub<T>,
+    service: &str,
+    mut f: impl FnMut(T),
+) -> Result<usize, IpcError> {
+    let mut n = 0;
+    loop {
+        match subscriber.receive() {
+            Ok(Some(sample)) => {
+                f(*sample.payload());
+                n += 1;
+            }
+            Ok(None) => return Ok(n),
+            Err(e) => {
+                return Err(IpcError::Port {
+                    what: "receive",
+                    service: service.to_owned(),
+                    detail: format!("{e:?}"),
+                })
+            }
+        }
+    }
+}
+
+/// Notifies `notifier`'s listeners with event id `id`.
+pub fn notify(notifier: &Notify, id: usize, service: &str) -> Result<(), IpcError> {
+    notifier
+        .notify_with_custom_event_id(EventId::new(id))
+        .map(|_| ())
+        .map_err(|e| IpcError::Port {
+            what: "notify",
+            service: service.to_owned(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Blocks on `listener` until a notification arrives or `timeout` passes; consumes every
+/// pending notification. Returns whether any arrived.
+pub fn wait(listener: &Listen, timeout: Duration, service: &str) -> Result<bool, IpcError> {
+    listener
+        .timed_wait(|_| {}, timeout)
+        .map(|n| n > 0)
+        .map_err(|e| IpcError::Port {
+            what: "wait",
+            service: service.to_owned(),
+            detail: format!("{e:?}"),
+        })
+}
+
+/// Consumes pending notifications without blocking.
+pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
+    listener
+        .try_wait(|_| {})
+        .map(|_| ())
+        .map_err(|e| IpcError::Port {
+            what: "wait",
+            service: service.to_owned(),
+            detail: format!("{e:?}"),
+        })
+}
