@@ -1,1 +1,22 @@
+//! One robot of the formation: its whole L1 + L2 stack as pure modules, and the process
+//! that runs it over iceoryx2.
+//!
+//! * [`reference`] — ξ_d(t) (SPEC §4)
+//! * [`structure`] — slots of the virtual structure (§5)
+//! * [`estimator`] — group state estimator with delay compensation (§6)
+//! * [`consensus`] — extended consensus as a reference governor, θ_r (§7)
+//! * [`kinematic`], [`dynamic`] — the tracking layer (§9, §10)
+//! * [`timesync`] — clocks and their synchronization (§8)
+//! * [`links`] — the receiving side's link model: hold queues, loss, jitter, liveness
+//! * [`robot`] — one tick of the whole stack in the order of §16
+//! * [`node`] — the only module that talks to iceoryx2
 
+pub mod consensus;
+pub mod dynamic;
+pub mod estimator;
+pub mod kinematic;
+pub mod links;
+pub mod reference;
+pub mod robot;
+pub mod structure;
+pub mod timesync;

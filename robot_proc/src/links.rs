@@ -1,0 +1,357 @@
+//! The communication model, applied on the receiving side (SPEC §6, §13, §16).
+//!
+//! Every directed link j → i has a hold queue: a message j sent at tick k is released to
+//! robot i at tick k + d (+ jitter), or dropped. The draws come from one seeded stream
+//! per link, drawn once per message in send order (loss first, then jitter), so they do
+//! not depend on process scheduling: lockstep multi-process and in-process runs agree bit
+//! for bit. Counters are taken when a message is *released*, which is also independent of
+//! when the transport handed it over.
+//!
+//! A message is checked before it enters a queue; one with non-finite numbers, from a
+//! robot that is not a neighbour, or stamped with a tick still to come is rejected and
+//! counted, and never reaches the controller.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use shared_types::messages::{LinkStats, PeerMessage};
+use shared_types::MAX_ROBOTS;
+
+/// The model of every link of a run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkModel {
+    /// Fixed delay, ticks (≥ 1).
+    pub delay_ticks: u32,
+    /// Extra delay, uniform in 0..=jitter, ticks.
+    pub jitter_ticks: u32,
+    /// Probability of losing a message.
+    pub loss: f64,
+    /// A link is alive while its newest message arrived less than this long ago, s.
+    pub timeout_s: f64,
+}
+
+/// A released message and when it arrived (in the receiver's hardware clock).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Delivered {
+    /// The message as sent.
+    pub msg: PeerMessage,
+    /// c_i at delivery, s (t2/t4 of SPEC §8).
+    pub arrival_clock_s: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Held {
+    release_tick: u64,
+    lost: bool,
+    msg: PeerMessage,
+}
+
+#[derive(Debug, Clone)]
+struct Link {
+    from: u32,
+    rng: ChaCha8Rng,
+    queue: Vec<Held>,
+    newest: Option<Delivered>,
+    stats: LinkStats,
+}
+
+/// Why a message was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// The sender is not a neighbour of this robot (or not a robot of the run).
+    #[error("message from robot {0}, which is not a neighbour")]
+    UnknownSender(u32),
+    /// A number in the message is NaN or infinite.
+    #[error("message from robot {0} has a non-finite field")]
+    NotFinite(u32),
+    /// The message claims a tick that has not happened yet.
+    #[error("message from robot {from} stamped tick {tick}, now is {now}")]
+    FromTheFuture {
+        /// Sender.
+        from: u32,
+        /// Its tick.
+        tick: u64,
+        /// The receiver's tick.
+        now: u64,
+    },
+}
+
+/// The seed of link j → i's random stream: splitmix64 of (scenario seed, j, i).
+pub fn link_seed(seed: u64, from: u32, to: u32) -> u64 {
+    let mut z = seed ^ ((from as u64) << 32 | to as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Whether every number a controller might read from `msg` is finite.
+pub fn is_finite(msg: &PeerMessage) -> bool {
+    let scalars = [msg.clock_s, msg.tau_s, msg.offset_s, msg.lambda_s, msg.lambda_dot];
+    scalars.iter().all(|v| v.is_finite())
+        && msg.xi.iter().chain(&msg.xi_dot).chain(&msg.e).all(|v| v.is_finite())
+        && msg
+            .echoes
+            .iter()
+            .all(|e| e.sent_clock_s.is_finite() && e.received_clock_s.is_finite())
+        && msg
+            .errors
+            .iter()
+            .all(|e| e.stamp_s.is_finite() && e.error_m.is_finite())
+}
+
+/// Robot i's incoming links.
+#[derive(Debug, Clone)]
+pub struct Inbox {
+    model: LinkModel,
+    links: Vec<Link>,
+    rejected: u64,
+}
+
+impl Inbox {
+    /// Links from each of `neighbours` to robot `me`, seeded from the scenario `seed`.
+    pub fn new(me: u32, neighbours: &[u32], model: LinkModel, seed: u64) -> Self {
+        let links = neighbours
+            .iter()
+            .map(|&from| Link {
+                from,
+                rng: ChaCha8Rng::seed_from_u64(link_seed(seed, from, me)),
+                queue: Vec::new(),
+                newest: None,
+                stats: LinkStats::default(),
+            })
+            .collect();
+        Self {
+            model,
+            links,
+            rejected: 0,
+        }
+    }
+
+    /// The model in use.
+    pub fn model(&self) -> &LinkModel {
+        &self.model
+    }
+
+    /// Takes a message from the transport (any time up to the tick it is due).
+    pub fn accept(&mut self, msg: PeerMessage, now_tick: u64) -> Result<(), Rejection> {
+        let verdict = self.check(&msg, now_tick);
+        if verdict.is_err() {
+            self.rejected += 1;
+            return verdict;
+        }
+        let m = self.model;
+        let Some(link) = self.links.iter_mut().find(|l| l.from == msg.from) else {
+            return Err(Rejection::UnknownSender(msg.from));
+        };
+        let lost = link.rng.gen::<f64>() < m.loss;
+        let jitter = if m.jitter_ticks > 0 {
+            link.rng.gen_range(0..=m.jitter_ticks)
+        } else {
+            0
+        };
+        link.queue.push(Held {
+            release_tick: msg.tick + (m.delay_ticks + jitter) as u64,
+            lost,
+            msg,
+        });
+        Ok(())
+    }
+
+    fn check(&self, msg: &PeerMessage, now_tick: u64) -> Result<(), Rejection> {
+        if !self.links.iter().any(|l| l.from == msg.from) {
+            return Err(Rejection::UnknownSender(msg.from));
+        }
+        if !is_finite(msg) {
+            return Err(Rejection::NotFinite(msg.from));
+        }
+        if msg.tick > now_tick {
+            return Err(Rejection::FromTheFuture {
+                from: msg.from,
+                tick: msg.tick,
+                now: now_tick,
+            });
+        }
+        Ok(())
+    }
+
+    /// Releases everything due at `tick`, stamped with the receiver's clocks; calls
+    /// `on_delivery` for each released message in queue order. Returns nothing: the
+    /// newest message per link is kept ([`Inbox::newest`]).
+    pub fn deliver(
+        &mut self,
+        tick: u64,
+        clock_s: f64,
+        tau_s: f64,
+        mut on_delivery: impl FnMut(&Delivered),
+    ) {
+        let timeout = self.model.timeout_s;
+        for link in &mut self.links {
+            let mut i = 0;
+            while i < link.queue.len() {
+                if link.queue[i].release_tick > tick {
+                    i += 1;
+                    continue;
+                }
+                let held = link.queue.remove(i);
+                link.stats.sent += 1;
+                if held.lost {
+                    link.stats.dropped += 1;
+                    continue;
+                }
+                let d = Delivered {
+                    msg: held.msg,
+                    arrival_clock_s: clock_s,
+                };
+                let age = (tau_s - held.msg.tau_s).clamp(0.0, timeout);
+                link.stats.age_max_s = link.stats.age_max_s.max(age);
+                on_delivery(&d);
+                if link
+                    .newest
+                    .is_none_or(|n| held.msg.clock_s > n.msg.clock_s)
+                {
+                    link.newest = Some(d);
+                }
+            }
+        }
+    }
+
+    /// The newest message from `from` (highest send stamp), if any arrived.
+    pub fn newest(&self, from: u32) -> Option<&Delivered> {
+        self.links
+            .iter()
+            .find(|l| l.from == from)
+            .and_then(|l| l.newest.as_ref())
+    }
+
+    /// g_ij: the newest message from `from` arrived less than `timeout_s` ago (c_i).
+    pub fn alive(&self, from: u32, clock_s: f64) -> bool {
+        self.newest(from)
+            .is_some_and(|d| clock_s - d.arrival_clock_s < self.model.timeout_s)
+    }
+
+    /// The neighbours whose link is alive, with their newest message, in id order.
+    pub fn live(&self, clock_s: f64) -> impl Iterator<Item = &Delivered> + '_ {
+        let timeout = self.model.timeout_s;
+        self.links.iter().filter_map(move |l| {
+            l.newest
+                .as_ref()
+                .filter(|d| clock_s - d.arrival_clock_s < timeout)
+        })
+    }
+
+    /// Drops everything known about `from` (it restarted as a fresh process).
+    pub fn forget(&mut self, from: u32) {
+        if let Some(l) = self.links.iter_mut().find(|l| l.from == from) {
+            l.newest = None;
+        }
+    }
+
+    /// Counters per link, indexed by sender id − 1.
+    pub fn stats(&self) -> [LinkStats; MAX_ROBOTS] {
+        let mut out = [LinkStats::default(); MAX_ROBOTS];
+        for l in &self.links {
+            out[l.from as usize - 1] = l.stats;
+        }
+        out
+    }
+
+    /// Messages refused so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(delay: u32, jitter: u32, loss: f64) -> LinkModel {
+        LinkModel {
+            delay_ticks: delay,
+            jitter_ticks: jitter,
+            loss,
+            timeout_s: 0.5,
+        }
+    }
+
+    fn msg(from: u32, tick: u64) -> PeerMessage {
+        let mut m = PeerMessage::empty(from);
+        m.tick = tick;
+        m.clock_s = tick as f64 * 0.01;
+        m.tau_s = m.clock_s;
+        m
+    }
+
+    /// Sends one message a tick from robot 2 and returns the ticks at which robot 1
+    /// received each (by send tick).
+    fn run(model: LinkModel, seed: u64, ticks: u64) -> (Vec<(u64, u64)>, LinkStats) {
+        let mut inbox = Inbox::new(1, &[2], model, seed);
+        let mut got = Vec::new();
+        for k in 0..ticks {
+            inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d| got.push((d.msg.tick, k)));
+            inbox.accept(msg(2, k), k).unwrap();
+        }
+        (got, inbox.stats()[1])
+    }
+
+    #[test]
+    fn a_message_arrives_after_the_link_delay() {
+        let (got, stats) = run(model(10, 0, 0.0), 1, 100);
+        assert!(got.iter().all(|&(sent, at)| at == sent + 10));
+        assert_eq!(got.len(), 90);
+        assert_eq!(stats.dropped, 0);
+        assert!((stats.age_max_s - 0.1).abs() < 1e-9);
+    }
+
+    #[test]
+    fn jitter_stays_within_its_bounds_and_reorders() {
+        let (got, _) = run(model(10, 2, 0.0), 7, 2000);
+        assert!(got.iter().all(|&(s, a)| (s + 10..=s + 12).contains(&a)));
+        assert!(got.windows(2).any(|w| w[1].0 < w[0].0), "jitter reorders");
+    }
+
+    #[test]
+    fn loss_fraction_matches_its_probability_for_a_seed() {
+        let (_, stats) = run(model(1, 0, 0.02), 42, 50_001);
+        let fraction = stats.dropped as f64 / stats.sent as f64;
+        assert!((fraction - 0.02).abs() < 0.003, "{fraction}");
+        let (_, again) = run(model(1, 0, 0.02), 42, 50_001);
+        assert_eq!(stats, again, "same seed, same drops");
+        let (_, other) = run(model(1, 0, 0.02), 43, 50_001);
+        assert_ne!(stats.dropped, other.dropped, "another seed, other drops");
+    }
+
+    #[test]
+    fn link_dies_after_its_timeout() {
+        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        inbox.accept(msg(2, 0), 0).unwrap();
+        inbox.deliver(1, 0.01, 0.01, |_| {});
+        assert!(inbox.alive(2, 0.01));
+        assert!(inbox.alive(2, 0.50));
+        assert!(!inbox.alive(2, 0.52));
+        assert_eq!(inbox.live(0.52).count(), 0);
+    }
+
+    #[test]
+    fn newest_is_the_highest_send_stamp() {
+        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        inbox.accept(msg(2, 5), 5).unwrap();
+        inbox.accept(msg(2, 3), 5).unwrap();
+        inbox.deliver(10, 0.1, 0.1, |_| {});
+        assert_eq!(inbox.newest(2).unwrap().msg.tick, 5);
+    }
+
+    #[test]
+    fn malformed_messages_are_rejected_and_counted() {
+        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        let mut nan = msg(2, 1);
+        nan.xi[1] = f64::NAN;
+        assert_eq!(inbox.accept(nan, 3), Err(Rejection::NotFinite(2)));
+        assert_eq!(inbox.accept(msg(9, 1), 3), Err(Rejection::UnknownSender(9)));
+        assert!(matches!(
+            inbox.accept(msg(2, 4), 3),
+            Err(Rejection::FromTheFuture { .. })
+        ));
+        assert_eq!(inbox.rejected(), 3);
+        inbox.deliver(10, 0.1, 0.1, |_| panic!("nothing malformed is delivered"));
+    }
+}

@@ -1,0 +1,327 @@
+//! One robot's whole control stack for one tick, in the order of SPEC §16.
+//!
+//! [`Robot`] is pure: it takes the plant state of tick k and the peer messages the
+//! transport handed over, and returns the command, the peer message and the telemetry of
+//! tick k. The process ([`crate::node`]) and the in-process engine of the supervisor both
+//! drive this same code, which is why their runs agree bit for bit.
+
+use crate::consensus::{Governor, GovernorState, HeadingRef, TrackRef};
+use crate::dynamic::{Command, Dynamic};
+use crate::estimator::{Estimator, History};
+use crate::kinematic::{Kinematic, KinematicDemand, KinematicGains};
+use crate::links::{Delivered, Inbox, LinkModel, Rejection};
+use crate::reference::{RefSample, Reference};
+use crate::structure::{slot, slot_rate};
+use crate::timesync::{ClockSync, HardwareClock};
+use shared_types::geometry::{Vec2, Xi};
+use shared_types::messages::{
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, STARTED,
+    TELEMETRY_STARTED,
+};
+use shared_types::scenario::{ControlMode, Scenario};
+use shared_types::MAX_ROBOTS;
+
+/// A robot that cannot be built from the scenario.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// The scenario has no robot with this id; check `--robot` against `[[robots]]`.
+    #[error("the scenario has no robot {0}")]
+    UnknownRobot(u32),
+}
+
+/// What one tick of a robot produces.
+#[derive(Debug, Clone, Copy)]
+pub struct TickOutput {
+    /// For the base.
+    pub cmd: VelocityCommand,
+    /// For the neighbours.
+    pub peer: PeerMessage,
+    /// For the supervisor.
+    pub telemetry: RobotTelemetry,
+}
+
+/// The memory that starts with the first tick the robot sees (so a restarted process
+/// starts from the plant's state).
+#[derive(Debug, Clone)]
+struct Running {
+    xi: Xi,
+    history: History,
+    governor: GovernorState,
+    heading: HeadingRef,
+    gains: KinematicGains,
+    dynamic: Dynamic,
+}
+
+/// One robot: its parameters and its state between ticks.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    id: u32,
+    mode: ControlMode,
+    dt: f64,
+    t_start: f64,
+    f: Vec2,
+    compensation: bool,
+    hold_speed: f64,
+    reference: Reference,
+    estimator: Estimator,
+    governor: Governor,
+    kinematic: Kinematic,
+    dynamic: Dynamic,
+    clock: HardwareClock,
+    sync: ClockSync,
+    inbox: Inbox,
+    started: bool,
+    running: Option<Running>,
+}
+
+impl Robot {
+    /// Robot `id` of `scenario`.
+    pub fn new(scenario: &Scenario, id: u32) -> Result<Self, RobotError> {
+        let spec = scenario.robot(id).ok_or(RobotError::UnknownRobot(id))?;
+        let g = &scenario.gains;
+        let base = scenario.base_of(id);
+        let links = &scenario.links;
+        let sync = &scenario.sync;
+        Ok(Self {
+            id,
+            mode: scenario.control,
+            dt: scenario.dt_s,
+            t_start: scenario.t_start_s,
+            f: Vec2::new(spec.slot_m[0], spec.slot_m[1]),
+            compensation: links.compensation,
+            hold_speed: g.hold_speed_mps,
+            reference: Reference::new(&scenario.trajectory),
+            estimator: Estimator { gamma: g.gamma },
+            governor: Governor {
+                alpha: g.alpha,
+                k_ij: g.k_ij,
+            },
+            kinematic: Kinematic {
+                zeta: g.zeta,
+                g: g.g,
+            },
+            dynamic: Dynamic::new(g.k_v, g.k_w, base.model()),
+            clock: HardwareClock {
+                offset_s: spec.clock_offset_s,
+                drift: spec.clock_drift_ppm * 1e-6,
+            },
+            sync: ClockSync::new(
+                sync.enabled,
+                sync.clock_reference == Some(id),
+                sync.kappa_s,
+                MAX_ROBOTS,
+            ),
+            inbox: Inbox::new(
+                id,
+                &scenario.neighbours(id),
+                LinkModel {
+                    delay_ticks: links.delay_ticks,
+                    jitter_ticks: links.jitter_ticks,
+                    loss: links.loss,
+                    timeout_s: links.timeout_s,
+                },
+                scenario.seed,
+            ),
+            started: false,
+            running: None,
+        })
+    }
+
+    /// The robot's id.
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// Messages refused so far (malformed, unknown sender, from the future).
+    pub fn rejected_messages(&self) -> u64 {
+        self.inbox.rejected()
+    }
+
+    /// Hands over a neighbour's message (at any time before the tick it is due).
+    pub fn accept(&mut self, msg: PeerMessage, now_tick: u64) -> Result<(), Rejection> {
+        self.inbox.accept(msg, now_tick)
+    }
+
+    /// One tick k: SPEC §16 steps 1–8.
+    pub fn step(&mut self, state: &PlantState) -> TickOutput {
+        let dt = self.dt;
+        let k = state.tick;
+        // 1. own clocks, then the messages due at k, stamped on delivery
+        let clock = self.clock.read(state.t_s);
+        let tau = self.sync.tau(clock);
+        let (me, sync) = (self.id, &mut self.sync);
+        self.inbox
+            .deliver(k, clock, tau, |d| sync.observe(me, &d.msg, d.arrival_clock_s));
+        // 2. link liveness, then the clock-sync step (it takes effect next tick)
+        let live: Vec<Delivered> = if self.mode == ControlMode::Full {
+            self.inbox.live(clock).copied().collect()
+        } else {
+            Vec::new()
+        };
+        let offsets: Vec<(u32, f64)> = self
+            .inbox
+            .live(clock)
+            .map(|d| (d.msg.from, d.msg.offset_s))
+            .collect();
+        self.sync.step(&offsets, dt);
+        // 3. start check
+        self.started |= tau >= self.t_start;
+        // 4. reference
+        let ref_time = tau - self.t_start;
+        let r = self.reference.sample(ref_time);
+
+        let pos = Vec2::new(state.x, state.y);
+        let run = self.running.get_or_insert_with(|| {
+            let xi = r.xi;
+            Running {
+                xi,
+                history: History::new(self.inbox.model().timeout_s, dt, xi),
+                governor: GovernorState::at(slot(&xi, &self.f)),
+                heading: HeadingRef::new(state.theta),
+                gains: KinematicGains::default(),
+                dynamic: self.dynamic,
+            }
+        });
+
+        let limited = state.flags & LIMITED_LINEAR != 0;
+        // 5–7, by control mode
+        let (own_slot, target, track, uk, cmd, xi_dot, e, u) = match self.mode {
+            ControlMode::Full => {
+                let neighbours: Vec<Xi> = live
+                    .iter()
+                    .map(|d| {
+                        let xj = Xi::from_array(d.msg.xi);
+                        if self.compensation {
+                            let age = (tau - d.msg.tau_s).clamp(0.0, self.inbox.model().timeout_s);
+                            run.history.compensate(&xj, age / dt)
+                        } else {
+                            xj
+                        }
+                    })
+                    .collect();
+                let xi_dot = self.estimator.rate(&run.xi, &r, &neighbours);
+                let s = slot(&run.xi, &self.f);
+                let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
+                let e = pos - s;
+                let e_hat: Vec<Vec2> = live.iter().map(|d| Vec2::new(d.msg.e[0], d.msg.e[1])).collect();
+                let u = self
+                    .governor
+                    .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited);
+                let track = run
+                    .heading
+                    .step(&u, s_rate.norm(), run.xi.theta, self.hold_speed, dt);
+                let target = run.governor.p;
+                let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &target, &track, dt);
+                (s, target, track, uk, cmd, xi_dot, e, u)
+            }
+            ControlMode::TrackingOnly => {
+                let (s, s_rate) = own_slot(&r, &self.f);
+                run.xi = r.xi;
+                run.governor.p = s;
+                let track = run
+                    .heading
+                    .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
+                let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &s, &track, dt);
+                (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
+            }
+            ControlMode::Feedforward => {
+                let (s, s_rate) = own_slot(&r, &self.f);
+                run.xi = r.xi;
+                run.governor.p = s;
+                let track = run
+                    .heading
+                    .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
+                let uk = KinematicDemand {
+                    v: track.v,
+                    w: track.omega,
+                };
+                let cmd = run.dynamic.feedforward(uk, dt);
+                (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
+            }
+        };
+
+        // 7. messages of tick k
+        let mut peer = PeerMessage::empty(self.id);
+        peer.tick = k;
+        peer.flags = if self.started { STARTED } else { 0 };
+        peer.clock_s = clock;
+        peer.tau_s = tau;
+        peer.offset_s = self.sync.correction_s();
+        peer.xi = run.xi.to_array();
+        peer.xi_dot = xi_dot.to_array();
+        peer.e = [e.x, e.y];
+        peer.lambda_s = ref_time;
+        peer.lambda_dot = 1.0;
+        for j in 1..=MAX_ROBOTS as u32 {
+            if let Some(d) = self.inbox.newest(j) {
+                peer.echoes[j as usize - 1] = Echo {
+                    valid: 1,
+                    reserved: 0,
+                    sent_clock_s: d.msg.clock_s,
+                    received_clock_s: d.arrival_clock_s,
+                };
+            }
+        }
+        let telemetry = RobotTelemetry {
+            tick: k,
+            robot: self.id,
+            flags: if self.started { TELEMETRY_STARTED } else { 0 },
+            clock_s: clock,
+            tau_s: tau,
+            lambda_s: ref_time,
+            x_ref: target.x,
+            y_ref: target.y,
+            theta_ref: track.theta,
+            u_kv: uk.v,
+            u_kw: uk.w,
+            u_v: cmd.v,
+            u_w: cmd.w,
+            xi: run.xi.to_array(),
+            slot: [own_slot.x, own_slot.y],
+            links: self.inbox.stats(),
+        };
+        let cmd = VelocityCommand {
+            tick: k,
+            robot: self.id,
+            reserved: 0,
+            u_v: cmd.v,
+            u_w: cmd.w,
+        };
+
+        // 8. advance the integrators
+        if self.mode == ControlMode::Full {
+            run.governor.p += u * dt;
+            run.xi = run.xi.add_wrapped(&xi_dot.scale(dt));
+            run.history.push(run.xi);
+        }
+        TickOutput {
+            cmd,
+            peer,
+            telemetry,
+        }
+    }
+}
+
+/// The slot and its rate from the reference alone (tracking-only, feed-forward).
+fn own_slot(r: &RefSample, f: &Vec2) -> (Vec2, Vec2) {
+    (slot(&r.xi, f), slot_rate(&r.xi, &r.xi_dot, f))
+}
+
+/// L2 on a reference point: kinematic gains (held while the slot stands), kinematic
+/// demand, dynamic command.
+fn track_with(
+    kinematic: &Kinematic,
+    run: &mut Running,
+    pos: &Vec2,
+    state: &PlantState,
+    target: &Vec2,
+    track: &TrackRef,
+    dt: f64,
+) -> (KinematicDemand, Command) {
+    if track.moving {
+        run.gains = kinematic.gains(track);
+    }
+    let uk = kinematic.demand(pos, state.theta, target, track, &run.gains);
+    let cmd = run.dynamic.command(uk, state.v, state.omega, dt);
+    (uk, cmd)
+}
