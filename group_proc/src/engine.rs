@@ -1,0 +1,61 @@
+//! The in-process lockstep engine: the plant and every robot of a scenario in one
+//! process, no IPC (`run --in-process`).
+//!
+//! It drives the same [`Plant`] and [`Robot`] code as the processes do, in the same
+//! order, handing each robot its neighbours' messages of tick k − 1 at tick k (over
+//! iceoryx2 a robot may already see some of tick k; both are held until they are due,
+//! so the result is the same to the bit).
+
+use crate::record::TelemetrySink;
+use plant_proc::plant::{Plant, PlantError};
+use robot_proc::robot::{Robot, RobotError};
+use shared_types::messages::PeerMessage;
+use shared_types::scenario::Scenario;
+
+/// What can stop an in-process run.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The plant could not be built.
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    /// A robot could not be built.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// Writing the telemetry failed (disk full?).
+    #[error("cannot record telemetry: {0}")]
+    Record(#[from] std::io::Error),
+}
+
+/// Runs `scenario` to its end (or `ticks` ticks if given), feeding `sink`.
+pub fn run(scenario: &Scenario, ticks: Option<u64>, sink: &mut impl TelemetrySink) -> Result<u64, EngineError> {
+    let mut plant = Plant::new(scenario)?;
+    let ids = scenario.robot_ids();
+    let mut robots = ids
+        .iter()
+        .map(|&id| Robot::new(scenario, id))
+        .collect::<Result<Vec<_>, _>>()?;
+    let hears: Vec<Vec<u32>> = ids.iter().map(|&id| scenario.neighbours(id)).collect();
+    let mut outbox: Vec<PeerMessage> = Vec::new();
+    let ticks = ticks.unwrap_or_else(|| scenario.ticks());
+    for k in 0..ticks {
+        sink.plant(&plant.telemetry())?;
+        for (robot, hears) in robots.iter_mut().zip(&hears) {
+            for msg in outbox.iter().filter(|m| hears.contains(&m.from)) {
+                // the inbox counts what it refuses; the engine only sends valid messages
+                let _ = robot.accept(*msg, k);
+            }
+        }
+        outbox.clear();
+        for robot in &mut robots {
+            let Some(state) = plant.state_of(robot.id()) else {
+                continue;
+            };
+            let out = robot.step(&state);
+            let _ = plant.command(&out.cmd);
+            sink.robot(&out.telemetry)?;
+            outbox.push(out.peer);
+        }
+        plant.advance();
+    }
+    Ok(ticks)
+}

@@ -1,0 +1,335 @@
+//! The paper's metrics and ours, accumulated one tick at a time (SPEC §11).
+//!
+//! * distance error e_dij = L_ij − ‖r_i − r_j‖ (mm): max |·|, final, RMS;
+//! * shape error e_sij = ‖(r_i − r_j) − R(θ_d(λ̄)) (f_i − f_j)‖ (mm): max, RMS, and max
+//!   over the cruise (t_start + 1 s to the end of the reference);
+//! * tracking error e_Ri = ‖r_i − r_id(ξ_d(t − t_start))‖ against the true reference at
+//!   true time (m), 0 before t_start;
+//! * sync error max_ij |τ_i − τ_j| (max after the start, final), start skew, the largest
+//!   kinematic demand per robot, and the per-link counters the robots report.
+
+use robot_proc::reference::Reference;
+use robot_proc::structure::slot;
+use serde::Serialize;
+use shared_types::geometry::{rotation, Vec2};
+use shared_types::messages::{PlantTelemetry, RobotTelemetry, TELEMETRY_STARTED};
+use shared_types::scenario::Scenario;
+
+/// max |x| and the sum of squares of a series.
+#[derive(Debug, Clone, Copy, Default)]
+struct Series {
+    max_abs: f64,
+    sum_sq: f64,
+    n: u64,
+    last: f64,
+}
+
+impl Series {
+    fn push(&mut self, x: f64) {
+        self.max_abs = self.max_abs.max(x.abs());
+        self.sum_sq += x * x;
+        self.n += 1;
+        self.last = x;
+    }
+
+    fn rms(&self) -> f64 {
+        if self.n == 0 {
+            0.0
+        } else {
+            (self.sum_sq / self.n as f64).sqrt()
+        }
+    }
+}
+
+/// One robot's figures.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RobotSummary {
+    /// Robot id.
+    pub id: u32,
+    /// max e_Ri, m.
+    pub tracking_error_max_m: f64,
+    /// RMS e_Ri, m.
+    pub tracking_error_rms_m: f64,
+    /// Largest |u_kv| the kinematic controller demanded, m/s.
+    pub u_kv_max_mps: f64,
+    /// First tick at which the robot had started its reference (null: never).
+    pub start_tick: Option<u64>,
+}
+
+/// One pair's figures.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PairSummary {
+    /// Lower robot id.
+    pub i: u32,
+    /// Higher robot id.
+    pub j: u32,
+    /// max |e_dij|, mm.
+    pub distance_error_max_mm: f64,
+    /// e_dij at the last tick, mm.
+    pub distance_error_final_mm: f64,
+    /// RMS e_dij, mm.
+    pub distance_error_rms_mm: f64,
+    /// max e_sij, mm.
+    pub shape_error_max_mm: f64,
+    /// RMS e_sij, mm.
+    pub shape_error_rms_mm: f64,
+    /// max e_sij over the cruise (from t_start + 1 s to the end of the reference), mm.
+    pub shape_error_max_cruise_mm: f64,
+}
+
+/// One directed link's counters, as its receiver reported them last.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LinkSummary {
+    /// Sender.
+    pub from: u32,
+    /// Receiver.
+    pub to: u32,
+    /// Messages that reached the receiver's hold queue and came due.
+    pub sent: u32,
+    /// Of those, dropped by the link model.
+    pub dropped: u32,
+    /// Largest measured message age Δt_ij, s.
+    pub age_max_s: f64,
+}
+
+/// Everything the metrics say about a run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Figures {
+    /// Per robot.
+    pub robots: Vec<RobotSummary>,
+    /// Per unordered pair.
+    pub pairs: Vec<PairSummary>,
+    /// Per directed link.
+    pub links: Vec<LinkSummary>,
+    /// Spread of the robots' start instants, s.
+    pub start_skew_s: f64,
+    /// The same in ticks.
+    pub start_skew_ticks: u64,
+    /// max_ij |τ_i − τ_j| from t_start on, s.
+    pub sync_error_max_s: f64,
+    /// max_ij |τ_i − τ_j| at the last tick, s.
+    pub sync_error_final_s: f64,
+}
+
+struct PairAcc {
+    i: usize,
+    j: usize,
+    length: f64,
+    df: Vec2,
+    distance: Series,
+    shape: Series,
+    shape_cruise: Series,
+}
+
+/// Accumulates the metrics of a run, row by row.
+pub struct Metrics {
+    ids: Vec<u32>,
+    slots: Vec<Vec2>,
+    reference: Reference,
+    dt: f64,
+    t_start: f64,
+    cruise: (f64, f64),
+    tracking: Vec<Series>,
+    u_kv: Vec<f64>,
+    start_tick: Vec<Option<u64>>,
+    pairs: Vec<PairAcc>,
+    links: Vec<LinkSummary>,
+    sync_max: f64,
+    sync_last: f64,
+}
+
+impl Metrics {
+    /// Metrics for `scenario`'s group.
+    pub fn new(s: &Scenario) -> Self {
+        let ids = s.robot_ids();
+        let slots: Vec<Vec2> = ids
+            .iter()
+            .map(|&id| {
+                let f = s.robot(id).map_or([0.0, 0.0], |r| r.slot_m);
+                Vec2::new(f[0], f[1])
+            })
+            .collect();
+        let mut pairs = Vec::new();
+        for i in 0..ids.len() {
+            for j in i + 1..ids.len() {
+                let df = slots[i] - slots[j];
+                pairs.push(PairAcc {
+                    i,
+                    j,
+                    length: df.norm(),
+                    df,
+                    distance: Series::default(),
+                    shape: Series::default(),
+                    shape_cruise: Series::default(),
+                });
+            }
+        }
+        let reference = Reference::new(&s.trajectory);
+        let n = ids.len();
+        Self {
+            cruise: (s.t_start_s + 1.0, s.t_start_s + reference.duration_s()),
+            ids,
+            slots,
+            reference,
+            dt: s.dt_s,
+            t_start: s.t_start_s,
+            tracking: vec![Series::default(); n],
+            u_kv: vec![0.0; n],
+            start_tick: vec![None; n],
+            pairs,
+            links: Vec::new(),
+            sync_max: 0.0,
+            sync_last: 0.0,
+        }
+    }
+
+    /// e_Ri of every robot at `t` (0 before t_start), from the plant's positions.
+    pub fn tracking_errors(&self, t: f64, plant: &PlantTelemetry) -> Vec<f64> {
+        let truth = self.reference.sample(t - self.t_start);
+        self.ids
+            .iter()
+            .zip(&self.slots)
+            .map(|(&id, f)| {
+                if t < self.t_start {
+                    return 0.0;
+                }
+                let rec = &plant.records[id as usize - 1];
+                (Vec2::new(rec.x, rec.y) - slot(&truth.xi, f)).norm()
+            })
+            .collect()
+    }
+
+    /// e_dij of every pair (in `pairs()` order), m.
+    pub fn distance_errors(&self, plant: &PlantTelemetry) -> Vec<f64> {
+        let pos = self.positions(plant);
+        self.pairs
+            .iter()
+            .map(|p| p.length - (pos[p.i] - pos[p.j]).norm())
+            .collect()
+    }
+
+    fn positions(&self, plant: &PlantTelemetry) -> Vec<Vec2> {
+        self.ids
+            .iter()
+            .map(|&id| {
+                let r = &plant.records[id as usize - 1];
+                Vec2::new(r.x, r.y)
+            })
+            .collect()
+    }
+
+    /// The pairs as (i, j) robot ids.
+    pub fn pairs(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.pairs.iter().map(|p| (self.ids[p.i], self.ids[p.j]))
+    }
+
+    /// Takes one tick: the plant's record and each robot's telemetry (None for a robot
+    /// that did not report). `e_r` and `e_d` are [`Metrics::tracking_errors`] and
+    /// [`Metrics::distance_errors`] of the same tick.
+    pub fn push(
+        &mut self,
+        plant: &PlantTelemetry,
+        robots: &[Option<RobotTelemetry>],
+        e_r: &[f64],
+        e_d: &[f64],
+    ) {
+        let t = plant.tick as f64 * self.dt;
+        for (i, e) in e_r.iter().enumerate() {
+            self.tracking[i].push(*e);
+        }
+        let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.lambda_s).collect();
+        let lambda_bar = if lambdas.is_empty() {
+            t - self.t_start
+        } else {
+            lambdas.iter().sum::<f64>() / lambdas.len() as f64
+        };
+        let heading = self.reference.sample(lambda_bar).xi.theta;
+        let rot = rotation(heading);
+        let pos = self.positions(plant);
+        let cruise = t >= self.cruise.0 && t <= self.cruise.1;
+        for (p, ed) in self.pairs.iter_mut().zip(e_d) {
+            p.distance.push(ed * 1e3);
+            let es = ((pos[p.i] - pos[p.j]) - rot * p.df).norm() * 1e3;
+            p.shape.push(es);
+            if cruise {
+                p.shape_cruise.push(es);
+            }
+        }
+        let mut taus = Vec::new();
+        for (i, r) in robots.iter().enumerate() {
+            let Some(r) = r else { continue };
+            self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
+            if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
+                self.start_tick[i] = Some(r.tick);
+            }
+            taus.push(r.tau_s);
+        }
+        if let (Some(lo), Some(hi)) = (
+            taus.iter().copied().reduce(f64::min),
+            taus.iter().copied().reduce(f64::max),
+        ) {
+            self.sync_last = hi - lo;
+            if t >= self.t_start {
+                self.sync_max = self.sync_max.max(hi - lo);
+            }
+        }
+        self.links.clear();
+        for r in robots.iter().flatten() {
+            for (k, l) in r.links.iter().enumerate() {
+                if l.sent > 0 {
+                    self.links.push(LinkSummary {
+                        from: k as u32 + 1,
+                        to: r.robot,
+                        sent: l.sent,
+                        dropped: l.dropped,
+                        age_max_s: l.age_max_s,
+                    });
+                }
+            }
+        }
+    }
+
+    /// The figures so far.
+    pub fn figures(&self) -> Figures {
+        let starts: Vec<u64> = self.start_tick.iter().flatten().copied().collect();
+        let skew_ticks = match (starts.iter().min(), starts.iter().max()) {
+            (Some(lo), Some(hi)) => hi - lo,
+            _ => 0,
+        };
+        let mut links = self.links.clone();
+        links.sort_by_key(|l| (l.from, l.to));
+        Figures {
+            robots: self
+                .ids
+                .iter()
+                .enumerate()
+                .map(|(i, &id)| RobotSummary {
+                    id,
+                    tracking_error_max_m: self.tracking[i].max_abs,
+                    tracking_error_rms_m: self.tracking[i].rms(),
+                    u_kv_max_mps: self.u_kv[i],
+                    start_tick: self.start_tick[i],
+                })
+                .collect(),
+            pairs: self
+                .pairs
+                .iter()
+                .map(|p| PairSummary {
+                    i: self.ids[p.i],
+                    j: self.ids[p.j],
+                    distance_error_max_mm: p.distance.max_abs,
+                    distance_error_final_mm: p.distance.last,
+                    distance_error_rms_mm: p.distance.rms(),
+                    shape_error_max_mm: p.shape.max_abs,
+                    shape_error_rms_mm: p.shape.rms(),
+                    shape_error_max_cruise_mm: p.shape_cruise.max_abs,
+                })
+                .collect(),
+            links,
+            start_skew_s: skew_ticks as f64 * self.dt,
+            start_skew_ticks: skew_ticks,
+            sync_error_max_s: self.sync_max,
+            sync_error_final_s: self.sync_last,
+        }
+    }
+}

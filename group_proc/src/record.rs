@@ -1,0 +1,153 @@
+//! Turns the telemetry streams of a run into rows: `timeseries.csv`, written as the run
+//! goes, and the metrics.
+//!
+//! Telemetry arrives per publisher in tick order but interleaved between publishers, so
+//! rows are assembled here and written in tick order once complete (the plant's record
+//! and every robot's). Numbers are written in Rust's shortest round-trip form, so two
+//! files are byte-identical exactly when the runs were identical to the bit.
+
+use crate::metrics::{Figures, Metrics};
+use shared_types::messages::{PlantTelemetry, RobotTelemetry};
+use shared_types::scenario::Scenario;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::Path;
+
+/// Something that takes a run's telemetry.
+pub trait TelemetrySink {
+    /// The plant's record of one tick.
+    fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()>;
+    /// One robot's record of one tick.
+    fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()>;
+}
+
+struct Pending {
+    plant: Option<PlantTelemetry>,
+    robots: Vec<Option<RobotTelemetry>>,
+}
+
+/// Assembles rows, writes the CSV, feeds the metrics.
+pub struct Recorder {
+    ids: Vec<u32>,
+    dt: f64,
+    metrics: Metrics,
+    csv: Option<BufWriter<File>>,
+    pending: BTreeMap<u64, Pending>,
+    next_tick: u64,
+}
+
+impl Recorder {
+    /// A recorder for `scenario`; with `csv`, rows go to that file as they complete.
+    pub fn new(scenario: &Scenario, csv: Option<&Path>) -> io::Result<Self> {
+        let metrics = Metrics::new(scenario);
+        let ids = scenario.robot_ids();
+        let csv = match csv {
+            Some(path) => {
+                let mut w = BufWriter::new(File::create(path)?);
+                let mut header = String::from("t_s");
+                for id in &ids {
+                    for col in ["x", "y", "theta", "v", "w", "x_ref", "y_ref", "e_R"] {
+                        header.push_str(&format!(",{col}{id}"));
+                    }
+                }
+                for (i, j) in metrics.pairs() {
+                    header.push_str(&format!(",e_d{i}_{j}_mm"));
+                }
+                writeln!(w, "{header}")?;
+                Some(w)
+            }
+            None => None,
+        };
+        Ok(Self {
+            dt: scenario.dt_s,
+            ids,
+            metrics,
+            csv,
+            pending: BTreeMap::new(),
+            next_tick: 0,
+        })
+    }
+
+    /// Rows completed so far (= the next tick to write).
+    pub fn rows(&self) -> u64 {
+        self.next_tick
+    }
+
+    fn slot(&mut self, tick: u64) -> &mut Pending {
+        let n = self.ids.len();
+        self.pending.entry(tick).or_insert_with(|| Pending {
+            plant: None,
+            robots: vec![None; n],
+        })
+    }
+
+    fn complete(p: &Pending) -> bool {
+        p.plant.is_some() && p.robots.iter().all(Option::is_some)
+    }
+
+    fn write_ready(&mut self, force: bool) -> io::Result<()> {
+        while let Some(entry) = self.pending.first_entry() {
+            if *entry.key() != self.next_tick && !force {
+                break;
+            }
+            if !force && !Self::complete(entry.get()) {
+                break;
+            }
+            let (tick, row) = entry.remove_entry();
+            self.next_tick = tick + 1;
+            let Some(plant) = row.plant else { continue };
+            self.write_row(&plant, &row.robots)?;
+        }
+        Ok(())
+    }
+
+    fn write_row(&mut self, plant: &PlantTelemetry, robots: &[Option<RobotTelemetry>]) -> io::Result<()> {
+        let t = plant.tick as f64 * self.dt;
+        let e_r = self.metrics.tracking_errors(t, plant);
+        let e_d = self.metrics.distance_errors(plant);
+        self.metrics.push(plant, robots, &e_r, &e_d);
+        let Some(w) = self.csv.as_mut() else {
+            return Ok(());
+        };
+        let mut line = format!("{t:.6}");
+        for (i, id) in self.ids.iter().enumerate() {
+            let p = &plant.records[*id as usize - 1];
+            line.push_str(&format!(",{},{},{},{},{}", p.x, p.y, p.theta, p.v, p.omega));
+            match &robots[i] {
+                Some(r) => line.push_str(&format!(",{},{}", r.x_ref, r.y_ref)),
+                None => line.push_str(",,"),
+            }
+            line.push_str(&format!(",{}", e_r[i]));
+        }
+        for e in &e_d {
+            line.push_str(&format!(",{}", e * 1e3));
+        }
+        writeln!(w, "{line}")
+    }
+
+    /// Writes what is left (rows some robot never reported, with its fields empty),
+    /// flushes the file and returns the figures.
+    pub fn finish(mut self) -> io::Result<Figures> {
+        self.write_ready(true)?;
+        if let Some(w) = self.csv.as_mut() {
+            w.flush()?;
+        }
+        Ok(self.metrics.figures())
+    }
+}
+
+impl TelemetrySink for Recorder {
+    fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
+        self.slot(t.tick).plant = Some(*t);
+        self.write_ready(false)
+    }
+
+    fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
+        let Some(i) = self.ids.iter().position(|&id| id == t.robot) else {
+            return Ok(());
+        };
+        self.slot(t.tick).robots[i] = Some(*t);
+        self.write_ready(false)
+    }
+}

@@ -1,0 +1,149 @@
+//! The scenarios shipped inside the binary, and how a scenario argument is resolved.
+//!
+//! `--scenario NAME` picks an embedded scenario; anything that names an existing file (or
+//! ends in `.toml`) is read from disk. Resolution fills in what the children must not
+//! have to work out for themselves: every robot's initial state.
+
+use robot_proc::reference::Reference;
+use robot_proc::structure::{slot, slot_rate};
+use shared_types::geometry::Vec2;
+use shared_types::scenario::{Initial, Scenario, ScenarioError};
+use std::path::Path;
+
+/// An embedded scenario: its name, and its TOML text.
+pub struct Embedded {
+    /// The name `--scenario` takes.
+    pub name: &'static str,
+    /// The file's text.
+    pub text: &'static str,
+}
+
+/// Every scenario that ships with the runtime; the first is the default of `run`.
+pub const EMBEDDED: &[Embedded] = &[
+    Embedded {
+        name: "paper-circle",
+        text: include_str!("../../scenarios/paper-circle.toml"),
+    },
+    Embedded {
+        name: "saturation",
+        text: include_str!("../../scenarios/saturation.toml"),
+    },
+];
+
+/// The default scenario's name.
+pub const DEFAULT: &str = "paper-circle";
+
+/// A scenario argument that names nothing usable.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// Neither an embedded scenario nor a file; `group_proc scenarios` lists the names.
+    #[error("unknown scenario {0:?}: not an embedded scenario ({names}) and no such file", names = names())]
+    Unknown(String),
+    /// The file exists but cannot be read.
+    #[error("cannot read scenario file {path}: {source}")]
+    Read {
+        /// The path given.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The text is not a valid scenario.
+    #[error(transparent)]
+    Invalid(#[from] ScenarioError),
+}
+
+fn names() -> String {
+    EMBEDDED.iter().map(|e| e.name).collect::<Vec<_>>().join(", ")
+}
+
+/// Loads an embedded scenario by name, or a scenario file by path, and resolves it.
+pub fn load(arg: &str) -> Result<Scenario, LoadError> {
+    if let Some(e) = EMBEDDED.iter().find(|e| e.name == arg) {
+        let s = Scenario::from_toml(e.text, &format!("<embedded {}>", e.name))?;
+        return Ok(resolve(s));
+    }
+    let path = Path::new(arg);
+    if path.is_file() || arg.ends_with(".toml") {
+        let text = std::fs::read_to_string(path).map_err(|source| LoadError::Read {
+            path: arg.to_owned(),
+            source,
+        })?;
+        let s = Scenario::from_toml(&text, arg)?;
+        return Ok(resolve(s));
+    }
+    Err(LoadError::Unknown(arg.to_owned()))
+}
+
+/// Fills in every robot's initial state that the file leaves out: at rest on its slot
+/// of ξ_d(0), heading along the slot's velocity once the reference moves (the
+/// structure's heading where the slot does not move). SPEC §16.
+pub fn resolve(mut s: Scenario) -> Scenario {
+    let reference = Reference::new(&s.trajectory);
+    let start = reference.sample(0.0);
+    let moving = reference.sample(s.dt_s);
+    for r in &mut s.robots {
+        if r.initial.is_some() {
+            continue;
+        }
+        let f = Vec2::new(r.slot_m[0], r.slot_m[1]);
+        let p = slot(&start.xi, &f);
+        let v = slot_rate(&moving.xi, &moving.xi_dot, &f);
+        let heading = if v.norm() > 1e-9 {
+            let h = v.y.atan2(v.x);
+            if moving.v < 0.0 {
+                shared_types::geometry::wrap_angle(h + std::f64::consts::PI)
+            } else {
+                h
+            }
+        } else {
+            start.xi.theta
+        };
+        r.initial = Some(Initial {
+            x_m: p.x,
+            y_m: p.y,
+            theta_deg: heading.to_degrees(),
+            v_mps: 0.0,
+            w_radps: 0.0,
+        });
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_embedded_scenario_parses_and_validates() {
+        for e in EMBEDDED {
+            let s = load(e.name).unwrap_or_else(|err| panic!("{}: {err}", e.name));
+            assert_eq!(s.name, e.name);
+            assert!(s.robots.iter().all(|r| r.initial.is_some()));
+        }
+    }
+
+    #[test]
+    fn paper_circle_has_the_papers_length() {
+        let s = load(DEFAULT).unwrap();
+        assert_eq!(s.ticks(), 9425);
+        assert_eq!(s.robots.len(), 3);
+    }
+
+    #[test]
+    fn unknown_names_are_refused_with_the_list() {
+        let e = load("no-such-scenario").unwrap_err().to_string();
+        assert!(e.contains("paper-circle"), "{e}");
+    }
+
+    #[test]
+    fn missing_initial_states_start_on_the_slots() {
+        let mut s = load(DEFAULT).unwrap();
+        for r in &mut s.robots {
+            r.initial = None;
+        }
+        let s = resolve(s);
+        let i2 = s.robot(2).unwrap().initial.unwrap();
+        assert!((i2.x_m - 0.0).abs() < 1e-12 && (i2.y_m - 0.5).abs() < 1e-12);
+        assert!(i2.theta_deg.abs() < 1.0);
+    }
+}
