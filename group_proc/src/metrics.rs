@@ -109,6 +109,8 @@ pub struct Figures {
     pub sync_error_max_s: f64,
     /// max_ij |τ_i − τ_j| at the last tick, s.
     pub sync_error_final_s: f64,
+    /// Messages refused by the receivers (robots' peer messages, the plant's commands).
+    pub rejected_messages: u64,
 }
 
 struct PairAcc {
@@ -136,6 +138,8 @@ pub struct Metrics {
     links: Vec<LinkSummary>,
     sync_max: f64,
     sync_last: f64,
+    rejected_robots: Vec<u64>,
+    rejected_plant: u64,
 }
 
 impl Metrics {
@@ -180,6 +184,8 @@ impl Metrics {
             links: Vec::new(),
             sync_max: 0.0,
             sync_last: 0.0,
+            rejected_robots: vec![0; n],
+            rejected_plant: 0,
         }
     }
 
@@ -255,9 +261,11 @@ impl Metrics {
                 p.shape_cruise.push(es);
             }
         }
+        self.rejected_plant = plant.rejected_commands;
         let mut taus = Vec::new();
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
+            self.rejected_robots[i] = r.rejected_messages;
             self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
                 self.start_tick[i] = Some(r.tick);
@@ -330,6 +338,7 @@ impl Metrics {
             start_skew_ticks: skew_ticks,
             sync_error_max_s: self.sync_max,
             sync_error_final_s: self.sync_last,
+            rejected_messages: self.rejected_plant + self.rejected_robots.iter().sum::<u64>(),
         }
     }
 }

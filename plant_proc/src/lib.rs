@@ -6,4 +6,5 @@
 //! * [`node`] — the only module that talks to iceoryx2
 
 pub mod model;
+pub mod node;
 pub mod plant;

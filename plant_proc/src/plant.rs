@@ -168,6 +168,7 @@ impl Plant {
             t_s: self.t_s(),
             robots: self.bases.len() as u32,
             reserved: 0,
+            rejected_commands: self.rejected,
             records,
         }
     }

@@ -19,4 +19,5 @@ pub mod links;
 pub mod reference;
 pub mod robot;
 pub mod structure;
+pub mod node;
 pub mod timesync;

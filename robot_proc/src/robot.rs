@@ -278,6 +278,7 @@ impl Robot {
             u_w: cmd.w,
             xi: run.xi.to_array(),
             slot: [own_slot.x, own_slot.y],
+            rejected_messages: self.inbox.rejected(),
             links: self.inbox.stats(),
         };
         let cmd = VelocityCommand {

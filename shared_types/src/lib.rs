@@ -6,6 +6,7 @@
 //! * [`scenario`] — the TOML scenario format and its resolution into run parameters,
 //! * [`transport`] — the iceoryx2 plumbing every process shares (config, ports, waits).
 
+pub mod child;
 pub mod geometry;
 pub mod messages;
 pub mod scenario;

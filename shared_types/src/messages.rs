@@ -197,6 +197,8 @@ pub struct RobotTelemetry {
     pub xi: [f64; 3],
     /// Own slot r_id from ξ_i, m.
     pub slot: [f64; 2],
+    /// Peer messages this robot refused so far (malformed, unknown sender, future tick).
+    pub rejected_messages: u64,
     /// Per neighbour j (index j − 1): the link j → i as this robot saw it.
     pub links: [LinkStats; MAX_ROBOTS],
 }
@@ -236,6 +238,8 @@ pub struct PlantTelemetry {
     pub robots: u32,
     /// Reserved, zero.
     pub reserved: u32,
+    /// Commands the plant refused so far (malformed, unknown robot, wrong tick).
+    pub rejected_commands: u64,
     /// Entry i − 1 is robot i.
     pub records: [PlantRobotRecord; MAX_ROBOTS],
 }

@@ -100,6 +100,26 @@ pub fn supervisor_event(prefix: &RunPrefix) -> String {
     format!("{prefix}/event/supervisor")
 }
 
+/// Event ids used on the event services.
+pub mod event_ids {
+    /// Cmd event: robot i has published its command (id = i, 1..=64).
+    pub fn cmd(robot: u32) -> usize {
+        robot as usize
+    }
+    /// Cmd event: robot i has created all its ports (id = 64 + i).
+    pub fn ready(robot: u32) -> usize {
+        64 + robot as usize
+    }
+    /// Which robot a ready id names, if it is one.
+    pub fn ready_robot(id: usize) -> Option<u32> {
+        (65..=128).contains(&id).then(|| (id - 64) as u32)
+    }
+    /// Tick event: the plant published a new tick's state.
+    pub const TICK: usize = 0;
+    /// Supervisor event: the plant ran the last tick.
+    pub const DONE: usize = 1;
+}
+
 /// Node names, so that liveness checks can tell who is who.
 pub mod node_names {
     /// The plant simulator's node.

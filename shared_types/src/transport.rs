@@ -120,6 +120,10 @@ impl Qos {
     };
 }
 
+/// How long any wait blocks before the process checks that its peers are alive
+/// (SPEC §16: a slow process on a loaded machine is waited for, a dead one is noticed).
+pub const WAIT_TIMEOUT: Duration = Duration::from_secs(1);
+
 /// How long a publisher waits for a full, non-overflowing subscriber before it gives up:
 /// a supervisor this far behind is stuck or dead.
 pub const BACKPRESSURE_LIMIT: Duration = Duration::from_secs(10);
@@ -387,6 +391,23 @@ pub fn wait(listener: &Listen, timeout: Duration, service: &str) -> Result<bool,
         })
 }
 
+/// Like [`wait`], handing every event id received to `on_id`.
+pub fn wait_ids(
+    listener: &Listen,
+    timeout: Duration,
+    service: &str,
+    mut on_id: impl FnMut(usize),
+) -> Result<bool, IpcError> {
+    listener
+        .timed_wait(|ev| on_id(ev.id.as_value()), timeout)
+        .map(|n| n > 0)
+        .map_err(|e| IpcError::Port {
+            what: "wait",
+            service: service.to_owned(),
+            detail: format!("{e:?}"),
+        })
+}
+
 /// Consumes pending notifications without blocking.
 pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
     listener
@@ -397,4 +418,10 @@ pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
             service: service.to_owned(),
             detail: format!("{e:?}"),
         })
+}
+
+/// Keeps iceoryx2 to errors on stderr (`IOX2_LOG_LEVEL` overrides), so a run's output
+/// is the runtime's own.
+pub fn quiet_logs() {
+    set_log_level_from_env_or(LogLevel::Error);
 }

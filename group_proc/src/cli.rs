@@ -1,0 +1,253 @@
+//! The command line of `group_proc`: `run`, `scenarios`, `validate`.
+
+use crate::engine;
+use crate::record::Recorder;
+use crate::scenarios::{self, LoadError, EMBEDDED};
+use crate::summary::{self, Summary};
+use crate::supervisor::{self, Ending, ProcessOptions, SupervisorError};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use shared_types::scenario::{ControlMode, Scenario, ScenarioError};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Decentralized formation control of a mobile-robot group (Siwek 2024): one process per
+/// robot, a plant simulator and this supervisor, over iceoryx2 shared memory.
+#[derive(Parser, Debug)]
+#[command(version, propagate_version = true)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// The subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run a scenario (default: the paper's circle run) and print its metrics.
+    Run(RunArgs),
+    /// List the embedded scenarios.
+    Scenarios,
+    /// Check a scenario file and explain every problem in it.
+    Validate {
+        /// The scenario file (TOML) or an embedded scenario's name.
+        file: String,
+    },
+}
+
+/// `--control`: which layers run.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Group layer (estimator + extended consensus) over the tracking layer.
+    Full,
+    /// The tracking layer alone, on each robot's own clock-based reference.
+    TrackingOnly,
+    /// Slot velocities through the inverse model, no feedback at all.
+    Feedforward,
+}
+
+impl From<Control> for ControlMode {
+    fn from(c: Control) -> Self {
+        match c {
+            Control::Full => ControlMode::Full,
+            Control::TrackingOnly => ControlMode::TrackingOnly,
+            Control::Feedforward => ControlMode::Feedforward,
+        }
+    }
+}
+
+/// Options of `run`.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// An embedded scenario's name (see `group_proc scenarios`) or a scenario file.
+    #[arg(long, default_value = scenarios::DEFAULT)]
+    pub scenario: String,
+    /// Which layers of control run; default: the scenario's (`full` for the shipped ones).
+    #[arg(long, value_enum)]
+    pub control: Option<Control>,
+    /// Run the plant and every robot in this one process, without IPC (same results to
+    /// the bit).
+    #[arg(long)]
+    pub in_process: bool,
+    /// Print the summary as JSON on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write timeseries.csv (one row per tick, as the run goes), summary.json and the
+    /// resolved scenario.toml into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Stop the run after this much simulated time, s.
+    #[arg(long)]
+    pub until_s: Option<f64>,
+}
+
+impl Default for RunArgs {
+    fn default() -> Self {
+        Self {
+            scenario: scenarios::DEFAULT.to_owned(),
+            control: None,
+            in_process: false,
+            json: false,
+            out: None,
+            until_s: None,
+        }
+    }
+}
+
+/// What ends a command with an error, and with which exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Bad input: exit code 2.
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    /// Bad input: exit code 2.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The run failed: exit code 1.
+    #[error(transparent)]
+    Supervisor(#[from] SupervisorError),
+    /// The in-process run failed: exit code 1.
+    #[error(transparent)]
+    Engine(#[from] engine::EngineError),
+    /// Writing an output failed: exit code 1.
+    #[error("cannot write {path}: {source}")]
+    Output {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+impl CliError {
+    /// The process exit code for this error.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Load(_) | CliError::Scenario(_) => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// The outcome of `run`.
+pub struct RunOutcome {
+    /// The summary.
+    pub summary: Summary,
+    /// Whether the user interrupted it.
+    pub interrupted: bool,
+}
+
+/// Loads the scenario of `args` with the command-line overrides applied.
+pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
+    let mut s = scenarios::load(&args.scenario)?;
+    if let Some(c) = args.control {
+        s.control = c.into();
+    }
+    if let Some(until) = args.until_s {
+        s.duration_s = Some(until);
+    }
+    let problems = s.validate();
+    if !problems.is_empty() {
+        return Err(ScenarioError::Invalid {
+            source_name: args.scenario.clone(),
+            problems,
+        }
+        .into());
+    }
+    Ok(s)
+}
+
+/// Runs a scenario as `run` does, without printing.
+pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, CliError> {
+    let s = scenario_for(args)?;
+    let out_err = |path: &std::path::Path| {
+        let path = path.display().to_string();
+        move |source| CliError::Output { path, source }
+    };
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir).map_err(out_err(dir))?;
+        let file = dir.join("scenario.toml");
+        std::fs::write(&file, s.to_toml()?).map_err(out_err(&file))?;
+    }
+    let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
+    let mut recorder = Recorder::new(&s, csv.as_deref())
+        .map_err(out_err(csv.as_deref().unwrap_or(std::path::Path::new("timeseries.csv"))))?;
+    let started = Instant::now();
+    let ending = if args.in_process {
+        engine::run(&s, None, &mut recorder)?;
+        Ending::Completed
+    } else {
+        let opts = ProcessOptions {
+            interrupt,
+            progress: !args.json,
+        };
+        supervisor::run_processes(&s, &mut recorder, &opts)?
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let ticks = recorder.rows();
+    let figures = recorder
+        .finish()
+        .map_err(out_err(csv.as_deref().unwrap_or(std::path::Path::new("timeseries.csv"))))?;
+    let interrupted = ending == Ending::Interrupted;
+    let summary = Summary::new(&s, args.in_process, ticks, wall, interrupted, figures);
+    if let Some(dir) = &args.out {
+        let file = dir.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
+        std::fs::write(&file, text + "\n").map_err(out_err(&file))?;
+    }
+    Ok(RunOutcome {
+        summary,
+        interrupted,
+    })
+}
+
+/// Runs the command line; returns the exit code.
+pub fn main(cli: Cli) -> u8 {
+    let command = cli.command.unwrap_or(Command::Run(RunArgs::default()));
+    let result = match command {
+        Command::Run(args) => {
+            let interrupt = Arc::new(AtomicBool::new(false));
+            let flag = interrupt.clone();
+            let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+            run(&args, interrupt).map(|o| {
+                if args.json {
+                    println!("{}", serde_json::to_string_pretty(&o.summary).unwrap_or_default());
+                } else {
+                    print!("{}", summary::table(&o.summary));
+                }
+                if o.interrupted {
+                    130
+                } else {
+                    0
+                }
+            })
+        }
+        Command::Scenarios => {
+            for e in EMBEDDED {
+                let description = Scenario::from_toml(e.text, e.name)
+                    .map(|s| s.description)
+                    .unwrap_or_default();
+                println!("{:<16} {description}", e.name);
+            }
+            Ok(0)
+        }
+        Command::Validate { file } => scenarios::load(&file).map_err(CliError::from).map(|s| {
+            println!(
+                "{file}: ok — {} robots, {} ticks of {} s, control {}",
+                s.robots.len(),
+                s.ticks(),
+                s.dt_s,
+                s.control
+            );
+            0
+        }),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("group_proc: {e}");
+            e.exit_code()
+        }
+    }
+}

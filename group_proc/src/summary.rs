@@ -1,0 +1,179 @@
+//! The summary of a run: the JSON contract of `run --json` and `summary.json`, and the
+//! table `run` prints, with the paper's figures beside ours where the paper has them.
+
+use crate::metrics::Figures;
+use serde::Serialize;
+use shared_types::scenario::Scenario;
+use std::fmt::Write;
+
+/// One run, as `--json` prints it. Keys keep their names and units; more may be added.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `lockstep` (the plant is the clock).
+    pub mode: &'static str,
+    /// `full`, `tracking-only` or `feedforward`.
+    pub control: &'static str,
+    /// Whether the run used the in-process engine (no IPC).
+    pub in_process: bool,
+    /// Tick, s.
+    pub dt_s: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Simulated time, s.
+    pub sim_time_s: f64,
+    /// Wall time of the run itself (start-up to the last tick), s.
+    pub wall_time_s: f64,
+    /// Robot processes started (0 in process).
+    pub robot_processes: u32,
+    /// Seed of the link model's random streams.
+    pub seed: u64,
+    /// Clock synchronization on.
+    pub time_sync: bool,
+    /// Delay compensation in the estimator on.
+    pub delay_compensation: bool,
+    /// κ of the formation feedback (0: off).
+    pub formation_feedback_kappa: f64,
+    /// Whether the run was interrupted (Ctrl-C) before its end.
+    pub interrupted: bool,
+    /// The figures.
+    #[serde(flatten)]
+    pub figures: Figures,
+}
+
+impl Summary {
+    /// The summary of a run of `scenario` that recorded `ticks` ticks.
+    pub fn new(
+        scenario: &Scenario,
+        in_process: bool,
+        ticks: u64,
+        wall_time_s: f64,
+        interrupted: bool,
+        figures: Figures,
+    ) -> Self {
+        Self {
+            scenario: scenario.name.clone(),
+            mode: "lockstep",
+            control: scenario.control.as_str(),
+            in_process,
+            dt_s: scenario.dt_s,
+            ticks,
+            sim_time_s: ticks as f64 * scenario.dt_s,
+            wall_time_s,
+            robot_processes: if in_process { 0 } else { scenario.robots.len() as u32 },
+            seed: scenario.seed,
+            time_sync: scenario.sync.enabled,
+            delay_compensation: scenario.links.compensation,
+            formation_feedback_kappa: scenario.gains.kappa,
+            interrupted,
+            figures,
+        }
+    }
+}
+
+/// The paper's figures for a scenario (Siwek 2024, §4): max |e_dij| in mm per pair
+/// (1–2, 1–3, 2–3) and max e_Ri in m per robot, without and with the group layer.
+pub struct PaperFigures {
+    /// Without L1: e_d per pair.
+    pub without_ed_mm: [f64; 3],
+    /// With L1: e_d per pair.
+    pub with_ed_mm: [f64; 3],
+    /// With L1: e_R per robot.
+    pub with_er_m: [f64; 3],
+}
+
+/// The paper's anchors (SPEC §12), where it has them.
+pub fn paper_figures(scenario: &str) -> Option<PaperFigures> {
+    match scenario {
+        "paper-circle" => Some(PaperFigures {
+            without_ed_mm: [55.8, 1.0, 23.9],
+            with_ed_mm: [3.6, 3.0, 5.5],
+            with_er_m: [0.034, 0.042, 0.035],
+        }),
+        "paper-lab" => Some(PaperFigures {
+            without_ed_mm: [39.6, 10.9, 27.8],
+            with_ed_mm: [9.6, 5.1, 8.7],
+            with_er_m: [0.049, 0.036, 0.037],
+        }),
+        _ => None,
+    }
+}
+
+/// The table `run` prints.
+pub fn table(s: &Summary) -> String {
+    let mut out = String::new();
+    let how = if s.in_process {
+        "in one process".to_owned()
+    } else {
+        format!("{} robot processes + plant", s.robot_processes)
+    };
+    let _ = writeln!(
+        out,
+        "{} · control {} · {} · {how}{}",
+        s.scenario,
+        s.control,
+        s.mode,
+        if s.interrupted { " · INTERRUPTED" } else { "" }
+    );
+    let _ = writeln!(
+        out,
+        "{} ticks = {:.2} s simulated in {:.2} s wall ({:.0} ticks/s)\n",
+        s.ticks,
+        s.sim_time_s,
+        s.wall_time_s,
+        s.ticks as f64 / s.wall_time_s.max(1e-9)
+    );
+    let paper = paper_figures(&s.scenario);
+    let pair_index = |i: u32, j: u32| match (i, j) {
+        (1, 2) => Some(0),
+        (1, 3) => Some(1),
+        (2, 3) => Some(2),
+        _ => None,
+    };
+    let _ = writeln!(
+        out,
+        "pair   max|e_d| mm  final mm   rms mm   max e_s mm  cruise e_s mm   paper with  paper without"
+    );
+    for p in &s.figures.pairs {
+        let (with, without) = match (&paper, pair_index(p.i, p.j)) {
+            (Some(f), Some(k)) => (format!("{:.1}", f.with_ed_mm[k]), format!("{:.1}", f.without_ed_mm[k])),
+            _ => ("—".to_owned(), "—".to_owned()),
+        };
+        let _ = writeln!(
+            out,
+            "{:<6} {:>11.3} {:>9.3} {:>8.3} {:>12.3} {:>14.3} {:>12} {:>14}",
+            format!("{}–{}", p.i, p.j),
+            p.distance_error_max_mm,
+            p.distance_error_final_mm,
+            p.distance_error_rms_mm,
+            p.shape_error_max_mm,
+            p.shape_error_max_cruise_mm,
+            with,
+            without
+        );
+    }
+    let _ = writeln!(out, "\nrobot  max e_R m  rms e_R m  max u_kv m/s   paper with");
+    for r in &s.figures.robots {
+        let with = match (&paper, r.id) {
+            (Some(f), 1..=3) => format!("{:.3}", f.with_er_m[r.id as usize - 1]),
+            _ => "—".to_owned(),
+        };
+        let _ = writeln!(
+            out,
+            "{:<6} {:>9.4} {:>10.4} {:>13.3} {:>12}",
+            r.id, r.tracking_error_max_m, r.tracking_error_rms_m, r.u_kv_max_mps, with
+        );
+    }
+    let f = &s.figures;
+    let _ = writeln!(
+        out,
+        "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
+        f.start_skew_s,
+        f.start_skew_ticks,
+        f.sync_error_max_s * 1e3,
+        f.sync_error_final_s * 1e3,
+        f.rejected_messages
+    );
+    out
+}

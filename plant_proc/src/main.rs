@@ -1,0 +1,47 @@
+//! `plant_proc`: the plant simulator of a formation run. Started by `group_proc`.
+
+use anyhow::Context;
+use clap::Parser;
+use plant_proc::node::{self, Outcome};
+use shared_types::scenario::Scenario;
+use shared_types::services::RunPrefix;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The plant simulator of a formation run: every robot's base (RK4, limits, watchdog,
+/// actuator faults), and in lockstep the run's clock. `group_proc run` starts it.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Args {
+    /// The resolved scenario file the supervisor wrote for this run.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// The run's service prefix.
+    #[arg(long)]
+    prefix: String,
+    /// Exit when this process (the supervisor) is no longer our parent.
+    #[arg(long)]
+    supervisor_pid: Option<u32>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    shared_types::transport::quiet_logs();
+    match run(&args) {
+        Ok(Outcome::Finished) => ExitCode::SUCCESS,
+        Ok(Outcome::Stopped) => ExitCode::from(3),
+        Err(e) => {
+            eprintln!("plant_proc: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<Outcome> {
+    shared_types::child::die_with_parent(args.supervisor_pid);
+    let path = args.scenario.display().to_string();
+    let text = std::fs::read_to_string(&args.scenario).with_context(|| format!("cannot read {path}"))?;
+    let scenario = Scenario::from_toml(&text, &path)?;
+    let prefix = RunPrefix::new(&args.prefix)?;
+    Ok(node::run(&scenario, &prefix, args.supervisor_pid)?)
+}

@@ -1,0 +1,175 @@
+//! The robot process: [`Robot`] wired to iceoryx2. The only module of this crate that
+//! talks to the transport.
+//!
+//! Ports (SPEC §13): subscribes `state/i`, `peer/j` of every neighbour j and `control`;
+//! publishes `cmd/i`, `peer/i` and `telemetry/robot/i`; listens on the tick event and
+//! notifies the cmd event. Lockstep tick k: block on the tick event until state k is
+//! there, take the neighbours' messages, step, publish peer k, telemetry k, then cmd k
+//! (so a neighbour's message of tick k is in place before the plant can start k + 1).
+//! Every wait has a timeout after which the process checks that the plant, and the
+//! supervisor that started it, are still alive.
+
+use crate::robot::{Robot, RobotError};
+use shared_types::messages::{
+    control_kind, ControlMessage, PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
+};
+use shared_types::scenario::Scenario;
+use shared_types::services::{self, event_ids, node_names, RunPrefix};
+use shared_types::transport::{
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_TIMEOUT,
+};
+use std::time::{Duration, Instant};
+
+
+/// How the robot process ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// It ran every tick of the scenario.
+    Finished,
+    /// The supervisor asked it to stop, or a signal did.
+    Stopped,
+}
+
+/// What ends a robot process with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The transport failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The scenario has no such robot.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// The plant's node is gone: nothing will drive this robot any more.
+    #[error("robot {0}: the plant process is gone")]
+    PlantGone(u32),
+    /// The supervisor that started this process is gone.
+    #[error("robot {0}: the supervisor is gone")]
+    SupervisorGone(u32),
+}
+
+struct Ports {
+    name_state: String,
+    state: Sub<PlantState>,
+    cmd: Pub<VelocityCommand>,
+    name_cmd: String,
+    peer: Pub<PeerMessage>,
+    name_peer: String,
+    neighbours: Vec<(u32, String, Sub<PeerMessage>)>,
+    telemetry: Pub<RobotTelemetry>,
+    name_telemetry: String,
+    control: Sub<ControlMessage>,
+    name_control: String,
+    tick: Listen,
+    name_tick: String,
+    cmd_event: Notify,
+    name_cmd_event: String,
+}
+
+impl Ports {
+    fn open(t: &Transport, prefix: &RunPrefix, scenario: &Scenario, id: u32) -> Result<Self, IpcError> {
+        let name_state = services::state(prefix, id);
+        let name_peer = services::peer(prefix, id);
+        let name_cmd = services::cmd(prefix, id);
+        let name_telemetry = services::robot_telemetry(prefix, id);
+        let name_control = services::control(prefix);
+        let name_tick = services::tick_event(prefix);
+        let name_cmd_event = services::cmd_event(prefix);
+        let mut neighbours = Vec::new();
+        for j in scenario.neighbours(id) {
+            let name = services::peer(prefix, j);
+            let sub = t.subscriber::<PeerMessage>(&name, Qos::PEER)?;
+            neighbours.push((j, name, sub));
+        }
+        Ok(Self {
+            state: t.subscriber(&name_state, Qos::STATE)?,
+            peer: t.publisher(&name_peer, Qos::PEER)?,
+            telemetry: t.publisher(&name_telemetry, Qos::TELEMETRY)?,
+            control: t.subscriber(&name_control, Qos::CONTROL)?,
+            tick: t.listener(&name_tick)?,
+            cmd_event: t.notifier(&name_cmd_event)?,
+            // the command publisher last: once it exists, every other port does
+            cmd: t.publisher(&name_cmd, Qos::CMD)?,
+            neighbours,
+            name_state,
+            name_cmd,
+            name_peer,
+            name_telemetry,
+            name_control,
+            name_tick,
+            name_cmd_event,
+        })
+    }
+
+    /// Whether the supervisor asked everyone to stop.
+    fn stop_requested(&self) -> Result<bool, IpcError> {
+        let mut stop = false;
+        transport::drain(&self.control, &self.name_control, |m| {
+            stop |= m.kind == control_kind::STOP;
+        })?;
+        Ok(stop)
+    }
+}
+
+/// Runs robot `id` of `scenario` in the run `prefix` until the scenario's last tick.
+/// `supervisor_pid`: the process to outlive no longer than a wait timeout.
+pub fn run(
+    scenario: &Scenario,
+    prefix: &RunPrefix,
+    id: u32,
+    supervisor_pid: Option<u32>,
+) -> Result<Outcome, NodeError> {
+    let mut robot = Robot::new(scenario, id)?;
+    let t = Transport::join(prefix, &node_names::robot(id), true)?;
+    let ports = Ports::open(&t, prefix, scenario, id)?;
+    let last_tick = scenario.ticks().saturating_sub(1);
+    let supervisor_alive = || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
+
+    // Until the plant sends state 0 it may not have heard that we are ready: say it again
+    // on every short wait (a notification without a listener is lost).
+    let mut first = true;
+    let mut last_seen = Instant::now();
+    loop {
+        if first {
+            transport::notify(&ports.cmd_event, event_ids::ready(id), &ports.name_cmd_event)?;
+        }
+        let mut state: Option<PlantState> = None;
+        transport::drain(&ports.state, &ports.name_state, |s| state = Some(s))?;
+        let Some(state) = state else {
+            if ports.stop_requested()? || t.termination_requested() {
+                return Ok(Outcome::Stopped);
+            }
+            let timeout = if first { Duration::from_millis(20) } else { WAIT_TIMEOUT };
+            if transport::wait(&ports.tick, timeout, &ports.name_tick)? {
+                last_seen = Instant::now();
+                continue;
+            }
+            if last_seen.elapsed() >= WAIT_TIMEOUT {
+                if !supervisor_alive() {
+                    return Err(NodeError::SupervisorGone(id));
+                }
+                if !t.node_alive(node_names::PLANT) {
+                    return Err(NodeError::PlantGone(id));
+                }
+                last_seen = Instant::now();
+            }
+            continue;
+        };
+        first = false;
+        last_seen = Instant::now();
+        let k = state.tick;
+        for (_, name, sub) in &ports.neighbours {
+            transport::drain(sub, name, |m| {
+                // refused messages are counted by the robot's inbox
+                let _ = robot.accept(m, k);
+            })?;
+        }
+        let out = robot.step(&state);
+        transport::send(&ports.peer, out.peer, &ports.name_peer)?;
+        transport::send(&ports.telemetry, out.telemetry, &ports.name_telemetry)?;
+        transport::send(&ports.cmd, out.cmd, &ports.name_cmd)?;
+        transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
+        if k >= last_tick {
+            return Ok(Outcome::Finished);
+        }
+    }
+}
