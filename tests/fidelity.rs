@@ -68,7 +68,10 @@ macro_rules! golden {
                 $control,
                 include_str!(concat!("fixtures/golden/", $file)),
             );
-            eprintln!("{}: largest position difference {worst:.3e} m at tick {tick}", $file);
+            eprintln!(
+                "{}: largest position difference {worst:.3e} m at tick {tick}",
+                $file
+            );
             assert!(worst <= $tol, "{}: {worst:e} m at tick {tick}", $file);
         }
     };

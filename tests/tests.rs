@@ -1,3 +1,6 @@
-//! The integration tests, one module per area.
+//! The integration tests, one module per area. Multi-process tests spawn the real
+//! binaries (built once per test run by `integration::bin_dir`).
 
+mod errors;
 mod fidelity;
+mod processes;

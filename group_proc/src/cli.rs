@@ -171,26 +171,38 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         std::fs::write(&file, s.to_toml()?).map_err(out_err(&file))?;
     }
     let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
-    let mut recorder = Recorder::new(&s, csv.as_deref())
-        .map_err(out_err(csv.as_deref().unwrap_or(std::path::Path::new("timeseries.csv"))))?;
+    let mut recorder = Recorder::new(&s, csv.as_deref()).map_err(out_err(
+        csv.as_deref()
+            .unwrap_or(std::path::Path::new("timeseries.csv")),
+    ))?;
     let started = Instant::now();
-    let ending = if args.in_process {
+    let (ending, prefix) = if args.in_process {
         engine::run(&s, None, &mut recorder)?;
-        Ending::Completed
+        (Ending::Completed, String::new())
     } else {
         let opts = ProcessOptions {
             interrupt,
             progress: !args.json,
         };
-        supervisor::run_processes(&s, &mut recorder, &opts)?
+        let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
+        (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
     let ticks = recorder.rows();
-    let figures = recorder
-        .finish()
-        .map_err(out_err(csv.as_deref().unwrap_or(std::path::Path::new("timeseries.csv"))))?;
+    let figures = recorder.finish().map_err(out_err(
+        csv.as_deref()
+            .unwrap_or(std::path::Path::new("timeseries.csv")),
+    ))?;
     let interrupted = ending == Ending::Interrupted;
-    let summary = Summary::new(&s, args.in_process, ticks, wall, interrupted, figures);
+    let summary = Summary::new(
+        &s,
+        args.in_process,
+        ticks,
+        wall,
+        interrupted,
+        prefix,
+        figures,
+    );
     if let Some(dir) = &args.out {
         let file = dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
@@ -209,10 +221,14 @@ pub fn main(cli: Cli) -> u8 {
         Command::Run(args) => {
             let interrupt = Arc::new(AtomicBool::new(false));
             let flag = interrupt.clone();
-            let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+            let _ =
+                ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
             run(&args, interrupt).map(|o| {
                 if args.json {
-                    println!("{}", serde_json::to_string_pretty(&o.summary).unwrap_or_default());
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&o.summary).unwrap_or_default()
+                    );
                 } else {
                     print!("{}", summary::table(&o.summary));
                 }

@@ -27,7 +27,11 @@ pub enum EngineError {
 }
 
 /// Runs `scenario` to its end (or `ticks` ticks if given), feeding `sink`.
-pub fn run(scenario: &Scenario, ticks: Option<u64>, sink: &mut impl TelemetrySink) -> Result<u64, EngineError> {
+pub fn run(
+    scenario: &Scenario,
+    ticks: Option<u64>,
+    sink: &mut impl TelemetrySink,
+) -> Result<u64, EngineError> {
     let mut plant = Plant::new(scenario)?;
     let ids = scenario.robot_ids();
     let mut robots = ids

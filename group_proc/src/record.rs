@@ -102,7 +102,11 @@ impl Recorder {
         Ok(())
     }
 
-    fn write_row(&mut self, plant: &PlantTelemetry, robots: &[Option<RobotTelemetry>]) -> io::Result<()> {
+    fn write_row(
+        &mut self,
+        plant: &PlantTelemetry,
+        robots: &[Option<RobotTelemetry>],
+    ) -> io::Result<()> {
         let t = plant.tick as f64 * self.dt;
         let e_r = self.metrics.tracking_errors(t, plant);
         let e_d = self.metrics.distance_errors(plant);

@@ -53,7 +53,11 @@ pub enum LoadError {
 }
 
 fn names() -> String {
-    EMBEDDED.iter().map(|e| e.name).collect::<Vec<_>>().join(", ")
+    EMBEDDED
+        .iter()
+        .map(|e| e.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Loads an embedded scenario by name, or a scenario file by path, and resolves it.

@@ -37,6 +37,9 @@ pub struct Summary {
     pub formation_feedback_kappa: f64,
     /// Whether the run was interrupted (Ctrl-C) before its end.
     pub interrupted: bool,
+    /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
+    /// empty in process.
+    pub service_prefix: String,
     /// The figures.
     #[serde(flatten)]
     pub figures: Figures,
@@ -50,6 +53,7 @@ impl Summary {
         ticks: u64,
         wall_time_s: f64,
         interrupted: bool,
+        service_prefix: String,
         figures: Figures,
     ) -> Self {
         Self {
@@ -61,12 +65,17 @@ impl Summary {
             ticks,
             sim_time_s: ticks as f64 * scenario.dt_s,
             wall_time_s,
-            robot_processes: if in_process { 0 } else { scenario.robots.len() as u32 },
+            robot_processes: if in_process {
+                0
+            } else {
+                scenario.robots.len() as u32
+            },
             seed: scenario.seed,
             time_sync: scenario.sync.enabled,
             delay_compensation: scenario.links.compensation,
             formation_feedback_kappa: scenario.gains.kappa,
             interrupted,
+            service_prefix,
             figures,
         }
     }
@@ -137,7 +146,10 @@ pub fn table(s: &Summary) -> String {
     );
     for p in &s.figures.pairs {
         let (with, without) = match (&paper, pair_index(p.i, p.j)) {
-            (Some(f), Some(k)) => (format!("{:.1}", f.with_ed_mm[k]), format!("{:.1}", f.without_ed_mm[k])),
+            (Some(f), Some(k)) => (
+                format!("{:.1}", f.with_ed_mm[k]),
+                format!("{:.1}", f.without_ed_mm[k]),
+            ),
             _ => ("—".to_owned(), "—".to_owned()),
         };
         let _ = writeln!(
@@ -153,7 +165,10 @@ pub fn table(s: &Summary) -> String {
             without
         );
     }
-    let _ = writeln!(out, "\nrobot  max e_R m  rms e_R m  max u_kv m/s   paper with");
+    let _ = writeln!(
+        out,
+        "\nrobot  max e_R m  rms e_R m  max u_kv m/s   paper with"
+    );
     for r in &s.figures.robots {
         let with = match (&paper, r.id) {
             (Some(f), 1..=3) => format!("{:.3}", f.with_er_m[r.id as usize - 1]),

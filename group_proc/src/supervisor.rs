@@ -73,13 +73,22 @@ pub enum SupervisorError {
     Drain(#[from] DrainError),
 }
 
-/// How a multi-process run ended.
+/// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Ending {
     /// Every process ran to the end.
     Completed,
     /// The user interrupted the run (Ctrl-C); what was recorded is kept.
     Interrupted,
+}
+
+/// A finished multi-process run.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// How it ended.
+    pub ending: Ending,
+    /// The run's prefix.
+    pub prefix: RunPrefix,
 }
 
 struct Proc {
@@ -241,7 +250,7 @@ pub fn run_processes(
     scenario: &Scenario,
     recorder: &mut Recorder,
     opts: &ProcessOptions,
-) -> Result<Ending, SupervisorError> {
+) -> Result<Finished, SupervisorError> {
     let plant_bin = sibling("plant_proc")?;
     let robot_bin = sibling("robot_proc")?;
     let prefix = RunPrefix::unique();
@@ -270,26 +279,27 @@ pub fn run_processes(
         "--supervisor-pid".to_owned(),
         me,
     ];
-    let mut launch = |name: String, bin: &Path, extra: Vec<String>| -> Result<(), SupervisorError> {
-        let child = Command::new(bin)
-            .args(&common)
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .process_group(0)
-            .spawn()
-            .map_err(|source| SupervisorError::Spawn {
-                name: name.clone(),
-                source,
-            })?;
-        run.procs.push(Proc {
-            name,
-            child,
-            status: None,
-        });
-        Ok(())
-    };
+    let mut launch =
+        |name: String, bin: &Path, extra: Vec<String>| -> Result<(), SupervisorError> {
+            let child = Command::new(bin)
+                .args(&common)
+                .args(extra)
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::inherit())
+                .process_group(0)
+                .spawn()
+                .map_err(|source| SupervisorError::Spawn {
+                    name: name.clone(),
+                    source,
+                })?;
+            run.procs.push(Proc {
+                name,
+                child,
+                status: None,
+            });
+            Ok(())
+        };
     launch("plant_proc".to_owned(), &plant_bin, Vec::new())?;
     for &id in &ids {
         launch(
@@ -331,5 +341,5 @@ pub fn run_processes(
     node.cleanup_dead_nodes();
     drop(node);
     drop(run);
-    Ok(ending)
+    Ok(Finished { ending, prefix })
 }

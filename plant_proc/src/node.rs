@@ -138,11 +138,16 @@ pub fn run(
     let mut waiting: BTreeSet<u32> = plant.robot_ids().collect();
     let started = Instant::now();
     while !waiting.is_empty() {
-        transport::wait_ids(&ports.cmd_event, WAIT_TIMEOUT, &ports.cmd_event_name, |id| {
-            if let Some(robot) = event_ids::ready_robot(id) {
-                waiting.remove(&robot);
-            }
-        })?;
+        transport::wait_ids(
+            &ports.cmd_event,
+            WAIT_TIMEOUT,
+            &ports.cmd_event_name,
+            |id| {
+                if let Some(robot) = event_ids::ready_robot(id) {
+                    waiting.remove(&robot);
+                }
+            },
+        )?;
         if ports.stop_requested()? || t.termination_requested() {
             return Ok(Outcome::Stopped);
         }

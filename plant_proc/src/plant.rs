@@ -19,7 +19,9 @@ use shared_types::MAX_ROBOTS;
 pub enum PlantError {
     /// The scenario does not say where robot `0` starts; the supervisor fills this in
     /// when it resolves a scenario, so run the plant through `group_proc`.
-    #[error("robot {0} has no initial state (run the plant through group_proc, which resolves it)")]
+    #[error(
+        "robot {0} has no initial state (run the plant through group_proc, which resolves it)"
+    )]
     MissingInitial(u32),
 }
 
@@ -201,9 +203,7 @@ impl Plant {
 
     /// Whether robot `id` has sent its command for the current tick.
     pub fn has_command(&self, id: u32) -> bool {
-        self.bases
-            .iter()
-            .any(|b| b.id == id && b.pending.is_some())
+        self.bases.iter().any(|b| b.id == id && b.pending.is_some())
     }
 
     /// Marks robot `id` gone (killed) or back; a gone robot is not waited for.
@@ -361,7 +361,10 @@ value = 0.05
         let mut nan = cmd(1, 0, 0.1);
         nan.u_w = f64::NAN;
         assert_eq!(p.command(&nan), Err(CommandRejection::NotFinite(1)));
-        assert_eq!(p.command(&cmd(7, 0, 0.1)), Err(CommandRejection::UnknownRobot(7)));
+        assert_eq!(
+            p.command(&cmd(7, 0, 0.1)),
+            Err(CommandRejection::UnknownRobot(7))
+        );
         assert!(matches!(
             p.command(&cmd(1, 3, 0.1)),
             Err(CommandRejection::WrongTick { .. })

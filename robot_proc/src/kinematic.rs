@@ -93,7 +93,10 @@ mod tests {
     use approx::assert_relative_eq;
     use std::f64::consts::PI;
 
-    const K: Kinematic = Kinematic { zeta: 0.9, g: 200.0 };
+    const K: Kinematic = Kinematic {
+        zeta: 0.9,
+        g: 200.0,
+    };
 
     /// Unicycle that does exactly what it is told.
     fn track(

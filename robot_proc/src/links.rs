@@ -85,9 +85,20 @@ pub fn link_seed(seed: u64, from: u32, to: u32) -> u64 {
 
 /// Whether every number a controller might read from `msg` is finite.
 pub fn is_finite(msg: &PeerMessage) -> bool {
-    let scalars = [msg.clock_s, msg.tau_s, msg.offset_s, msg.lambda_s, msg.lambda_dot];
+    let scalars = [
+        msg.clock_s,
+        msg.tau_s,
+        msg.offset_s,
+        msg.lambda_s,
+        msg.lambda_dot,
+    ];
     scalars.iter().all(|v| v.is_finite())
-        && msg.xi.iter().chain(&msg.xi_dot).chain(&msg.e).all(|v| v.is_finite())
+        && msg
+            .xi
+            .iter()
+            .chain(&msg.xi_dot)
+            .chain(&msg.e)
+            .all(|v| v.is_finite())
         && msg
             .echoes
             .iter()
@@ -204,10 +215,7 @@ impl Inbox {
                 let age = (tau_s - held.msg.tau_s).clamp(0.0, timeout);
                 link.stats.age_max_s = link.stats.age_max_s.max(age);
                 on_delivery(&d);
-                if link
-                    .newest
-                    .is_none_or(|n| held.msg.clock_s > n.msg.clock_s)
-                {
+                if link.newest.is_none_or(|n| held.msg.clock_s > n.msg.clock_s) {
                     link.newest = Some(d);
                 }
             }
@@ -287,7 +295,9 @@ mod tests {
         let mut inbox = Inbox::new(1, &[2], model, seed);
         let mut got = Vec::new();
         for k in 0..ticks {
-            inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d| got.push((d.msg.tick, k)));
+            inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d| {
+                got.push((d.msg.tick, k))
+            });
             inbox.accept(msg(2, k), k).unwrap();
         }
         (got, inbox.stats()[1])

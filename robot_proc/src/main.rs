@@ -43,8 +43,14 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> anyhow::Result<Outcome> {
     shared_types::child::die_with_parent(args.supervisor_pid);
     let path = args.scenario.display().to_string();
-    let text = std::fs::read_to_string(&args.scenario).with_context(|| format!("cannot read {path}"))?;
+    let text =
+        std::fs::read_to_string(&args.scenario).with_context(|| format!("cannot read {path}"))?;
     let scenario = Scenario::from_toml(&text, &path)?;
     let prefix = RunPrefix::new(&args.prefix)?;
-    Ok(node::run(&scenario, &prefix, args.robot, args.supervisor_pid)?)
+    Ok(node::run(
+        &scenario,
+        &prefix,
+        args.robot,
+        args.supervisor_pid,
+    )?)
 }

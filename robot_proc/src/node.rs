@@ -20,7 +20,6 @@ use shared_types::transport::{
 };
 use std::time::{Duration, Instant};
 
-
 /// How the robot process ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -66,7 +65,12 @@ struct Ports {
 }
 
 impl Ports {
-    fn open(t: &Transport, prefix: &RunPrefix, scenario: &Scenario, id: u32) -> Result<Self, IpcError> {
+    fn open(
+        t: &Transport,
+        prefix: &RunPrefix,
+        scenario: &Scenario,
+        id: u32,
+    ) -> Result<Self, IpcError> {
         let name_state = services::state(prefix, id);
         let name_peer = services::peer(prefix, id);
         let name_cmd = services::cmd(prefix, id);
@@ -122,7 +126,8 @@ pub fn run(
     let t = Transport::join(prefix, &node_names::robot(id), true)?;
     let ports = Ports::open(&t, prefix, scenario, id)?;
     let last_tick = scenario.ticks().saturating_sub(1);
-    let supervisor_alive = || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
+    let supervisor_alive =
+        || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
 
     // Until the plant sends state 0 it may not have heard that we are ready: say it again
     // on every short wait (a notification without a listener is lost).
@@ -130,7 +135,11 @@ pub fn run(
     let mut last_seen = Instant::now();
     loop {
         if first {
-            transport::notify(&ports.cmd_event, event_ids::ready(id), &ports.name_cmd_event)?;
+            transport::notify(
+                &ports.cmd_event,
+                event_ids::ready(id),
+                &ports.name_cmd_event,
+            )?;
         }
         let mut state: Option<PlantState> = None;
         transport::drain(&ports.state, &ports.name_state, |s| state = Some(s))?;
@@ -138,7 +147,11 @@ pub fn run(
             if ports.stop_requested()? || t.termination_requested() {
                 return Ok(Outcome::Stopped);
             }
-            let timeout = if first { Duration::from_millis(20) } else { WAIT_TIMEOUT };
+            let timeout = if first {
+                Duration::from_millis(20)
+            } else {
+                WAIT_TIMEOUT
+            };
             if transport::wait(&ports.tick, timeout, &ports.name_tick)? {
                 last_seen = Instant::now();
                 continue;

@@ -93,7 +93,9 @@ impl Reference {
     /// Position, velocity and acceleration at path time `t` (no clamping).
     fn derivatives(&self, t: f64) -> (Vec2, Vec2, Vec2) {
         match self.path {
-            Path::Line { start, dir, speed } => (start + dir * (speed * t), dir * speed, Vec2::zeros()),
+            Path::Line { start, dir, speed } => {
+                (start + dir * (speed * t), dir * speed, Vec2::zeros())
+            }
             Path::Circle {
                 centre,
                 radius,
@@ -169,7 +171,11 @@ mod tests {
         assert_relative_eq!(s.xi.y, 0.0, epsilon = 1e-12);
         assert_relative_eq!(s.xi.theta, 0.0, epsilon = 1e-12);
         assert_eq!(s.xi_dot, Xi::default(), "held with zero rate at t = 0");
-        assert_relative_eq!(r.duration_s(), 3.0 * PI / 0.1 * 0.5 * 2.0 / 1.0, epsilon = 1e-9);
+        assert_relative_eq!(
+            r.duration_s(),
+            3.0 * PI / 0.1 * 0.5 * 2.0 / 1.0,
+            epsilon = 1e-9
+        );
     }
 
     #[test]

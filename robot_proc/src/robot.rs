@@ -150,8 +150,9 @@ impl Robot {
         let clock = self.clock.read(state.t_s);
         let tau = self.sync.tau(clock);
         let (me, sync) = (self.id, &mut self.sync);
-        self.inbox
-            .deliver(k, clock, tau, |d| sync.observe(me, &d.msg, d.arrival_clock_s));
+        self.inbox.deliver(k, clock, tau, |d| {
+            sync.observe(me, &d.msg, d.arrival_clock_s)
+        });
         // 2. link liveness, then the clock-sync step (it takes effect next tick)
         let live: Vec<Delivered> = if self.mode == ControlMode::Full {
             self.inbox.live(clock).copied().collect()
@@ -203,7 +204,10 @@ impl Robot {
                 let s = slot(&run.xi, &self.f);
                 let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
                 let e = pos - s;
-                let e_hat: Vec<Vec2> = live.iter().map(|d| Vec2::new(d.msg.e[0], d.msg.e[1])).collect();
+                let e_hat: Vec<Vec2> = live
+                    .iter()
+                    .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]))
+                    .collect();
                 let u = self
                     .governor
                     .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited);
@@ -218,9 +222,9 @@ impl Robot {
                 let (s, s_rate) = own_slot(&r, &self.f);
                 run.xi = r.xi;
                 run.governor.p = s;
-                let track = run
-                    .heading
-                    .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
+                let track =
+                    run.heading
+                        .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
                 let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &s, &track, dt);
                 (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
             }
@@ -228,9 +232,9 @@ impl Robot {
                 let (s, s_rate) = own_slot(&r, &self.f);
                 run.xi = r.xi;
                 run.governor.p = s;
-                let track = run
-                    .heading
-                    .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
+                let track =
+                    run.heading
+                        .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
                 let uk = KinematicDemand {
                     v: track.v,
                     w: track.omega,

@@ -31,6 +31,10 @@ mod tests {
         let f = Vec2::new(0.0, 0.5);
         let xi = Xi::new(0.0, 0.0, 0.0);
         let rate = Xi::new(0.0, 0.0, 1.0);
-        assert_relative_eq!(slot_rate(&xi, &rate, &f), Vec2::new(-0.5, 0.0), epsilon = 1e-12);
+        assert_relative_eq!(
+            slot_rate(&xi, &rate, &f),
+            Vec2::new(-0.5, 0.0),
+            epsilon = 1e-12
+        );
     }
 }

@@ -162,7 +162,10 @@ mod tests {
         for (there, back) in [(0.08, 0.12), (0.12, 0.08), (0.01, 0.2), (0.2, 0.0)] {
             let s = exchange(-0.2, there, back, 0.01);
             let half = (there - back).abs() / 2.0;
-            assert!((s.offset_s - (-0.2)).abs() <= half + 1e-12, "{there} {back}: {s:?}");
+            assert!(
+                (s.offset_s - (-0.2)).abs() <= half + 1e-12,
+                "{there} {back}: {s:?}"
+            );
             assert_relative_eq!((s.offset_s + 0.2).abs(), half, epsilon = 1e-12);
         }
     }

@@ -476,7 +476,10 @@ impl Scenario {
         if self.dt_s.is_finite() && self.dt_s > 0.0 && duration.is_finite() {
             check(
                 duration / self.dt_s <= 1e8,
-                format!("duration_s / dt_s = {}: at most 1e8 ticks", duration / self.dt_s),
+                format!(
+                    "duration_s / dt_s = {}: at most 1e8 ticks",
+                    duration / self.dt_s
+                ),
             );
         }
         validate_trajectory(&self.trajectory, &mut check);
@@ -500,7 +503,10 @@ impl Scenario {
         );
         check(
             l.timeout_s.is_finite() && l.timeout_s > 0.0 && l.timeout_s <= 60.0,
-            format!("links.timeout_s = {}: must be within (0, 60] s", l.timeout_s),
+            format!(
+                "links.timeout_s = {}: must be within (0, 60] s",
+                l.timeout_s
+            ),
         );
         check(
             self.sync.kappa_s.is_finite() && self.sync.kappa_s >= 0.0,
@@ -587,11 +593,15 @@ impl Scenario {
             match e {
                 Event::Efficiency { value, .. } => check(
                     value.is_finite() && *value > 0.0 && *value <= 1.0,
-                    format!("efficiency event at t_s = {t}: value = {value}: must be within (0, 1]"),
+                    format!(
+                        "efficiency event at t_s = {t}: value = {value}: must be within (0, 1]"
+                    ),
                 ),
                 Event::VMax { value, .. } => check(
                     value.is_finite() && *value > 0.0 && *value <= 100.0,
-                    format!("v-max event at t_s = {t}: value = {value}: must be within (0, 100] m/s"),
+                    format!(
+                        "v-max event at t_s = {t}: value = {value}: must be within (0, 100] m/s"
+                    ),
                 ),
             }
         }
@@ -689,7 +699,9 @@ fn validate_trajectory(t: &Trajectory, check: &mut impl FnMut(bool, String)) {
             );
             check(
                 speed_mps.is_finite() && speed_mps.abs() >= 1e-3 && speed_mps.abs() <= 10.0,
-                format!("trajectory.speed_mps = {speed_mps}: |speed| must be within 0.001..=10 m/s"),
+                format!(
+                    "trajectory.speed_mps = {speed_mps}: |speed| must be within 0.001..=10 m/s"
+                ),
             );
             check(
                 length_m.is_finite() && *length_m > 0.0 && *length_m <= 1e6,
@@ -757,7 +769,10 @@ fn validate_base(what: &str, b: &Base, check: &mut impl FnMut(bool, String)) {
     let positive = |s: &[f64; 4]| s.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= 1e3);
     check(
         positive(&b.sigma),
-        format!("{what}.sigma = {:?}: every σ must be within (0, 1000]", b.sigma),
+        format!(
+            "{what}.sigma = {:?}: every σ must be within (0, 1000]",
+            b.sigma
+        ),
     );
     if let Some(s) = &b.sigma_hat {
         check(
@@ -767,19 +782,31 @@ fn validate_base(what: &str, b: &Base, check: &mut impl FnMut(bool, String)) {
     }
     check(
         b.v_max_mps.is_finite() && b.v_max_mps > 0.0 && b.v_max_mps <= 100.0,
-        format!("{what}.v_max_mps = {}: must be within (0, 100] m/s", b.v_max_mps),
+        format!(
+            "{what}.v_max_mps = {}: must be within (0, 100] m/s",
+            b.v_max_mps
+        ),
     );
     check(
         b.w_max_radps.is_finite() && b.w_max_radps > 0.0 && b.w_max_radps <= 1000.0,
-        format!("{what}.w_max_radps = {}: must be within (0, 1000] rad/s", b.w_max_radps),
+        format!(
+            "{what}.w_max_radps = {}: must be within (0, 1000] rad/s",
+            b.w_max_radps
+        ),
     );
     check(
         b.efficiency.is_finite() && b.efficiency > 0.0 && b.efficiency <= 1.0,
-        format!("{what}.efficiency = {}: must be within (0, 1]", b.efficiency),
+        format!(
+            "{what}.efficiency = {}: must be within (0, 1]",
+            b.efficiency
+        ),
     );
     check(
         b.cmd_timeout_s.is_finite() && b.cmd_timeout_s > 0.0 && b.cmd_timeout_s <= 60.0,
-        format!("{what}.cmd_timeout_s = {}: must be within (0, 60] s", b.cmd_timeout_s),
+        format!(
+            "{what}.cmd_timeout_s = {}: must be within (0, 60] s",
+            b.cmd_timeout_s
+        ),
     );
 }
 
@@ -816,23 +843,31 @@ slot_m = [0.0, 0.5]
     #[test]
     fn a_syntax_error_names_line_and_column() {
         let bad = MINIMAL.replace("slot_m = [0.0, 0.5]", "slot_m = [0.0, \"left\"]");
-        let e = Scenario::from_toml(&bad, "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml(&bad, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("bad.toml:14:"), "{e}");
         assert!(e.contains("expected f64"), "{e}");
         assert!(!e.contains('\n'), "{e}");
         // Inside a tagged table (trajectory, events) serde reports the table's position.
         let bad = MINIMAL.replace("speed_mps = 0.1", "speed_mps = \"fast\"");
-        let e = Scenario::from_toml(&bad, "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml(&bad, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("bad.toml:3:1:"), "{e}");
     }
 
     #[test]
     fn unknown_fields_are_refused() {
         let bad = MINIMAL.replace("name = \"t\"", "name = \"t\"\nspeeed = 3");
-        let e = Scenario::from_toml(&bad, "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml(&bad, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("speeed"), "{e}");
         let bad = MINIMAL.replace("length_m = 1.0", "length_m = 1.0\nwidth = 2");
-        let e = Scenario::from_toml(&bad, "bad.toml").unwrap_err().to_string();
+        let e = Scenario::from_toml(&bad, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("width"), "{e}");
     }
 

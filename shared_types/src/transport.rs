@@ -13,12 +13,12 @@ use crate::services::RunPrefix;
 use crate::MAX_ROBOTS;
 use core::fmt::Debug;
 use core::time::Duration;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::BackpressureAction;
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 /// The iceoryx2 service flavour of the runtime: inter-process, single-threaded ports.
@@ -303,7 +303,11 @@ impl Transport {
         let mut alive = false;
         let _ = Node::<Ipc>::list(&self.config, |state| {
             if let NodeState::Alive(view) = &state {
-                if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                if view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str() == name)
+                {
                     alive = true;
                 }
             }
