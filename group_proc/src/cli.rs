@@ -29,6 +29,19 @@ pub enum Command {
     Run(RunArgs),
     /// List the embedded scenarios.
     Scenarios,
+    /// Measure lockstep throughput: the multi-process runtime against the in-process
+    /// engine, side by side (a benchmark, not a test).
+    Bench {
+        /// The scenario to run.
+        #[arg(long, default_value = scenarios::DEFAULT)]
+        scenario: String,
+        /// Runs of each kind.
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Check a scenario file and explain every problem in it.
     Validate {
         /// The scenario file (TOML) or an embedded scenario's name.
@@ -239,6 +252,18 @@ pub fn main(cli: Cli) -> u8 {
                 }
             })
         }
+        Command::Bench {
+            scenario,
+            repeat,
+            json,
+        } => crate::bench::lockstep(&scenario, repeat).map(|b| {
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b).unwrap_or_default());
+            } else {
+                print!("{}", crate::bench::table(&b));
+            }
+            0
+        }),
         Command::Scenarios => {
             for e in EMBEDDED {
                 let description = Scenario::from_toml(e.text, e.name)

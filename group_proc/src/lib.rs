@@ -1,5 +1,6 @@
 //! The supervisor of the formation runtime.
 //!
+//! * [`bench`] — lockstep throughput, multi-process against in-process
 //! * [`cli`] — the command line (`run`, `scenarios`, `validate`)
 //! * [`scenarios`] — embedded scenarios, loading and resolving
 //! * [`supervisor`] — spawning, watching, reaping and cleaning up the processes of a run
@@ -9,6 +10,7 @@
 //! * [`summary`] — the JSON contract and the printed table
 //! * [`node`] — the only module that talks to iceoryx2
 
+pub mod bench;
 pub mod cli;
 pub mod engine;
 pub mod metrics;
