@@ -93,6 +93,18 @@ pub struct RunArgs {
     /// Stop the run after this much simulated time, s.
     #[arg(long)]
     pub until_s: Option<f64>,
+    /// Formation feedback gain κ, m⁻¹ (0 switches it off; 20 is a good value).
+    #[arg(long)]
+    pub kappa: Option<f64>,
+    /// Switch clock synchronization off: every robot runs on its own hardware clock.
+    #[arg(long)]
+    pub no_sync: bool,
+    /// Switch delay compensation in the estimator off.
+    #[arg(long)]
+    pub no_compensation: bool,
+    /// Seed of the link model's random streams (loss, jitter).
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
 impl Default for RunArgs {
@@ -104,6 +116,10 @@ impl Default for RunArgs {
             json: false,
             out: None,
             until_s: None,
+            kappa: None,
+            no_sync: false,
+            no_compensation: false,
+            seed: None,
         }
     }
 }
@@ -160,6 +176,14 @@ pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
     if let Some(until) = args.until_s {
         s.duration_s = Some(until);
     }
+    if let Some(kappa) = args.kappa {
+        s.gains.kappa = kappa;
+    }
+    if let Some(seed) = args.seed {
+        s.seed = seed;
+    }
+    s.sync.enabled &= !args.no_sync;
+    s.links.compensation &= !args.no_compensation;
     let problems = s.validate();
     if !problems.is_empty() {
         return Err(ScenarioError::Invalid {
@@ -201,8 +225,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
-    let ticks = recorder.rows();
-    let figures = recorder.finish().map_err(out_err(
+    let (figures, ticks) = recorder.finish().map_err(out_err(
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
     ))?;

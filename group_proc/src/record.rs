@@ -131,13 +131,13 @@ impl Recorder {
     }
 
     /// Writes what is left (rows some robot never reported, with its fields empty),
-    /// flushes the file and returns the figures.
-    pub fn finish(mut self) -> io::Result<Figures> {
+    /// flushes the file and returns the figures and the number of rows.
+    pub fn finish(mut self) -> io::Result<(Figures, u64)> {
         self.write_ready(true)?;
         if let Some(w) = self.csv.as_mut() {
             w.flush()?;
         }
-        Ok(self.metrics.figures())
+        Ok((self.metrics.figures(), self.next_tick))
     }
 }
 

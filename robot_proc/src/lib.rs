@@ -5,6 +5,7 @@
 //! * [`structure`] — slots of the virtual structure (§5)
 //! * [`estimator`] — group state estimator with delay compensation (§6)
 //! * [`consensus`] — extended consensus as a reference governor, θ_r (§7)
+//! * [`feedback`] — formation feedback: a virtual time that slows for laggards
 //! * [`kinematic`], [`dynamic`] — the tracking layer (§9, §10)
 //! * [`timesync`] — clocks and their synchronization (§8)
 //! * [`links`] — the receiving side's link model: hold queues, loss, jitter, liveness
@@ -14,6 +15,7 @@
 pub mod consensus;
 pub mod dynamic;
 pub mod estimator;
+pub mod feedback;
 pub mod kinematic;
 pub mod links;
 pub mod node;

@@ -1,7 +1,7 @@
 //! The communication model, applied on the receiving side (SPEC §6, §13, §16).
 //!
 //! Every directed link j → i has a hold queue: a message j sent at tick k is released to
-//! robot i at tick k + d (+ jitter), or dropped. The draws come from one seeded stream
+//! robot i at tick k + d + J, J uniform in −jitter..=jitter (d − jitter ≥ 1), or dropped. The draws come from one seeded stream
 //! per link, drawn once per message in send order (loss first, then jitter), so they do
 //! not depend on process scheduling: lockstep multi-process and in-process runs agree bit
 //! for bit. Counters are taken when a message is *released*, which is also independent of
@@ -19,9 +19,9 @@ use shared_types::MAX_ROBOTS;
 /// The model of every link of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkModel {
-    /// Fixed delay, ticks (≥ 1).
+    /// Mean delay d, ticks.
     pub delay_ticks: u32,
-    /// Extra delay, uniform in 0..=jitter, ticks.
+    /// The delay varies uniformly within d ± jitter, ticks (d − jitter ≥ 1).
     pub jitter_ticks: u32,
     /// Probability of losing a message.
     pub loss: f64,
@@ -154,13 +154,11 @@ impl Inbox {
             return Err(Rejection::UnknownSender(msg.from));
         };
         let lost = link.rng.gen::<f64>() < m.loss;
-        let jitter = if m.jitter_ticks > 0 {
-            link.rng.gen_range(0..=m.jitter_ticks)
-        } else {
-            0
-        };
+        let j = m.jitter_ticks as i64;
+        let jitter = if j > 0 { link.rng.gen_range(-j..=j) } else { 0 };
+        let delay = (m.delay_ticks as i64 + jitter).max(1) as u64;
         link.queue.push(Held {
-            release_tick: msg.tick + (m.delay_ticks + jitter) as u64,
+            release_tick: msg.tick + delay,
             lost,
             msg,
         });
@@ -315,7 +313,13 @@ mod tests {
     #[test]
     fn jitter_stays_within_its_bounds_and_reorders() {
         let (got, _) = run(model(10, 2, 0.0), 7, 2000);
-        assert!(got.iter().all(|&(s, a)| (s + 10..=s + 12).contains(&a)));
+        assert!(got.iter().all(|&(s, a)| (s + 8..=s + 12).contains(&a)));
+        for d in 8..=12 {
+            assert!(
+                got.iter().any(|&(s, a)| a == s + d),
+                "delay {d} never drawn"
+            );
+        }
         assert!(got.windows(2).any(|w| w[1].0 < w[0].0), "jitter reorders");
     }
 

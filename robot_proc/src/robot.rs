@@ -8,6 +8,7 @@
 use crate::consensus::{Governor, GovernorState, HeadingRef, TrackRef};
 use crate::dynamic::{Command, Dynamic};
 use crate::estimator::{Estimator, History};
+use crate::feedback::FormationFeedback;
 use crate::kinematic::{Kinematic, KinematicDemand, KinematicGains};
 use crate::links::{Delivered, Inbox, LinkModel, Rejection};
 use crate::reference::{RefSample, Reference};
@@ -70,6 +71,8 @@ pub struct Robot {
     clock: HardwareClock,
     sync: ClockSync,
     inbox: Inbox,
+    /// Formation feedback, when κ > 0 and the group layer runs.
+    feedback: Option<FormationFeedback>,
     started: bool,
     running: Option<Running>,
 }
@@ -122,6 +125,8 @@ impl Robot {
                 },
                 scenario.seed,
             ),
+            feedback: (g.kappa > 0.0 && scenario.control == ControlMode::Full)
+                .then(|| FormationFeedback::new(g.kappa, g.gamma, links.timeout_s)),
             started: false,
             running: None,
         })
@@ -149,9 +154,12 @@ impl Robot {
         // 1. own clocks, then the messages due at k, stamped on delivery
         let clock = self.clock.read(state.t_s);
         let tau = self.sync.tau(clock);
-        let (me, sync) = (self.id, &mut self.sync);
+        let (me, sync, feedback) = (self.id, &mut self.sync, &mut self.feedback);
         self.inbox.deliver(k, clock, tau, |d| {
-            sync.observe(me, &d.msg, d.arrival_clock_s)
+            sync.observe(me, &d.msg, d.arrival_clock_s);
+            if let Some(f) = feedback.as_mut() {
+                f.merge(&d.msg);
+            }
         });
         // 2. link liveness, then the clock-sync step (it takes effect next tick)
         let live: Vec<Delivered> = if self.mode == ControlMode::Full {
@@ -167,9 +175,21 @@ impl Robot {
         self.sync.step(&offsets, dt);
         // 3. start check
         self.started |= tau >= self.t_start;
-        // 4. reference
-        let ref_time = tau - self.t_start;
-        let r = self.reference.sample(ref_time);
+        // 4. reference, at τ_i − t_start, or at the virtual time λ_i with formation feedback
+        let (ref_time, lambda_dot, r) = match &self.feedback {
+            Some(f) => {
+                let rate = f.rate(self.started, tau, &live);
+                let mut r = self.reference.sample(f.lambda);
+                r.xi_dot = r.xi_dot.scale(rate);
+                r.v *= rate;
+                (f.lambda, rate, r)
+            }
+            None => (
+                tau - self.t_start,
+                1.0,
+                self.reference.sample(tau - self.t_start),
+            ),
+        };
 
         let pos = Vec2::new(state.x, state.y);
         let run = self.running.get_or_insert_with(|| {
@@ -255,7 +275,11 @@ impl Robot {
         peer.xi_dot = xi_dot.to_array();
         peer.e = [e.x, e.y];
         peer.lambda_s = ref_time;
-        peer.lambda_dot = 1.0;
+        peer.lambda_dot = lambda_dot;
+        if let Some(f) = self.feedback.as_mut() {
+            f.refresh_own(self.id, tau, e.norm());
+            peer.errors = *f.table();
+        }
         for j in 1..=MAX_ROBOTS as u32 {
             if let Some(d) = self.inbox.newest(j) {
                 peer.echoes[j as usize - 1] = Echo {
@@ -298,6 +322,9 @@ impl Robot {
             run.governor.p += u * dt;
             run.xi = run.xi.add_wrapped(&xi_dot.scale(dt));
             run.history.push(run.xi);
+        }
+        if let Some(f) = self.feedback.as_mut() {
+            f.lambda += dt * lambda_dot;
         }
         TickOutput {
             cmd,

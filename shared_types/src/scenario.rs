@@ -217,9 +217,10 @@ impl Base {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Links {
-    /// Delay of every message, ticks (≥ 1). Default 1.
+    /// Mean delay of every message, ticks (≥ 1). Default 1.
     pub delay_ticks: u32,
-    /// Extra delay drawn uniformly from 0..=jitter_ticks per message. Default 0.
+    /// Each message's delay is drawn uniformly from delay ± jitter ticks (seeded);
+    /// delay − jitter must stay ≥ 1. Default 0.
     pub jitter_ticks: u32,
     /// Probability that a message is lost, in [0, 1). Default 0.
     pub loss: f64,
@@ -242,7 +243,8 @@ impl Default for Links {
 }
 
 /// Who hears whom. `complete` (everyone), `ring` and `chain` (by robot id order),
-/// `star` (the first robot at the hub). Links are bidirectional.
+/// `star` (the first robot at the hub), or `edges` (the scenario's `edges` list).
+/// Links are bidirectional.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Topology {
@@ -255,6 +257,8 @@ pub enum Topology {
     Chain,
     /// The first robot hears everyone; the others hear only it.
     Star,
+    /// Exactly the pairs listed in the scenario's `edges`.
+    Edges,
 }
 
 /// Clock synchronization (SPEC §8).
@@ -387,6 +391,9 @@ pub struct Scenario {
     /// Who hears whom. Default `complete`.
     #[serde(default)]
     pub topology: Topology,
+    /// With `topology = "edges"`: the links, as pairs of robot ids (both directions).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub edges: Vec<[u32; 2]>,
     /// The virtual structure's path.
     pub trajectory: Trajectory,
     /// Controller gains.
@@ -491,10 +498,17 @@ impl Scenario {
             format!("links.delay_ticks = {}: must be ≥ 1", l.delay_ticks),
         );
         check(
-            l.delay_ticks + l.jitter_ticks <= 1000,
+            l.jitter_ticks < l.delay_ticks.max(1),
+            format!(
+                "links.jitter_ticks = {}: must be below delay_ticks = {} (every delay ≥ 1 tick)",
+                l.jitter_ticks, l.delay_ticks
+            ),
+        );
+        check(
+            l.delay_ticks.saturating_add(l.jitter_ticks) <= 1000,
             format!(
                 "links.delay_ticks + links.jitter_ticks = {}: at most 1000",
-                l.delay_ticks + l.jitter_ticks
+                l.delay_ticks.saturating_add(l.jitter_ticks)
             ),
         );
         check(
@@ -574,6 +588,27 @@ impl Scenario {
                 );
             }
         }
+        if self.topology == Topology::Edges {
+            check(
+                !self.edges.is_empty(),
+                "topology = \"edges\" needs a non-empty `edges` list of [i, j] pairs".to_owned(),
+            );
+        }
+        for &[a, b] in &self.edges {
+            check(
+                ids.contains(&a) && ids.contains(&b) && a != b,
+                format!("edges: [{a}, {b}] must join two different robots of the group"),
+            );
+        }
+        if self.control == ControlMode::Full && ids.len() > 1 && !self.connected() {
+            check(
+                false,
+                format!(
+                    "topology = {:?}: the graph is not connected, so the group layer cannot agree; add links",
+                    self.topology
+                ),
+            );
+        }
         if let Some(reference) = self.sync.clock_reference {
             check(
                 ids.contains(&reference),
@@ -606,6 +641,24 @@ impl Scenario {
             }
         }
         p
+    }
+
+    /// Whether every robot can reach every other over the links.
+    pub fn connected(&self) -> bool {
+        let ids = self.robot_ids();
+        let Some(&first) = ids.first() else {
+            return true;
+        };
+        let mut seen = BTreeSet::from([first]);
+        let mut todo = vec![first];
+        while let Some(r) = todo.pop() {
+            for n in self.neighbours(r) {
+                if seen.insert(n) {
+                    todo.push(n);
+                }
+            }
+        }
+        seen.len() == ids.len()
     }
 
     /// Length of the run, s.
@@ -677,6 +730,16 @@ impl Scenario {
                     vec![ids[0]]
                 }
             }
+            Topology::Edges => self
+                .edges
+                .iter()
+                .filter_map(|&[a, b]| match (a == id, b == id) {
+                    (true, false) => Some(b),
+                    (false, true) => Some(a),
+                    _ => None,
+                })
+                .filter(|r| ids.contains(r))
+                .collect(),
         };
         out.sort_unstable();
         out.dedup();
@@ -917,5 +980,13 @@ slot_m = [0.0, 0.5]
         s.topology = Topology::Star;
         assert_eq!(s.neighbours(1), vec![2, 3, 4, 5]);
         assert_eq!(s.neighbours(4), vec![1]);
+        s.topology = Topology::Edges;
+        s.edges = vec![[1, 3], [3, 2], [4, 5]];
+        assert_eq!(s.neighbours(3), vec![1, 2]);
+        assert!(!s.connected());
+        assert!(s.validate().iter().any(|p| p.contains("not connected")));
+        s.edges.push([2, 4]);
+        assert!(s.connected());
+        assert!(s.validate().is_empty(), "{:?}", s.validate());
     }
 }

@@ -1,0 +1,157 @@
+//! Formation feedback (beyond the paper; SPEC §7, §16): the whole structure slows down
+//! when any robot cannot keep up.
+//!
+//! Each robot runs a virtual time λ_i and evaluates the reference at λ_i instead of
+//! τ_i − t_start. Once started,
+//!
+//! ```text
+//! λ̇_i = s_i + γ Σ_j (λ_j + Δt_ij λ̇_j − λ_i) / (1 + n_i),   s_i = 1 / (1 + κ E_i)
+//! ```
+//!
+//! over the live, started neighbours (n_i of them). E_i is the largest entry of robot
+//! i's error table: the newest (stamp, ‖e_q‖) of every robot q, its own entry refreshed
+//! every tick and the others merged from the neighbours' tables by newest stamp, so the
+//! information crosses several hops; entries older than the link timeout are ignored.
+
+use crate::links::Delivered;
+use shared_types::messages::{ErrorEntry, PeerMessage, STARTED};
+use shared_types::MAX_ROBOTS;
+
+/// The virtual time of one robot and its error table.
+#[derive(Debug, Clone)]
+pub struct FormationFeedback {
+    /// κ, m⁻¹ (> 0).
+    kappa: f64,
+    /// γ, the consensus gain on λ (the estimator's), s⁻¹.
+    gamma: f64,
+    /// Entries older than this are ignored, s.
+    timeout_s: f64,
+    /// Per robot q (index q − 1).
+    table: [ErrorEntry; MAX_ROBOTS],
+    /// λ_i, s.
+    pub lambda: f64,
+}
+
+impl FormationFeedback {
+    /// Off until started: λ_i = 0.
+    pub fn new(kappa: f64, gamma: f64, timeout_s: f64) -> Self {
+        Self {
+            kappa,
+            gamma,
+            timeout_s,
+            table: [ErrorEntry::default(); MAX_ROBOTS],
+            lambda: 0.0,
+        }
+    }
+
+    /// Merges a neighbour's table, entry by entry, keeping the newer stamp.
+    pub fn merge(&mut self, msg: &PeerMessage) {
+        for (mine, theirs) in self.table.iter_mut().zip(&msg.errors) {
+            if theirs.valid != 0 && (mine.valid == 0 || theirs.stamp_s > mine.stamp_s) {
+                *mine = *theirs;
+            }
+        }
+    }
+
+    /// Refreshes the robot's own entry.
+    pub fn refresh_own(&mut self, me: u32, tau_s: f64, error_m: f64) {
+        self.table[me as usize - 1] = ErrorEntry {
+            valid: 1,
+            reserved: 0,
+            stamp_s: tau_s,
+            error_m,
+        };
+    }
+
+    /// The table, for the peer message.
+    pub fn table(&self) -> &[ErrorEntry; MAX_ROBOTS] {
+        &self.table
+    }
+
+    /// E_i: the largest error of the group known at τ_i.
+    pub fn largest_error(&self, tau_s: f64) -> f64 {
+        self.table
+            .iter()
+            .filter(|e| e.valid != 0 && tau_s - e.stamp_s <= self.timeout_s)
+            .map(|e| e.error_m)
+            .fold(0.0, f64::max)
+    }
+
+    /// λ̇_i at τ_i, given the live neighbours' newest messages; 0 before the start.
+    pub fn rate(&self, started: bool, tau_s: f64, live: &[Delivered]) -> f64 {
+        if !started {
+            return 0.0;
+        }
+        let s = 1.0 / (1.0 + self.kappa * self.largest_error(tau_s));
+        let mut pull = 0.0;
+        let mut n = 0.0;
+        for d in live.iter().filter(|d| d.msg.flags & STARTED != 0) {
+            let age = (tau_s - d.msg.tau_s).clamp(0.0, self.timeout_s);
+            pull += d.msg.lambda_s + age * d.msg.lambda_dot - self.lambda;
+            n += 1.0;
+        }
+        s + self.gamma * pull / (1.0 + n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn virtual_time_slows_with_the_largest_known_error() {
+        let mut f = FormationFeedback::new(20.0, 2.0, 0.5);
+        f.refresh_own(1, 10.0, 0.0);
+        assert_relative_eq!(f.rate(true, 10.0, &[]), 1.0);
+        // a robot two hops away reports 5 cm: the structure runs at half speed
+        let mut msg = PeerMessage::empty(2);
+        msg.errors[2] = ErrorEntry {
+            valid: 1,
+            reserved: 0,
+            stamp_s: 9.9,
+            error_m: 0.05,
+        };
+        f.merge(&msg);
+        assert_relative_eq!(f.rate(true, 10.0, &[]), 0.5);
+        // and forgets it once the entry is older than the timeout
+        assert_relative_eq!(f.rate(true, 10.5, &[]), 1.0);
+        assert_eq!(
+            f.rate(false, 10.0, &[]),
+            0.0,
+            "nothing moves before the start"
+        );
+    }
+
+    #[test]
+    fn older_entries_do_not_overwrite_newer_ones() {
+        let mut f = FormationFeedback::new(20.0, 2.0, 0.5);
+        f.refresh_own(3, 5.0, 0.01);
+        let mut msg = PeerMessage::empty(2);
+        msg.errors[2] = ErrorEntry {
+            valid: 1,
+            reserved: 0,
+            stamp_s: 4.0,
+            error_m: 1.0,
+        };
+        f.merge(&msg);
+        assert_relative_eq!(f.largest_error(5.0), 0.01);
+    }
+
+    #[test]
+    fn virtual_times_agree_by_consensus() {
+        let mut f = FormationFeedback::new(20.0, 2.0, 0.5);
+        f.lambda = 1.0;
+        let mut msg = PeerMessage::empty(2);
+        msg.flags = STARTED;
+        msg.tau_s = 10.0;
+        msg.lambda_s = 2.0;
+        msg.lambda_dot = 1.0;
+        let d = Delivered {
+            msg,
+            arrival_clock_s: 10.0,
+        };
+        // s = 1 plus γ (2 − 1) / 2 = 1
+        assert_relative_eq!(f.rate(true, 10.0, &[d]), 2.0);
+    }
+}
