@@ -1,6 +1,7 @@
 //! The command line of `group_proc`: `run`, `scenarios`, `validate`.
 
 use crate::engine;
+use crate::plot::{self, PlotError};
 use crate::record::Recorder;
 use crate::scenarios::{self, LoadError, EMBEDDED};
 use crate::summary::{self, Summary};
@@ -139,6 +140,9 @@ pub enum CliError {
     /// The in-process run failed: exit code 1.
     #[error(transparent)]
     Engine(#[from] engine::EngineError),
+    /// A figure could not be drawn: exit code 1.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
     /// Writing an output failed: exit code 1.
     #[error("cannot write {path}: {source}")]
     Output {
@@ -212,6 +216,9 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
     ))?;
+    if args.out.is_some() {
+        recorder = recorder.with_trace();
+    }
     let started = Instant::now();
     let (ending, prefix) = if args.in_process {
         engine::run(&s, None, &mut recorder)?;
@@ -225,7 +232,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
-    let (figures, ticks) = recorder.finish().map_err(out_err(
+    let recorded = recorder.finish().map_err(out_err(
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
     ))?;
@@ -233,12 +240,16 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     let summary = Summary::new(
         &s,
         args.in_process,
-        ticks,
+        recorded.rows,
         wall,
         interrupted,
         prefix,
-        figures,
+        recorded.figures,
     );
+    if let (Some(dir), Some(trace)) = (&args.out, &recorded.trace) {
+        let label = format!("{} · {}", s.name, summary::variant(&s));
+        plot::write_all(dir, &label, &s, trace)?;
+    }
     if let Some(dir) = &args.out {
         let file = dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).unwrap_or_default();

@@ -54,6 +54,9 @@ pub struct RobotSummary {
     pub u_kv_max_mps: f64,
     /// First tick at which the robot had started its reference (null: never).
     pub start_tick: Option<u64>,
+    /// τ_i − t at the robot's last report: how far its synchronized clock is from true
+    /// time (the `clock_reference`'s clock is true time), s.
+    pub clock_error_final_s: f64,
 }
 
 /// One pair's figures.
@@ -140,6 +143,7 @@ pub struct Metrics {
     sync_last: f64,
     rejected_robots: Vec<u64>,
     rejected_plant: u64,
+    clock_error: Vec<f64>,
 }
 
 impl Metrics {
@@ -186,6 +190,7 @@ impl Metrics {
             sync_last: 0.0,
             rejected_robots: vec![0; n],
             rejected_plant: 0,
+            clock_error: vec![0.0; n],
         }
     }
 
@@ -266,6 +271,7 @@ impl Metrics {
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
             self.rejected_robots[i] = r.rejected_messages;
+            self.clock_error[i] = r.tau_s - t;
             self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
                 self.start_tick[i] = Some(r.tick);
@@ -317,6 +323,7 @@ impl Metrics {
                     tracking_error_rms_m: self.tracking[i].rms(),
                     u_kv_max_mps: self.u_kv[i],
                     start_tick: self.start_tick[i],
+                    clock_error_final_s: self.clock_error[i],
                 })
                 .collect(),
             pairs: self

@@ -27,12 +27,45 @@ struct Pending {
     robots: Vec<Option<RobotTelemetry>>,
 }
 
+/// The series the plots need, one entry per row.
+#[derive(Debug, Clone, Default)]
+pub struct Trace {
+    /// Robot ids, in column order.
+    pub ids: Vec<u32>,
+    /// The pairs (i, j), in column order.
+    pub pairs: Vec<(u32, u32)>,
+    /// Simulated time, s.
+    pub t: Vec<f64>,
+    /// Per robot: x, m.
+    pub x: Vec<Vec<f64>>,
+    /// Per robot: y, m.
+    pub y: Vec<Vec<f64>>,
+    /// Per robot: linear velocity v, m/s.
+    pub v: Vec<Vec<f64>>,
+    /// Per pair: e_dij, mm.
+    pub e_d_mm: Vec<Vec<f64>>,
+    /// max_ij |τ_i − τ_j| of the robots that reported, ms.
+    pub sync_error_ms: Vec<f64>,
+}
+
+/// What a finished recording holds.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    /// The metrics.
+    pub figures: Figures,
+    /// Rows written.
+    pub rows: u64,
+    /// The series for the plots, if asked for.
+    pub trace: Option<Trace>,
+}
+
 /// Assembles rows, writes the CSV, feeds the metrics.
 pub struct Recorder {
     ids: Vec<u32>,
     dt: f64,
     metrics: Metrics,
     csv: Option<BufWriter<File>>,
+    trace: Option<Trace>,
     pending: BTreeMap<u64, Pending>,
     next_tick: u64,
 }
@@ -64,9 +97,26 @@ impl Recorder {
             ids,
             metrics,
             csv,
+            trace: None,
             pending: BTreeMap::new(),
             next_tick: 0,
         })
+    }
+
+    /// Also keeps the series the plots need, in memory.
+    pub fn with_trace(mut self) -> Self {
+        let n = self.ids.len();
+        let pairs: Vec<(u32, u32)> = self.metrics.pairs().collect();
+        self.trace = Some(Trace {
+            ids: self.ids.clone(),
+            e_d_mm: vec![Vec::new(); pairs.len()],
+            pairs,
+            x: vec![Vec::new(); n],
+            y: vec![Vec::new(); n],
+            v: vec![Vec::new(); n],
+            ..Trace::default()
+        });
+        self
     }
 
     /// Rows completed so far (= the next tick to write).
@@ -111,6 +161,23 @@ impl Recorder {
         let e_r = self.metrics.tracking_errors(t, plant);
         let e_d = self.metrics.distance_errors(plant);
         self.metrics.push(plant, robots, &e_r, &e_d);
+        if let Some(tr) = self.trace.as_mut() {
+            tr.t.push(t);
+            for (i, id) in self.ids.iter().enumerate() {
+                let p = &plant.records[*id as usize - 1];
+                tr.x[i].push(p.x);
+                tr.y[i].push(p.y);
+                tr.v[i].push(p.v);
+            }
+            for (k, e) in e_d.iter().enumerate() {
+                tr.e_d_mm[k].push(e * 1e3);
+            }
+            let taus: Vec<f64> = robots.iter().flatten().map(|r| r.tau_s).collect();
+            let spread = taus.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                - taus.iter().copied().fold(f64::INFINITY, f64::min);
+            tr.sync_error_ms
+                .push(if taus.is_empty() { 0.0 } else { spread * 1e3 });
+        }
         let Some(w) = self.csv.as_mut() else {
             return Ok(());
         };
@@ -131,13 +198,17 @@ impl Recorder {
     }
 
     /// Writes what is left (rows some robot never reported, with its fields empty),
-    /// flushes the file and returns the figures and the number of rows.
-    pub fn finish(mut self) -> io::Result<(Figures, u64)> {
+    /// flushes the file and returns what was recorded.
+    pub fn finish(mut self) -> io::Result<Recorded> {
         self.write_ready(true)?;
         if let Some(w) = self.csv.as_mut() {
             w.flush()?;
         }
-        Ok((self.metrics.figures(), self.next_tick))
+        Ok(Recorded {
+            figures: self.metrics.figures(),
+            rows: self.next_tick,
+            trace: self.trace,
+        })
     }
 }
 

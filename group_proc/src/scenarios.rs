@@ -25,6 +25,10 @@ pub const EMBEDDED: &[Embedded] = &[
         text: include_str!("../../scenarios/paper-circle.toml"),
     },
     Embedded {
+        name: "paper-lab",
+        text: include_str!("../../scenarios/paper-lab.toml"),
+    },
+    Embedded {
         name: "saturation",
         text: include_str!("../../scenarios/saturation.toml"),
     },

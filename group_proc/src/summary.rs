@@ -3,7 +3,7 @@
 
 use crate::metrics::Figures;
 use serde::Serialize;
-use shared_types::scenario::Scenario;
+use shared_types::scenario::{ControlMode, Scenario};
 use std::fmt::Write;
 
 /// One run, as `--json` prints it. Keys keep their names and units; more may be added.
@@ -15,6 +15,8 @@ pub struct Summary {
     pub mode: &'static str,
     /// `full`, `tracking-only` or `feedforward`.
     pub control: &'static str,
+    /// The control variant: the control mode, or `full-kappa` with formation feedback.
+    pub variant: &'static str,
     /// Whether the run used the in-process engine (no IPC).
     pub in_process: bool,
     /// Tick, s.
@@ -60,6 +62,7 @@ impl Summary {
             scenario: scenario.name.clone(),
             mode: "lockstep",
             control: scenario.control.as_str(),
+            variant: variant(scenario),
             in_process,
             dt_s: scenario.dt_s,
             ticks,
@@ -78,6 +81,16 @@ impl Summary {
             service_prefix,
             figures,
         }
+    }
+}
+
+/// The control variant of a scenario: its control mode, or `full-kappa` when formation
+/// feedback is on.
+pub fn variant(scenario: &Scenario) -> &'static str {
+    if scenario.control == ControlMode::Full && scenario.gains.kappa > 0.0 {
+        "full-kappa"
+    } else {
+        scenario.control.as_str()
     }
 }
 
