@@ -1,43 +1,15 @@
 //! The in-process runs against the golden traces of an independent implementation of
 //! SPEC (`fixtures/golden/`, copied from the project's shared reference material).
 
-use group_proc::engine;
-use group_proc::record::TelemetrySink;
 use group_proc::scenarios;
-use shared_types::messages::{PlantTelemetry, RobotTelemetry};
+use integration::capture;
 use shared_types::scenario::ControlMode;
-use std::collections::HashMap;
-use std::io;
-
-#[derive(Default)]
-struct Capture {
-    positions: HashMap<u64, Vec<(f64, f64, f64, f64)>>,
-    demands: HashMap<(u64, u32), (f64, f64)>,
-}
-
-impl TelemetrySink for Capture {
-    fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
-        let rows = (0..t.robots as usize)
-            .map(|i| {
-                let r = &t.records[i];
-                (r.x, r.y, r.v, r.omega)
-            })
-            .collect();
-        self.positions.insert(t.tick, rows);
-        Ok(())
-    }
-    fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
-        self.demands.insert((t.tick, t.robot), (t.u_v, t.u_w));
-        Ok(())
-    }
-}
 
 /// Largest position difference to the golden trace, m, and the tick where it occurs.
 fn compare(scenario: &str, control: ControlMode, golden: &str) -> (f64, u64) {
     let mut s = scenarios::load(scenario).unwrap();
     s.control = control;
-    let mut cap = Capture::default();
-    engine::run(&s, None, &mut cap).unwrap();
+    let cap = capture(&s);
     let mut lines = golden.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
@@ -45,11 +17,11 @@ fn compare(scenario: &str, control: ControlMode, golden: &str) -> (f64, u64) {
     for line in lines {
         let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
         let tick = v[0] as u64;
-        let ours = &cap.positions[&tick];
-        for (i, r) in ours.iter().enumerate() {
-            let id = i + 1;
-            let dx = r.0 - v[col(&format!("x{id}"))];
-            let dy = r.1 - v[col(&format!("y{id}"))];
+        let ours = &cap.plant[&tick];
+        for id in 1..=ours.robots as usize {
+            let r = &ours.records[id - 1];
+            let dx = r.x - v[col(&format!("x{id}"))];
+            let dy = r.y - v[col(&format!("y{id}"))];
             let d = dx.hypot(dy);
             if d > worst.0 {
                 worst = (d, tick);

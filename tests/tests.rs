@@ -2,5 +2,6 @@
 //! binaries (built once per test run by `integration::bin_dir`).
 
 mod errors;
+mod experiments;
 mod fidelity;
 mod processes;

@@ -28,6 +28,16 @@ pub struct Cli {
 pub enum Command {
     /// Run a scenario (default: the paper's circle run) and print its metrics.
     Run(RunArgs),
+    /// Run the paper's experiments and ours, every variant as a multi-process run, and
+    /// print our figures beside the paper's.
+    Paper {
+        /// Print the run summaries as a JSON array instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write each run's files and figures into DIR/<scenario>--<variant>/.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// List the embedded scenarios.
     Scenarios,
     /// Measure lockstep throughput: the multi-process runtime against the in-process
@@ -298,6 +308,22 @@ pub fn main(cli: Cli) -> u8 {
             }
             0
         }),
+        Command::Paper { json, out } => {
+            let quiet = json || !std::io::IsTerminal::is_terminal(&std::io::stderr());
+            crate::paper::run_all(out.as_deref(), |name| {
+                if !quiet {
+                    eprintln!("running {name} …");
+                }
+            })
+            .map(|all| {
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&all).unwrap_or_default());
+                } else {
+                    print!("{}", crate::paper::table(&all));
+                }
+                0
+            })
+        }
         Command::Scenarios => {
             for e in EMBEDDED {
                 let description = Scenario::from_toml(e.text, e.name)

@@ -7,6 +7,7 @@
 //! * [`engine`] — the in-process lockstep engine
 //! * [`record`] — rows of `timeseries.csv`
 //! * [`metrics`] — SPEC §11
+//! * [`paper`] — the paper's experiments side by side with ours
 //! * [`plot`] — the SVG figures of a run
 //! * [`summary`] — the JSON contract and the printed table
 //! * [`node`] — the only module that talks to iceoryx2
@@ -16,6 +17,7 @@ pub mod cli;
 pub mod engine;
 pub mod metrics;
 pub mod node;
+pub mod paper;
 pub mod plot;
 pub mod record;
 pub mod scenarios;

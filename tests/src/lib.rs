@@ -110,3 +110,30 @@ pub fn summary(stdout: &[u8]) -> serde_json::Value {
         )
     })
 }
+
+/// Keeps every record of an in-process run, by tick.
+#[derive(Default)]
+pub struct Capture {
+    /// The plant's record of every tick.
+    pub plant: std::collections::BTreeMap<u64, shared_types::messages::PlantTelemetry>,
+    /// Every robot's telemetry, by (tick, robot).
+    pub robots: std::collections::BTreeMap<(u64, u32), shared_types::messages::RobotTelemetry>,
+}
+
+impl group_proc::record::TelemetrySink for Capture {
+    fn plant(&mut self, t: &shared_types::messages::PlantTelemetry) -> std::io::Result<()> {
+        self.plant.insert(t.tick, *t);
+        Ok(())
+    }
+    fn robot(&mut self, t: &shared_types::messages::RobotTelemetry) -> std::io::Result<()> {
+        self.robots.insert((t.tick, t.robot), *t);
+        Ok(())
+    }
+}
+
+/// Runs `scenario` in process and keeps everything.
+pub fn capture(scenario: &shared_types::scenario::Scenario) -> Capture {
+    let mut cap = Capture::default();
+    group_proc::engine::run(scenario, None, &mut cap).expect("in-process run");
+    cap
+}

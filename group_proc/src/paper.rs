@@ -1,0 +1,211 @@
+//! `group_proc paper`: the paper's two experiments and our saturation case, every variant
+//! as a real multi-process run, in one table with the paper's figures beside ours.
+
+use crate::cli::{self, CliError, Control, RunArgs};
+use crate::summary::Summary;
+use std::fmt::Write;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+/// One row of the comparison: a scenario and how it is run.
+#[derive(Debug, Clone, Copy)]
+pub struct PaperRun {
+    /// Embedded scenario.
+    pub scenario: &'static str,
+    /// Control mode.
+    pub control: Control,
+    /// Clock synchronization (off: hardware clocks).
+    pub sync: bool,
+    /// Delay compensation.
+    pub compensation: bool,
+    /// Formation feedback κ (0: off).
+    pub kappa: f64,
+}
+
+const fn variant(scenario: &'static str, control: Control, sync: bool, kappa: f64) -> PaperRun {
+    PaperRun {
+        scenario,
+        control,
+        sync,
+        compensation: sync,
+        kappa,
+    }
+}
+
+/// Every run of the comparison, in table order.
+pub const RUNS: [PaperRun; 8] = [
+    variant("paper-circle", Control::Feedforward, true, 0.0),
+    variant("paper-circle", Control::TrackingOnly, true, 0.0),
+    variant("paper-circle", Control::Full, true, 0.0),
+    variant("paper-lab", Control::TrackingOnly, false, 0.0),
+    variant("paper-lab", Control::Full, true, 0.0),
+    variant("saturation", Control::TrackingOnly, true, 0.0),
+    variant("saturation", Control::Full, true, 0.0),
+    variant("saturation", Control::Full, true, 20.0),
+];
+
+/// The paper's rows (max |e_dij| mm per pair 12/13/23, max e_Ri m per robot, start).
+struct PaperRow {
+    scenario: &'static str,
+    label: &'static str,
+    e_d: [Option<f64>; 3],
+    e_r: [Option<f64>; 3],
+    /// Shown in place of our skew and sync columns.
+    note: &'static str,
+    /// Printed before our runs of this control (`without` before the L2-only rows).
+    before: &'static str,
+}
+
+const PAPER: [PaperRow; 4] = [
+    PaperRow {
+        scenario: "paper-circle",
+        label: "paper without",
+        e_d: [Some(55.8), Some(1.0), Some(23.9)],
+        e_r: [None, Some(0.58), None],
+        note: "",
+        before: "feedforward",
+    },
+    PaperRow {
+        scenario: "paper-circle",
+        label: "paper with",
+        e_d: [Some(3.6), Some(3.0), Some(5.5)],
+        e_r: [Some(0.034), Some(0.042), Some(0.035)],
+        note: "",
+        before: "full",
+    },
+    PaperRow {
+        scenario: "paper-lab",
+        label: "paper without",
+        e_d: [Some(39.6), Some(10.9), Some(27.8)],
+        e_r: [Some(0.05), Some(0.06), Some(0.04)],
+        note: "",
+        before: "tracking-only",
+    },
+    PaperRow {
+        scenario: "paper-lab",
+        label: "paper with",
+        e_d: [Some(9.6), Some(5.1), Some(8.7)],
+        e_r: [Some(0.049), Some(0.036), Some(0.037)],
+        note: "synchronous",
+        before: "full",
+    },
+];
+
+/// Runs every variant as a multi-process run; with `out`, each writes its files and
+/// figures into `out/<scenario>--<variant>/`. `progress` gets a line per run.
+pub fn run_all(
+    out: Option<&Path>,
+    mut progress: impl FnMut(&str),
+) -> Result<Vec<Summary>, CliError> {
+    let mut summaries = Vec::new();
+    for r in RUNS {
+        let mut args = RunArgs {
+            scenario: r.scenario.to_owned(),
+            control: Some(r.control),
+            json: true,
+            kappa: Some(r.kappa),
+            no_sync: !r.sync,
+            no_compensation: !r.compensation,
+            ..RunArgs::default()
+        };
+        let s = cli::scenario_for(&args)?;
+        let name = format!("{}--{}", s.name, crate::summary::variant(&s));
+        progress(&name);
+        args.out = out.map(|d| d.join(&name));
+        summaries.push(cli::run(&args, Arc::new(AtomicBool::new(false)))?.summary);
+    }
+    Ok(summaries)
+}
+
+fn cell(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "—".to_owned(), |v| format!("{v:.digits$}"))
+}
+
+/// The comparison table, with two lines on where our "without" differs from the paper's.
+pub fn table(summaries: &[Summary]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<13} {:<21} {:>8} {:>8} {:>8}  {:>7} {:>7} {:>7}  {:>6} {:>6} {:>6}  {:>11} {:>8}",
+        "scenario",
+        "variant",
+        "e_d12",
+        "e_d13",
+        "e_d23",
+        "e_s12",
+        "e_s13",
+        "e_s23",
+        "e_R1",
+        "e_R2",
+        "e_R3",
+        "skew s",
+        "sync ms"
+    );
+    let _ = writeln!(
+        out,
+        "{:<13} {:<21} {:>8} {:>8} {:>8}  {:>7} {:>7} {:>7}  {:>6} {:>6} {:>6}  {:>11} {:>8}",
+        "", "", "max mm", "", "", "cruise", "max mm", "", "max m", "", "", "start", "max"
+    );
+    let mut last_scenario = String::new();
+    for s in summaries {
+        if s.scenario != last_scenario {
+            let _ = writeln!(out);
+            last_scenario.clone_from(&s.scenario);
+        }
+        for p in PAPER
+            .iter()
+            .filter(|p| p.scenario == s.scenario && p.before == s.variant)
+        {
+            let _ = writeln!(
+                out,
+                "{:<13} {:<21} {:>8} {:>8} {:>8}  {:>7} {:>7} {:>7}  {:>6} {:>6} {:>6}  {:>11} {:>8}",
+                s.scenario,
+                p.label,
+                cell(p.e_d[0], 1),
+                cell(p.e_d[1], 1),
+                cell(p.e_d[2], 1),
+                "—",
+                "—",
+                "—",
+                cell(p.e_r[0], 3),
+                cell(p.e_r[1], 3),
+                cell(p.e_r[2], 3),
+                if p.note.is_empty() { "—" } else { p.note },
+                "—"
+            );
+        }
+        let f = &s.figures;
+        let ed = |k: usize| f.pairs.get(k).map(|p| p.distance_error_max_mm);
+        let es = |k: usize| f.pairs.get(k).map(|p| p.shape_error_max_cruise_mm);
+        let er = |k: usize| f.robots.get(k).map(|r| r.tracking_error_max_m);
+        let label = if s.time_sync || s.scenario != "paper-lab" {
+            s.variant.to_owned()
+        } else {
+            format!("{} no-sync", s.variant)
+        };
+        let _ = writeln!(
+            out,
+            "{:<13} {:<21} {:>8} {:>8} {:>8}  {:>7} {:>7} {:>7}  {:>6} {:>6} {:>6}  {:>11.3} {:>8.2}",
+            s.scenario,
+            label,
+            cell(ed(0), 3),
+            cell(ed(1), 3),
+            cell(ed(2), 3),
+            cell(es(0), 2),
+            cell(es(1), 2),
+            cell(es(2), 2),
+            cell(er(0), 3),
+            cell(er(1), 3),
+            cell(er(2), 3),
+            f.start_skew_s,
+            f.sync_error_max_s * 1e3
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nWhere our \"without\" differs from the paper's: under position feedback robot 2's 5 % drive loss, or robot 1's 0.3 s late start, is an along-track\n\
+         lag perpendicular to the line-abreast baselines, so e_d moves only to second order and e_s shows it; only feed-forward opens e_d like the paper's real robots."
+    );
+    out
+}
