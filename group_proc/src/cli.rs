@@ -5,7 +5,7 @@ use crate::plot::{self, PlotError};
 use crate::record::Recorder;
 use crate::scenarios::{self, LoadError, EMBEDDED};
 use crate::summary::{self, Summary};
-use crate::supervisor::{self, Ending, ProcessOptions, SupervisorError};
+use crate::supervisor::{self, Ending, ProcessOptions, Progress, RestartPolicy, SupervisorError};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use shared_types::scenario::{ControlMode, Scenario, ScenarioError};
 use std::path::PathBuf;
@@ -116,6 +116,36 @@ pub struct RunArgs {
     /// Seed of the link model's random streams (loss, jitter).
     #[arg(long)]
     pub seed: Option<u64>,
+    /// When a robot process dies unplanned: go on without it, or start a fresh one.
+    #[arg(long, value_enum, default_value_t = RestartPolicyArg::Never)]
+    pub restart_policy: RestartPolicyArg,
+    /// How many times `on-failure` restarts one robot.
+    #[arg(long, default_value_t = 3)]
+    pub max_restarts: u32,
+    /// Progress on stderr: `auto` (a line that updates, on a terminal), `lines` (a line
+    /// `tick K of N` as rows are recorded), `off`.
+    #[arg(long, value_enum, default_value_t = ProgressArg::Auto)]
+    pub progress: ProgressArg,
+}
+
+/// `--restart-policy`.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RestartPolicyArg {
+    /// The run goes on without the dead robot.
+    Never,
+    /// A fresh process rejoins (at most --max-restarts times per robot).
+    OnFailure,
+}
+
+/// `--progress`.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProgressArg {
+    /// An updating line when stderr is a terminal (not with --json).
+    Auto,
+    /// `tick K of N` lines.
+    Lines,
+    /// Nothing.
+    Off,
 }
 
 impl Default for RunArgs {
@@ -131,6 +161,9 @@ impl Default for RunArgs {
             no_sync: false,
             no_compensation: false,
             seed: None,
+            restart_policy: RestartPolicyArg::Never,
+            max_restarts: 3,
+            progress: ProgressArg::Auto,
         }
     }
 }
@@ -177,8 +210,8 @@ impl CliError {
 pub struct RunOutcome {
     /// The summary.
     pub summary: Summary,
-    /// Whether the user interrupted it.
-    pub interrupted: bool,
+    /// How it ended.
+    pub ending: Ending,
 }
 
 /// Loads the scenario of `args` with the command-line overrides applied.
@@ -236,7 +269,17 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     } else {
         let opts = ProcessOptions {
             interrupt,
-            progress: !args.json,
+            progress: match args.progress {
+                ProgressArg::Auto if args.json => Progress::Off,
+                ProgressArg::Auto => Progress::Terminal,
+                ProgressArg::Lines => Progress::Lines,
+                ProgressArg::Off => Progress::Off,
+            },
+            restart_policy: match args.restart_policy {
+                RestartPolicyArg::Never => RestartPolicy::Never,
+                RestartPolicyArg::OnFailure => RestartPolicy::OnFailure,
+            },
+            max_restarts: args.max_restarts,
         };
         let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
         (done.ending, done.prefix.to_string())
@@ -246,13 +289,12 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
     ))?;
-    let interrupted = ending == Ending::Interrupted;
     let summary = Summary::new(
         &s,
         args.in_process,
         recorded.rows,
         wall,
-        interrupted,
+        ending,
         prefix,
         recorded.figures,
     );
@@ -265,10 +307,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
         std::fs::write(&file, text + "\n").map_err(out_err(&file))?;
     }
-    Ok(RunOutcome {
-        summary,
-        interrupted,
-    })
+    Ok(RunOutcome { summary, ending })
 }
 
 /// Runs the command line; returns the exit code.
@@ -289,10 +328,10 @@ pub fn main(cli: Cli) -> u8 {
                 } else {
                     print!("{}", summary::table(&o.summary));
                 }
-                if o.interrupted {
-                    130
-                } else {
-                    0
+                match o.ending {
+                    Ending::Completed => 0,
+                    Ending::Interrupted => 130,
+                    Ending::PlantDied(_) => 1,
                 }
             })
         }

@@ -4,10 +4,12 @@
 //! It drives the same [`Plant`] and [`Robot`] code as the processes do, in the same
 //! order, handing each robot its neighbours' messages of tick k − 1 at tick k (over
 //! iceoryx2 a robot may already see some of tick k; both are held until they are due,
-//! so the result is the same to the bit).
+//! so the result is the same to the bit). Scheduled kills and restarts follow the
+//! processes' barrier protocol: a killed robot takes no part from its kill tick on; a
+//! restarted one is a fresh [`Robot`] that hears only what is sent from its first tick.
 
 use crate::record::TelemetrySink;
-use plant_proc::plant::{Plant, PlantError};
+use plant_proc::plant::{Lifecycle, Plant, PlantError};
 use robot_proc::robot::{Robot, RobotError};
 use shared_types::messages::PeerMessage;
 use shared_types::scenario::Scenario;
@@ -34,31 +36,50 @@ pub fn run(
 ) -> Result<u64, EngineError> {
     let mut plant = Plant::new(scenario)?;
     let ids = scenario.robot_ids();
-    let mut robots = ids
+    let mut robots: Vec<Option<Robot>> = ids
         .iter()
-        .map(|&id| Robot::new(scenario, id))
+        .map(|&id| Robot::new(scenario, id).map(Some))
         .collect::<Result<Vec<_>, _>>()?;
     let hears: Vec<Vec<u32>> = ids.iter().map(|&id| scenario.neighbours(id)).collect();
     let mut outbox: Vec<PeerMessage> = Vec::new();
     let ticks = ticks.unwrap_or_else(|| scenario.ticks());
     for k in 0..ticks {
-        sink.plant(&plant.telemetry())?;
+        let mut fresh = Vec::new();
+        for change in plant.begin_tick() {
+            match change {
+                Lifecycle::Kill(id) => {
+                    if let Some(i) = ids.iter().position(|&r| r == id) {
+                        robots[i] = None;
+                    }
+                }
+                Lifecycle::Restart(id) => {
+                    if let Some(i) = ids.iter().position(|&r| r == id) {
+                        robots[i] = Some(Robot::new(scenario, id)?);
+                        fresh.push(id);
+                    }
+                }
+            }
+        }
         for (robot, hears) in robots.iter_mut().zip(&hears) {
+            let Some(robot) = robot.as_mut().filter(|r| !fresh.contains(&r.id())) else {
+                continue;
+            };
             for msg in outbox.iter().filter(|m| hears.contains(&m.from)) {
                 // the inbox counts what it refuses; the engine only sends valid messages
                 let _ = robot.accept(*msg, k);
             }
         }
         outbox.clear();
-        for robot in &mut robots {
+        for robot in robots.iter_mut().flatten() {
             let Some(state) = plant.state_of(robot.id()) else {
                 continue;
             };
             let out = robot.step(&state);
             let _ = plant.command(&out.cmd);
             sink.robot(&out.telemetry)?;
-            outbox.push(out.peer);
+            outbox.extend(out.peer);
         }
+        sink.plant(&plant.telemetry())?;
         plant.advance();
     }
     Ok(ticks)

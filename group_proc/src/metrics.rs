@@ -12,7 +12,7 @@ use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
 use serde::Serialize;
 use shared_types::geometry::{rotation, Vec2};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry, TELEMETRY_STARTED};
+use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE, TELEMETRY_STARTED, WATCHDOG};
 use shared_types::scenario::Scenario;
 
 /// max |x| and the sum of squares of a series.
@@ -41,6 +41,26 @@ impl Series {
     }
 }
 
+/// Something that happened during a run, at a tick (SPEC §14).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RunEvent {
+    /// The tick.
+    pub tick: u64,
+    /// Its simulated time, s.
+    pub t_s: f64,
+    /// `kill` (scheduled), `death` (unplanned), `restart`, `watchdog` (the plant braked
+    /// a robot whose commands stopped), `link-down`, `link-up`.
+    pub kind: &'static str,
+    /// The robot concerned (the receiver, for link events; 0: the plant).
+    pub robot: u32,
+    /// Link events: the sender.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub from: Option<u32>,
+    /// Link events: the receiver.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub to: Option<u32>,
+}
+
 /// One robot's figures.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RobotSummary {
@@ -57,6 +77,8 @@ pub struct RobotSummary {
     /// τ_i − t at the robot's last report: how far its synchronized clock is from true
     /// time (the `clock_reference`'s clock is true time), s.
     pub clock_error_final_s: f64,
+    /// Whether the robot took part in the last tick.
+    pub alive_at_end: bool,
 }
 
 /// One pair's figures.
@@ -114,6 +136,8 @@ pub struct Figures {
     pub sync_error_final_s: f64,
     /// Messages refused by the receivers (robots' peer messages, the plant's commands).
     pub rejected_messages: u64,
+    /// What happened, in tick order.
+    pub events: Vec<RunEvent>,
 }
 
 struct PairAcc {
@@ -138,12 +162,18 @@ pub struct Metrics {
     u_kv: Vec<f64>,
     start_tick: Vec<Option<u64>>,
     pairs: Vec<PairAcc>,
-    links: Vec<LinkSummary>,
     sync_max: f64,
     sync_last: f64,
     rejected_robots: Vec<u64>,
     rejected_plant: u64,
     clock_error: Vec<f64>,
+    link_stats: std::collections::BTreeMap<(u32, u32), LinkSummary>,
+    scheduled_kills: Vec<(u64, u32)>,
+    events: Vec<RunEvent>,
+    alive: Vec<bool>,
+    watchdog: Vec<bool>,
+    links_prev: Vec<Option<u64>>,
+    links_down: Vec<u64>,
 }
 
 impl Metrics {
@@ -185,12 +215,27 @@ impl Metrics {
             u_kv: vec![0.0; n],
             start_tick: vec![None; n],
             pairs,
-            links: Vec::new(),
             sync_max: 0.0,
             sync_last: 0.0,
             rejected_robots: vec![0; n],
             rejected_plant: 0,
             clock_error: vec![0.0; n],
+            link_stats: Default::default(),
+            scheduled_kills: s
+                .events
+                .iter()
+                .filter_map(|e| match e {
+                    shared_types::scenario::Event::Kill { t_s, robot } => {
+                        Some((s.tick_of(*t_s), *robot))
+                    }
+                    _ => None,
+                })
+                .collect(),
+            events: Vec::new(),
+            alive: vec![true; n],
+            watchdog: vec![false; n],
+            links_prev: vec![None; n],
+            links_down: vec![0; n],
         }
     }
 
@@ -245,8 +290,11 @@ impl Metrics {
         e_d: &[f64],
     ) {
         let t = plant.tick as f64 * self.dt;
+        self.lifecycle(plant);
         for (i, e) in e_r.iter().enumerate() {
-            self.tracking[i].push(*e);
+            if self.alive[i] {
+                self.tracking[i].push(*e);
+            }
         }
         let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.lambda_s).collect();
         let lambda_bar = if lambdas.is_empty() {
@@ -259,6 +307,10 @@ impl Metrics {
         let pos = self.positions(plant);
         let cruise = t >= self.cruise.0 && t <= self.cruise.1;
         for (p, ed) in self.pairs.iter_mut().zip(e_d) {
+            // over the survivors: a pair counts while both take part
+            if !(self.alive[p.i] && self.alive[p.j]) {
+                continue;
+            }
             p.distance.push(ed * 1e3);
             let es = ((pos[p.i] - pos[p.j]) - rot * p.df).norm() * 1e3;
             p.shape.push(es);
@@ -271,6 +323,7 @@ impl Metrics {
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
             self.rejected_robots[i] = r.rejected_messages;
+            self.link_events(i, r);
             self.clock_error[i] = r.tau_s - t;
             self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
@@ -287,20 +340,86 @@ impl Metrics {
                 self.sync_max = self.sync_max.max(hi - lo);
             }
         }
-        self.links.clear();
         for r in robots.iter().flatten() {
             for (k, l) in r.links.iter().enumerate() {
                 if l.sent > 0 {
-                    self.links.push(LinkSummary {
-                        from: k as u32 + 1,
-                        to: r.robot,
-                        sent: l.sent,
-                        dropped: l.dropped,
-                        age_max_s: l.age_max_s,
-                    });
+                    let from = k as u32 + 1;
+                    self.link_stats.insert(
+                        (from, r.robot),
+                        LinkSummary {
+                            from,
+                            to: r.robot,
+                            sent: l.sent,
+                            dropped: l.dropped,
+                            age_max_s: l.age_max_s,
+                        },
+                    );
                 }
             }
         }
+    }
+
+    fn event(&mut self, tick: u64, kind: &'static str, robot: u32, link: Option<(u32, u32)>) {
+        self.events.push(RunEvent {
+            tick,
+            t_s: tick as f64 * self.dt,
+            kind,
+            robot,
+            from: link.map(|l| l.0),
+            to: link.map(|l| l.1),
+        });
+    }
+
+    /// Who took part in this tick (the plant's GONE flags), and the watchdog's brakes.
+    fn lifecycle(&mut self, plant: &PlantTelemetry) {
+        for i in 0..self.ids.len() {
+            let id = self.ids[i];
+            let flags = plant.records[id as usize - 1].flags;
+            let alive = flags & GONE == 0;
+            if alive != self.alive[i] {
+                let kind = if alive {
+                    self.links_prev[i] = None;
+                    self.links_down[i] = 0;
+                    "restart"
+                } else if self.scheduled_kills.contains(&(plant.tick, id)) {
+                    "kill"
+                } else {
+                    "death"
+                };
+                self.event(plant.tick, kind, id, None);
+                self.alive[i] = alive;
+            }
+            let braking = flags & WATCHDOG != 0;
+            if braking && !self.watchdog[i] {
+                self.event(plant.tick, "watchdog", id, None);
+            }
+            self.watchdog[i] = braking;
+        }
+    }
+
+    /// Link-down and link-up as robot i sees its incoming links (a link's first coming
+    /// up at the start is not an event).
+    fn link_events(&mut self, i: usize, r: &RobotTelemetry) {
+        let now = r.links_alive;
+        if let Some(prev) = self.links_prev[i] {
+            let down = prev & !now;
+            let up = now & !prev & self.links_down[i];
+            for bit in 0..64u32 {
+                if down & (1 << bit) != 0 {
+                    self.event(r.tick, "link-down", r.robot, Some((bit + 1, r.robot)));
+                }
+                if up & (1 << bit) != 0 {
+                    self.event(r.tick, "link-up", r.robot, Some((bit + 1, r.robot)));
+                }
+            }
+            self.links_down[i] = (self.links_down[i] | down) & !up;
+        }
+        self.links_prev[i] = Some(now);
+    }
+
+    /// Records that the plant process died at `tick` (the run ends there).
+    pub fn plant_died(&mut self, tick: u64) {
+        self.event(tick, "death", 0, None);
     }
 
     /// The figures so far.
@@ -310,8 +429,9 @@ impl Metrics {
             (Some(lo), Some(hi)) => hi - lo,
             _ => 0,
         };
-        let mut links = self.links.clone();
-        links.sort_by_key(|l| (l.from, l.to));
+        let links: Vec<LinkSummary> = self.link_stats.values().cloned().collect();
+        let mut events = self.events.clone();
+        events.sort_by_key(|e| e.tick);
         Figures {
             robots: self
                 .ids
@@ -324,6 +444,7 @@ impl Metrics {
                     u_kv_max_mps: self.u_kv[i],
                     start_tick: self.start_tick[i],
                     clock_error_final_s: self.clock_error[i],
+                    alive_at_end: self.alive[i],
                 })
                 .collect(),
             pairs: self
@@ -346,6 +467,7 @@ impl Metrics {
             sync_error_max_s: self.sync_max,
             sync_error_final_s: self.sync_last,
             rejected_messages: self.rejected_plant + self.rejected_robots.iter().sum::<u64>(),
+            events,
         }
     }
 }

@@ -7,8 +7,8 @@
 
 use crate::record::TelemetrySink;
 use shared_types::messages::{control_kind, ControlMessage, PlantTelemetry, RobotTelemetry};
-use shared_types::services::{self, node_names, RunPrefix};
-use shared_types::transport::{self, IpcError, Listen, Pub, Qos, Sub, Transport};
+use shared_types::services::{self, event_ids, node_names, RunPrefix};
+use shared_types::transport::{self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport};
 use std::time::Duration;
 
 /// The supervisor's side of a run.
@@ -19,6 +19,8 @@ pub struct SupervisorNode {
     robots: Vec<(String, Sub<RobotTelemetry>)>,
     control: Pub<ControlMessage>,
     control_name: String,
+    plant_event: Notify,
+    plant_event_name: String,
     wake: Listen,
     wake_name: String,
 }
@@ -41,6 +43,7 @@ impl SupervisorNode {
         let plant_name = services::plant_telemetry(prefix);
         let control_name = services::control(prefix);
         let wake_name = services::supervisor_event(prefix);
+        let plant_event_name = services::cmd_event(prefix);
         let mut robots = Vec::new();
         for &id in ids {
             let name = services::robot_telemetry(prefix, id);
@@ -50,11 +53,13 @@ impl SupervisorNode {
         Ok(Self {
             plant: transport.subscriber(&plant_name, Qos::TELEMETRY)?,
             control: transport.publisher(&control_name, Qos::CONTROL)?,
+            plant_event: transport.notifier(&plant_event_name)?,
             wake: transport.listener(&wake_name)?,
             transport,
             plant_name,
             robots,
             control_name,
+            plant_event_name,
             wake_name,
         })
     }
@@ -78,19 +83,42 @@ impl SupervisorNode {
         Ok(n)
     }
 
-    /// Blocks until a process notifies the supervisor or `timeout` passes.
-    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
-        transport::wait(&self.wake, timeout, &self.wake_name)
+    /// Blocks until a process notifies the supervisor or `timeout` passes; returns the
+    /// event ids that arrived (`event_ids::DONE`, `BARRIER`).
+    pub fn wait(&self, timeout: Duration) -> Result<Vec<usize>, IpcError> {
+        let mut ids = Vec::new();
+        transport::wait_ids(&self.wake, timeout, &self.wake_name, |id| ids.push(id))?;
+        Ok(ids)
+    }
+
+    fn control(&self, kind: u32, robot: u32, tick: u64) -> Result<(), IpcError> {
+        let msg = ControlMessage { kind, robot, tick };
+        transport::send(&self.control, msg, &self.control_name)?;
+        transport::notify(
+            &self.plant_event,
+            event_ids::CONTROL,
+            &self.plant_event_name,
+        )
     }
 
     /// Tells every process to stop after its current tick.
     pub fn stop_all(&self) -> Result<(), IpcError> {
-        let msg = ControlMessage {
-            kind: control_kind::STOP,
-            robot: 0,
-            tick: 0,
-        };
-        transport::send(&self.control, msg, &self.control_name)
+        self.control(control_kind::STOP, 0, 0)
+    }
+
+    /// Releases the plant from the barrier after tick `tick`.
+    pub fn release(&self, tick: u64) -> Result<(), IpcError> {
+        self.control(control_kind::RELEASE, 0, tick)
+    }
+
+    /// Tells the plant that robot `robot`'s process died: stop waiting for it.
+    pub fn robot_gone(&self, robot: u32) -> Result<(), IpcError> {
+        self.control(control_kind::ROBOT_GONE, robot, 0)
+    }
+
+    /// Tells the plant that a fresh process of robot `robot` is starting.
+    pub fn robot_back(&self, robot: u32) -> Result<(), IpcError> {
+        self.control(control_kind::ROBOT_BACK, robot, 0)
     }
 
     /// Removes the resources of the run's dead nodes (killed children).

@@ -7,7 +7,7 @@
 //! files are byte-identical exactly when the runs were identical to the bit.
 
 use crate::metrics::{Figures, Metrics};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry};
+use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE};
 use shared_types::scenario::Scenario;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -80,7 +80,9 @@ impl Recorder {
                 let mut w = BufWriter::new(File::create(path)?);
                 let mut header = String::from("t_s");
                 for id in &ids {
-                    for col in ["x", "y", "theta", "v", "w", "x_ref", "y_ref", "e_R"] {
+                    for col in [
+                        "x", "y", "theta", "v", "w", "x_ref", "y_ref", "e_R", "alive",
+                    ] {
                         header.push_str(&format!(",{col}{id}"));
                     }
                 }
@@ -124,6 +126,12 @@ impl Recorder {
         self.next_tick
     }
 
+    /// Records that the plant process died: the run ends at the next row.
+    pub fn plant_died(&mut self) {
+        let tick = self.next_tick;
+        self.metrics.plant_died(tick);
+    }
+
     fn slot(&mut self, tick: u64) -> &mut Pending {
         let n = self.ids.len();
         self.pending.entry(tick).or_insert_with(|| Pending {
@@ -132,8 +140,15 @@ impl Recorder {
         })
     }
 
-    fn complete(p: &Pending) -> bool {
-        p.plant.is_some() && p.robots.iter().all(Option::is_some)
+    /// A row is complete once the plant's record is in (it comes after the tick's
+    /// commands) and every robot that took part in the tick has reported.
+    fn complete(ids: &[u32], p: &Pending) -> bool {
+        let Some(plant) = &p.plant else {
+            return false;
+        };
+        ids.iter()
+            .zip(&p.robots)
+            .all(|(id, r)| r.is_some() || plant.records[*id as usize - 1].flags & GONE != 0)
     }
 
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
@@ -141,7 +156,7 @@ impl Recorder {
             if *entry.key() != self.next_tick && !force {
                 break;
             }
-            if !force && !Self::complete(entry.get()) {
+            if !force && !Self::complete(&self.ids, entry.get()) {
                 break;
             }
             let (tick, row) = entry.remove_entry();
@@ -189,7 +204,8 @@ impl Recorder {
                 Some(r) => line.push_str(&format!(",{},{}", r.x_ref, r.y_ref)),
                 None => line.push_str(",,"),
             }
-            line.push_str(&format!(",{}", e_r[i]));
+            let alive = p.flags & GONE == 0;
+            line.push_str(&format!(",{},{}", e_r[i], u8::from(alive)));
         }
         for e in &e_d {
             line.push_str(&format!(",{}", e * 1e3));

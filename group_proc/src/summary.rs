@@ -2,6 +2,7 @@
 //! table `run` prints, with the paper's figures beside ours where the paper has them.
 
 use crate::metrics::Figures;
+use crate::supervisor::Ending;
 use serde::Serialize;
 use shared_types::scenario::{ControlMode, Scenario};
 use std::fmt::Write;
@@ -39,6 +40,8 @@ pub struct Summary {
     pub formation_feedback_kappa: f64,
     /// Whether the run was interrupted (Ctrl-C) before its end.
     pub interrupted: bool,
+    /// How the run ended: `completed`, `interrupted`, `plant-died`.
+    pub ended: &'static str,
     /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
     /// empty in process.
     pub service_prefix: String,
@@ -54,7 +57,7 @@ impl Summary {
         in_process: bool,
         ticks: u64,
         wall_time_s: f64,
-        interrupted: bool,
+        ending: Ending,
         service_prefix: String,
         figures: Figures,
     ) -> Self {
@@ -77,7 +80,12 @@ impl Summary {
             time_sync: scenario.sync.enabled,
             delay_compensation: scenario.links.compensation,
             formation_feedback_kappa: scenario.gains.kappa,
-            interrupted,
+            interrupted: ending == Ending::Interrupted,
+            ended: match ending {
+                Ending::Completed => "completed",
+                Ending::Interrupted => "interrupted",
+                Ending::PlantDied(_) => "plant-died",
+            },
             service_prefix,
             figures,
         }
@@ -136,7 +144,10 @@ pub fn table(s: &Summary) -> String {
         s.scenario,
         s.control,
         s.mode,
-        if s.interrupted { " · INTERRUPTED" } else { "" }
+        match s.ended {
+            "completed" => String::new(),
+            other => format!(" · {}", other.to_uppercase()),
+        }
     );
     let _ = writeln!(
         out,

@@ -6,12 +6,22 @@
 //! the supervisor, which then stops the children in order) and with a death signal tied
 //! to the supervisor. It drains telemetry while the run goes, reaps every child, and
 //! removes every file of the run's prefix from `/dev/shm` and the iceoryx2 root folder.
+//!
+//! Faults (SPEC §14, §16). Scheduled kills and restarts are part of the scenario, so the
+//! plant stops at a barrier after the tick concerned and the supervisor acts while
+//! every process waits: it kills and reaps an idle robot process (it takes no part in
+//! its kill tick), or starts a fresh one that the plant admits at the restart tick — so
+//! the run stays deterministic. An unplanned death (someone's `kill -9`) is noticed by
+//! `waitpid`; the supervisor takes the dead process's last telemetry, removes its stale
+//! iceoryx2 resources, tells the plant not to wait for it, and with
+//! `--restart-policy on-failure` starts a fresh process (a bounded number of times).
+//! A dead plant ends the run: what was recorded is kept, and the exit code says so.
 
 use crate::node::{DrainError, SupervisorNode};
 use crate::record::Recorder;
-use shared_types::scenario::{Scenario, ScenarioError};
-use shared_types::services::RunPrefix;
-use shared_types::transport::IpcError;
+use shared_types::scenario::{Event, Scenario, ScenarioError};
+use shared_types::services::{event_ids, RunPrefix};
+use shared_types::transport::{self, IpcError};
 use std::io::IsTerminal;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -24,8 +34,6 @@ use std::time::{Duration, Instant};
 const STOP_GRACE: Duration = Duration::from_secs(2);
 /// How often the supervisor wakes to drain telemetry when nobody notifies it.
 const DRAIN_PERIOD: Duration = Duration::from_millis(20);
-/// Where iceoryx2 keeps its files besides `/dev/shm` (its default root).
-const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
 
 /// What can go wrong while running the processes of a run.
 #[derive(Debug, thiserror::Error)]
@@ -46,13 +54,13 @@ pub enum SupervisorError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// A child ended with an error before the run was over (its own message is above).
-    #[error("{name} failed ({status}); the run is aborted")]
-    ChildFailed {
-        /// Which child.
-        name: String,
-        /// How it ended.
-        status: String,
+    /// A restarted robot never became ready, or a barrier could not be served.
+    #[error("robot {robot}: {detail}")]
+    Barrier {
+        /// Which robot.
+        robot: u32,
+        /// What went wrong.
+        detail: String,
     },
     /// The run's folder or files could not be written.
     #[error("cannot write {path}: {source}")]
@@ -80,6 +88,8 @@ pub enum Ending {
     Completed,
     /// The user interrupted the run (Ctrl-C); what was recorded is kept.
     Interrupted,
+    /// The plant process died at this tick; the run ended there.
+    PlantDied(u64),
 }
 
 /// A finished multi-process run.
@@ -89,6 +99,18 @@ pub struct Finished {
     pub ending: Ending,
     /// The run's prefix.
     pub prefix: RunPrefix,
+    /// Robot processes that died without being asked to, as (robot, how).
+    pub deaths: Vec<(u32, String)>,
+}
+
+/// What the supervisor does when a robot process dies unplanned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RestartPolicy {
+    /// The run goes on without it.
+    #[default]
+    Never,
+    /// A fresh process takes over, at most `max_restarts` times per robot.
+    OnFailure,
 }
 
 struct Proc {
@@ -97,41 +119,83 @@ struct Proc {
     status: Option<ExitStatus>,
 }
 
+impl Proc {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                self.status = Some(s);
+            }
+        }
+        self.status
+    }
+
+    fn signal(&self, signal: nix::sys::signal::Signal) {
+        if self.status.is_none() {
+            let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+            let _ = nix::sys::signal::kill(pid, signal);
+        }
+    }
+
+    /// SIGKILL, then reap (a killed child that is not reaped keeps its iceoryx2 node
+    /// looking alive).
+    fn kill(&mut self) {
+        self.signal(nix::sys::signal::Signal::SIGKILL);
+        if self.status.is_none() {
+            self.status = self.child.wait().ok();
+        }
+    }
+}
+
 /// The processes of a run and the run's files; dropping it kills what still runs, reaps
 /// it and removes the files, whatever path the supervisor leaves by.
 struct Run {
     prefix: RunPrefix,
     dir: PathBuf,
-    procs: Vec<Proc>,
+    common: Vec<String>,
+    robot_bin: PathBuf,
+    plant: Option<Proc>,
+    robots: std::collections::BTreeMap<u32, Proc>,
 }
 
 impl Run {
-    fn poll(&mut self) {
-        for p in &mut self.procs {
-            if p.status.is_none() {
-                if let Ok(Some(s)) = p.child.try_wait() {
-                    p.status = Some(s);
-                }
-            }
-        }
+    fn spawn(bin: &Path, name: String, args: &[String]) -> Result<Proc, SupervisorError> {
+        let child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .process_group(0)
+            .spawn()
+            .map_err(|source| SupervisorError::Spawn {
+                name: name.clone(),
+                source,
+            })?;
+        Ok(Proc {
+            name,
+            child,
+            status: None,
+        })
     }
 
-    fn all_exited(&self) -> bool {
-        self.procs.iter().all(|p| p.status.is_some())
+    fn spawn_robot(&mut self, id: u32) -> Result<(), SupervisorError> {
+        let mut args = self.common.clone();
+        args.extend(["--robot".to_owned(), id.to_string()]);
+        let p = Self::spawn(&self.robot_bin, format!("robot_proc {id}"), &args)?;
+        self.robots.insert(id, p);
+        Ok(())
     }
 
-    fn failed(&self) -> Option<&Proc> {
-        self.procs
-            .iter()
-            .find(|p| p.status.is_some_and(|s| !s.success()))
+    fn procs(&mut self) -> impl Iterator<Item = &mut Proc> {
+        self.plant.iter_mut().chain(self.robots.values_mut())
     }
 
-    fn signal_all(&self, signal: nix::sys::signal::Signal) {
-        for p in &self.procs {
-            if p.status.is_none() {
-                let pid = nix::unistd::Pid::from_raw(p.child.id() as i32);
-                let _ = nix::sys::signal::kill(pid, signal);
-            }
+    fn all_exited(&mut self) -> bool {
+        self.procs().all(|p| p.poll().is_some())
+    }
+
+    fn signal_all(&mut self, signal: nix::sys::signal::Signal) {
+        for p in self.procs() {
+            p.signal(signal);
         }
     }
 
@@ -139,18 +203,11 @@ impl Run {
     /// every child is reaped when this returns.
     fn stop(&mut self, grace: Duration) {
         let deadline = Instant::now() + grace;
-        loop {
-            self.poll();
-            if self.all_exited() || Instant::now() >= deadline {
-                break;
-            }
+        while !self.all_exited() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
-        self.signal_all(nix::sys::signal::Signal::SIGKILL);
-        for p in &mut self.procs {
-            if p.status.is_none() {
-                p.status = p.child.wait().ok();
-            }
+        for p in self.procs() {
+            p.kill();
         }
     }
 }
@@ -159,7 +216,7 @@ impl Drop for Run {
     fn drop(&mut self) {
         self.signal_all(nix::sys::signal::Signal::SIGTERM);
         self.stop(STOP_GRACE);
-        remove_run_files(&self.prefix);
+        transport::remove_run_files(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
@@ -181,66 +238,50 @@ fn sibling(name: &'static str) -> Result<PathBuf, SupervisorError> {
     }
 }
 
-/// Removes every file and folder named with the run's prefix under `/dev/shm` and the
-/// iceoryx2 root folder; returns how many it removed.
-pub fn remove_run_files(prefix: &RunPrefix) -> usize {
-    fn walk(dir: &Path, prefix: &str, removed: &mut usize) {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in entries.flatten() {
-            let path = e.path();
-            let named = e.file_name().to_string_lossy().starts_with(prefix);
-            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
-            if named {
-                let ok = if is_dir {
-                    std::fs::remove_dir_all(&path)
-                } else {
-                    std::fs::remove_file(&path)
-                };
-                if ok.is_ok() {
-                    *removed += 1;
-                }
-            } else if is_dir {
-                walk(&path, prefix, removed);
-            }
-        }
-    }
-    let mut removed = 0;
-    for root in ["/dev/shm", ICEORYX2_ROOT] {
-        walk(Path::new(root), prefix.as_str(), &mut removed);
-    }
-    removed
-}
-
-/// Lists what is left of a run's prefix under `/dev/shm` and the iceoryx2 root folder.
-pub fn run_files(prefix: &str) -> Vec<PathBuf> {
-    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in entries.flatten() {
-            let path = e.path();
-            if e.file_name().to_string_lossy().starts_with(prefix) {
-                out.push(path);
-            } else if e.file_type().is_ok_and(|t| t.is_dir()) {
-                walk(&path, prefix, out);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    for root in ["/dev/shm", ICEORYX2_ROOT] {
-        walk(Path::new(root), prefix, &mut out);
-    }
-    out
+/// How `run` shows its progress on stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Progress {
+    /// Nothing.
+    #[default]
+    Off,
+    /// One updating line, when stderr is a terminal.
+    Terminal,
+    /// A line `tick K of N` whenever rows were recorded (for scripts and tests).
+    Lines,
 }
 
 /// Options of a multi-process run.
 pub struct ProcessOptions {
     /// Set when the user asks to stop (Ctrl-C).
     pub interrupt: Arc<AtomicBool>,
-    /// Report progress on stderr (when it is a terminal).
-    pub progress: bool,
+    /// How to show progress.
+    pub progress: Progress,
+    /// What to do when a robot process dies unplanned.
+    pub restart_policy: RestartPolicy,
+    /// Restarts per robot under `on-failure`.
+    pub max_restarts: u32,
+}
+
+/// The barriers of a scenario: after tick k, kill these, start those (their restart
+/// is at k + 1).
+fn barriers(scenario: &Scenario) -> std::collections::VecDeque<(u64, Vec<u32>, Vec<u32>)> {
+    let mut at: std::collections::BTreeMap<u64, (Vec<u32>, Vec<u32>)> = Default::default();
+    for e in &scenario.events {
+        match e {
+            Event::Kill { t_s, robot } => {
+                at.entry(scenario.tick_of(*t_s)).or_default().0.push(*robot)
+            }
+            Event::Restart { t_s, robot } => at
+                .entry(scenario.tick_of(*t_s) - 1)
+                .or_default()
+                .1
+                .push(*robot),
+            _ => {}
+        }
+    }
+    at.into_iter()
+        .map(|(k, (kill, start))| (k, kill, start))
+        .collect()
 }
 
 /// Runs `scenario` as one plant process and one process per robot, recording into
@@ -260,64 +301,91 @@ pub fn run_processes(
         move |source| SupervisorError::Io { path, source }
     };
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let scenario_file = dir.join("scenario.toml");
     let mut run = Run {
         prefix: prefix.clone(),
         dir: dir.clone(),
-        procs: Vec::new(),
+        common: vec![
+            "--scenario".to_owned(),
+            scenario_file.display().to_string(),
+            "--prefix".to_owned(),
+            prefix.to_string(),
+            "--supervisor-pid".to_owned(),
+            std::process::id().to_string(),
+        ],
+        robot_bin,
+        plant: None,
+        robots: Default::default(),
     };
-    let scenario_file = dir.join("scenario.toml");
     std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
 
     let ids = scenario.robot_ids();
     let node = SupervisorNode::open(&prefix, &ids)?;
-    let me = std::process::id().to_string();
-    let common = [
-        "--scenario".to_owned(),
-        scenario_file.display().to_string(),
-        "--prefix".to_owned(),
-        prefix.to_string(),
-        "--supervisor-pid".to_owned(),
-        me,
-    ];
-    let mut launch =
-        |name: String, bin: &Path, extra: Vec<String>| -> Result<(), SupervisorError> {
-            let child = Command::new(bin)
-                .args(&common)
-                .args(extra)
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(Stdio::inherit())
-                .process_group(0)
-                .spawn()
-                .map_err(|source| SupervisorError::Spawn {
-                    name: name.clone(),
-                    source,
-                })?;
-            run.procs.push(Proc {
-                name,
-                child,
-                status: None,
-            });
-            Ok(())
-        };
-    launch("plant_proc".to_owned(), &plant_bin, Vec::new())?;
+    run.plant = Some(Run::spawn(
+        &plant_bin,
+        "plant_proc".to_owned(),
+        &run.common,
+    )?);
     for &id in &ids {
-        launch(
-            format!("robot_proc {id}"),
-            &robot_bin,
-            vec!["--robot".to_owned(), id.to_string()],
-        )?;
+        run.spawn_robot(id)?;
     }
 
+    let mut barriers = barriers(scenario);
+    let mut restarts: std::collections::BTreeMap<u32, u32> = Default::default();
+    let mut deaths = Vec::new();
     let total = scenario.ticks();
-    let show = opts.progress && std::io::stderr().is_terminal();
-    let mut last_progress = Instant::now();
+    let show = match opts.progress {
+        Progress::Terminal => std::io::stderr().is_terminal(),
+        Progress::Lines => true,
+        Progress::Off => false,
+    };
+    let mut last_progress = (Instant::now(), 0u64);
     let ending = loop {
         node.drain(recorder)?;
-        run.poll();
-        if let Some(p) = run.failed() {
-            let (name, status) = (p.name.clone(), format!("{:?}", p.status));
-            return Err(SupervisorError::ChildFailed { name, status });
+        // the plant first: without it the run cannot go on
+        let plant_status = run.plant.as_mut().and_then(Proc::poll);
+        if let Some(status) = plant_status {
+            if !status.success() {
+                node.drain(recorder)?;
+                let tick = recorder.rows();
+                recorder.plant_died();
+                eprintln!(
+                    "group_proc: plant_proc died at tick {tick} ({status}); the run ends there"
+                );
+                let _ = node.stop_all();
+                run.signal_all(nix::sys::signal::Signal::SIGTERM);
+                run.stop(STOP_GRACE);
+                break Ending::PlantDied(tick);
+            }
+        }
+        // robots that died without being asked to
+        let dead: Vec<(u32, ExitStatus)> = run
+            .robots
+            .iter_mut()
+            .filter_map(|(id, p)| p.poll().filter(|s| !s.success()).map(|s| (*id, s)))
+            .collect();
+        for (id, status) in dead {
+            let Some(p) = run.robots.remove(&id) else {
+                continue;
+            };
+            node.drain(recorder)?;
+            eprintln!(
+                "group_proc: {} died ({status}) near tick {}",
+                p.name,
+                recorder.rows()
+            );
+            deaths.push((id, status.to_string()));
+            node.cleanup_dead_nodes();
+            node.robot_gone(id)?;
+            let n = restarts.entry(id).or_insert(0);
+            if opts.restart_policy == RestartPolicy::OnFailure
+                && *n < opts.max_restarts
+                && plant_status.is_none()
+            {
+                *n += 1;
+                run.spawn_robot(id)?;
+                node.robot_back(id)?;
+            }
         }
         if run.all_exited() {
             break Ending::Completed;
@@ -328,18 +396,46 @@ pub fn run_processes(
             run.stop(STOP_GRACE);
             break Ending::Interrupted;
         }
-        if show && last_progress.elapsed() > Duration::from_millis(500) {
-            eprint!("\r  tick {} of {total}", recorder.rows());
-            last_progress = Instant::now();
+        if show
+            && last_progress.0.elapsed() > Duration::from_millis(100)
+            && recorder.rows() > last_progress.1
+        {
+            if opts.progress == Progress::Lines {
+                eprintln!("tick {} of {total}", recorder.rows());
+            } else {
+                eprint!("\r  tick {} of {total}", recorder.rows());
+            }
+            last_progress = (Instant::now(), recorder.rows());
         }
-        node.wait(DRAIN_PERIOD)?;
+        let woke = node.wait(DRAIN_PERIOD)?;
+        if woke.contains(&event_ids::BARRIER) {
+            let Some((k, kill, start)) = barriers.pop_front() else {
+                continue;
+            };
+            // every process waits: take the telemetry of tick k, then act
+            node.drain(recorder)?;
+            for id in kill {
+                if let Some(mut p) = run.robots.remove(&id) {
+                    p.kill();
+                }
+            }
+            node.cleanup_dead_nodes();
+            for id in start {
+                run.spawn_robot(id)?;
+            }
+            node.release(k)?;
+        }
     };
-    if show {
+    if opts.progress == Progress::Terminal && show {
         eprint!("\r\x1b[2K");
     }
     node.drain(recorder)?;
     node.cleanup_dead_nodes();
     drop(node);
     drop(run);
-    Ok(Finished { ending, prefix })
+    Ok(Finished {
+        ending,
+        prefix,
+        deaths,
+    })
 }

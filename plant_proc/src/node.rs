@@ -8,7 +8,7 @@
 //! has a timeout after which the plant checks that the robots it waits for, and the
 //! supervisor, are still alive: a slow process is waited for, a dead one is reported.
 
-use crate::plant::{Plant, PlantError};
+use crate::plant::{Lifecycle, Plant, PlantError};
 use shared_types::messages::{
     control_kind, ControlMessage, PlantState, PlantTelemetry, VelocityCommand,
 };
@@ -44,14 +44,6 @@ pub enum NodeError {
     /// A robot never said it was ready.
     #[error("robot {0} did not start within {STARTUP_LIMIT:?}")]
     NeverReady(u32),
-    /// A robot's process is gone while the plant waited for its command.
-    #[error("robot {robot} is gone at tick {tick}")]
-    RobotGone {
-        /// Which robot.
-        robot: u32,
-        /// The tick the plant was waiting on.
-        tick: u64,
-    },
     /// The supervisor that started this process is gone.
     #[error("the supervisor is gone")]
     SupervisorGone,
@@ -112,13 +104,71 @@ impl Ports {
             control_name,
         })
     }
+}
 
-    fn stop_requested(&self) -> Result<bool, IpcError> {
-        let mut stop = false;
-        transport::drain(&self.control, &self.control_name, |m| {
-            stop |= m.kind == control_kind::STOP;
+/// When to look at the peers: after a wait that timed out, and at least once a
+/// [`WAIT_TIMEOUT`] however busy the event is.
+struct Watch(Instant);
+
+impl Watch {
+    fn due(&mut self, woke: bool) -> bool {
+        if !woke || self.0.elapsed() >= WAIT_TIMEOUT {
+            self.0 = Instant::now();
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// What the plant has heard from the robots and the supervisor between ticks.
+#[derive(Debug, Default)]
+struct Heard {
+    /// Robots whose current process said it is ready.
+    ready: BTreeSet<u32>,
+    /// Robots the supervisor restarted after an unplanned death, to take back once ready.
+    back: BTreeSet<u32>,
+    /// The last barrier the supervisor released.
+    released: Option<u64>,
+    /// The supervisor asked everyone to stop.
+    stop: bool,
+}
+
+impl Heard {
+    /// Blocks on the cmd event (robots' commands and ready calls, the supervisor's
+    /// control messages) for at most `timeout`; takes what arrived. Control first, so a
+    /// death reported before a restart is applied before the new process's ready call.
+    fn wake(
+        &mut self,
+        ports: &Ports,
+        plant: &mut Plant,
+        timeout: Duration,
+    ) -> Result<bool, IpcError> {
+        let mut ids = Vec::new();
+        let woke = transport::wait_ids(&ports.cmd_event, timeout, &ports.cmd_event_name, |id| {
+            ids.push(id)
         })?;
-        Ok(stop)
+        // the supervisor notifies after each control message; a timeout looks anyway
+        if woke && !ids.contains(&event_ids::CONTROL) {
+            self.ready
+                .extend(ids.into_iter().filter_map(event_ids::ready_robot));
+            return Ok(woke);
+        }
+        transport::drain(&ports.control, &ports.control_name, |m| match m.kind {
+            control_kind::STOP => self.stop = true,
+            control_kind::ROBOT_GONE => {
+                plant.set_gone(m.robot, true);
+                self.ready.remove(&m.robot);
+            }
+            control_kind::ROBOT_BACK => {
+                self.back.insert(m.robot);
+            }
+            control_kind::RELEASE => self.released = Some(m.tick),
+            _ => {}
+        })?;
+        self.ready
+            .extend(ids.into_iter().filter_map(event_ids::ready_robot));
+        Ok(woke)
     }
 }
 
@@ -130,47 +180,85 @@ pub fn run(
 ) -> Result<Outcome, NodeError> {
     let mut plant = Plant::new(scenario)?;
     let t = Transport::join(prefix, node_names::PLANT, true)?;
-    let ports = Ports::open(&t, prefix, &plant)?;
+    let outcome = run_ticks(scenario, &t, prefix, &mut plant, supervisor_pid);
+    transport::leave(t, prefix);
+    outcome
+}
+
+fn run_ticks(
+    scenario: &Scenario,
+    t: &Transport,
+    prefix: &RunPrefix,
+    plant: &mut Plant,
+    supervisor_pid: Option<u32>,
+) -> Result<Outcome, NodeError> {
+    let ports = Ports::open(t, prefix, plant)?;
     let supervisor_alive =
         || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
-
-    // Start-up: every robot says it is ready once all its ports exist.
-    let mut waiting: BTreeSet<u32> = plant.robot_ids().collect();
-    let started = Instant::now();
-    while !waiting.is_empty() {
-        transport::wait_ids(
-            &ports.cmd_event,
-            WAIT_TIMEOUT,
-            &ports.cmd_event_name,
-            |id| {
-                if let Some(robot) = event_ids::ready_robot(id) {
-                    waiting.remove(&robot);
-                }
-            },
-        )?;
-        if ports.stop_requested()? || t.termination_requested() {
-            return Ok(Outcome::Stopped);
+    let mut heard = Heard::default();
+    // Checked after every wait that timed out: stop, supervisor, and whether the
+    // robots in `missing` still exist (a dead one is dropped from the barrier).
+    let check = |plant: &mut Plant, heard: &Heard, missing: &[u32]| -> Result<bool, NodeError> {
+        if heard.stop || t.termination_requested() {
+            return Ok(true);
         }
         if !supervisor_alive() {
             return Err(NodeError::SupervisorGone);
         }
-        if started.elapsed() > STARTUP_LIMIT {
-            let first = waiting.iter().next().copied().unwrap_or(0);
-            return Err(NodeError::NeverReady(first));
+        for &id in missing {
+            if !t.node_alive(&node_names::robot(id)) {
+                plant.set_gone(id, true);
+            }
         }
+        Ok(false)
+    };
+
+    // Start-up, and every restart: a robot says it is ready once all its ports exist.
+    let await_ready =
+        |plant: &mut Plant, heard: &mut Heard, ids: &[u32]| -> Result<bool, NodeError> {
+            let started = Instant::now();
+            let mut watch = Watch(Instant::now());
+            while let Some(&missing) = ids.iter().find(|id| !heard.ready.contains(id)) {
+                let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
+                if watch.due(woke) && check(plant, heard, &[])? {
+                    return Ok(true);
+                }
+                if started.elapsed() > STARTUP_LIMIT {
+                    return Err(NodeError::NeverReady(missing));
+                }
+            }
+            Ok(false)
+        };
+    let all: Vec<u32> = plant.robot_ids().collect();
+    if await_ready(plant, &mut heard, &all)? {
+        return Ok(Outcome::Stopped);
     }
 
     for _ in 0..scenario.ticks() {
         let k = plant.tick();
+        for change in plant.begin_tick() {
+            if let Lifecycle::Kill(id) = change {
+                heard.ready.remove(&id);
+            }
+        }
+        for id in heard.back.clone() {
+            if heard.ready.contains(&id) {
+                plant.set_gone(id, false);
+                heard.back.remove(&id);
+            }
+        }
         for r in &ports.robots {
+            if plant.is_gone(r.id) {
+                continue;
+            }
             if let Some(s) = plant.state_of(r.id) {
                 transport::send(&r.state, s, &r.state_name)?;
             }
         }
-        transport::send(&ports.telemetry, plant.telemetry(), &ports.telemetry_name)?;
         transport::notify(&ports.tick, event_ids::TICK, &ports.tick_name)?;
 
-        let mut last_seen = Instant::now();
+        // the tick barrier: every live robot's command k
+        let mut watch = Watch(Instant::now());
         loop {
             for r in &ports.robots {
                 transport::drain(&r.cmd, &r.cmd_name, |c| {
@@ -185,24 +273,38 @@ pub fn run(
             if missing.is_empty() {
                 break;
             }
-            if transport::wait(&ports.cmd_event, WAIT_TIMEOUT, &ports.cmd_event_name)? {
-                last_seen = Instant::now();
-                continue;
-            }
-            if last_seen.elapsed() < WAIT_TIMEOUT {
-                continue;
-            }
-            last_seen = Instant::now();
-            if ports.stop_requested()? || t.termination_requested() {
+            if heard.stop {
                 return Ok(Outcome::Stopped);
             }
-            if !supervisor_alive() {
-                return Err(NodeError::SupervisorGone);
+            let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
+            if watch.due(woke) && check(plant, &heard, &missing)? {
+                return Ok(Outcome::Stopped);
             }
-            for id in missing {
-                if !t.node_alive(&node_names::robot(id)) {
-                    return Err(NodeError::RobotGone { robot: id, tick: k });
+        }
+        transport::send(&ports.telemetry, plant.telemetry(), &ports.telemetry_name)?;
+
+        // the supervisor's barrier: kills at k, restarts at k + 1
+        if plant.barrier_after(k) {
+            transport::notify(
+                &ports.supervisor,
+                event_ids::BARRIER,
+                &ports.supervisor_name,
+            )?;
+            while heard.released != Some(k) {
+                let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
+                if watch.due(woke) && check(plant, &heard, &[])? {
+                    return Ok(Outcome::Stopped);
                 }
+            }
+            let restarts: Vec<u32> = plant
+                .lifecycle_at(k + 1)
+                .filter_map(|l| match l {
+                    Lifecycle::Restart(id) => Some(id),
+                    Lifecycle::Kill(_) => None,
+                })
+                .collect();
+            if await_ready(plant, &mut heard, &restarts)? {
+                return Ok(Outcome::Stopped);
             }
         }
         plant.advance();

@@ -59,6 +59,17 @@ struct Base {
     flags: u32,
 }
 
+/// A scheduled change of who takes part, at the start of a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lifecycle {
+    /// The robot's process is killed: from this tick on the plant neither serves nor
+    /// waits for it (the supervisor kills the idle process at the barrier after it).
+    Kill(u32),
+    /// A fresh process takes the robot over from this tick (the supervisor starts it at
+    /// the barrier before).
+    Restart(u32),
+}
+
 /// Every robot's base.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -67,6 +78,7 @@ pub struct Plant {
     bases: Vec<Base>,
     events: Vec<(u64, Event)>,
     next_event: usize,
+    lifecycle: Vec<(u64, Lifecycle)>,
     rejected: u64,
 }
 
@@ -100,20 +112,56 @@ impl Plant {
                 flags: 0,
             });
         }
-        let mut events: Vec<(u64, Event)> = scenario
-            .events
-            .iter()
-            .map(|e| (scenario.tick_of(e.t_s()), e.clone()))
-            .collect();
+        let mut events: Vec<(u64, Event)> = Vec::new();
+        let mut lifecycle: Vec<(u64, Lifecycle)> = Vec::new();
+        for e in &scenario.events {
+            let k = scenario.tick_of(e.t_s());
+            match e {
+                Event::Kill { robot, .. } => lifecycle.push((k, Lifecycle::Kill(*robot))),
+                Event::Restart { robot, .. } => lifecycle.push((k, Lifecycle::Restart(*robot))),
+                _ => events.push((k, e.clone())),
+            }
+        }
         events.sort_by_key(|(k, _)| *k);
+        lifecycle.sort_by_key(|(k, _)| *k);
         Ok(Self {
             dt: scenario.dt_s,
             tick: 0,
             bases,
             events,
             next_event: 0,
+            lifecycle,
             rejected: 0,
         })
+    }
+
+    /// The scheduled kills and restarts at tick `k`.
+    pub fn lifecycle_at(&self, k: u64) -> impl Iterator<Item = Lifecycle> + '_ {
+        self.lifecycle
+            .iter()
+            .filter(move |(at, _)| *at == k)
+            .map(|(_, l)| *l)
+    }
+
+    /// Whether the supervisor must act once tick `k`'s commands are in: a kill at k
+    /// (its process is idle now), or a restart at k + 1 (its process must be ready).
+    pub fn barrier_after(&self, k: u64) -> bool {
+        self.lifecycle.iter().any(|(at, l)| match l {
+            Lifecycle::Kill(_) => *at == k,
+            Lifecycle::Restart(_) => *at == k + 1,
+        })
+    }
+
+    /// Applies the scheduled kills and restarts of the current tick; returns them.
+    pub fn begin_tick(&mut self) -> Vec<Lifecycle> {
+        let now: Vec<Lifecycle> = self.lifecycle_at(self.tick).collect();
+        for l in &now {
+            match *l {
+                Lifecycle::Kill(id) => self.set_gone(id, true),
+                Lifecycle::Restart(id) => self.set_gone(id, false),
+            }
+        }
+        now
     }
 
     /// The current tick k.
@@ -240,6 +288,7 @@ impl Plant {
                 match event {
                     Event::Efficiency { value, .. } => b.params.efficiency = value,
                     Event::VMax { value, .. } => b.params.v_max = value,
+                    Event::Kill { .. } | Event::Restart { .. } => {}
                 }
             }
         }
@@ -353,6 +402,34 @@ value = 0.05
         p.advance();
         assert_ne!(p.state_of(2).unwrap().flags & LIMITED_LINEAR, 0);
         assert_eq!(p.state_of(1).unwrap().flags & LIMITED_LINEAR, 0);
+    }
+
+    #[test]
+    fn scheduled_kills_and_restarts_take_effect_at_their_tick() {
+        let mut s = scenario();
+        s.events.push(Event::Kill {
+            t_s: 0.02,
+            robot: 1,
+        });
+        s.events.push(Event::Restart {
+            t_s: 0.05,
+            robot: 1,
+        });
+        let mut p = Plant::new(&s).unwrap();
+        let mut barriers = Vec::new();
+        for k in 0..8 {
+            p.begin_tick();
+            if !p.is_gone(1) {
+                p.command(&cmd(1, k, 0.1)).unwrap();
+            }
+            p.command(&cmd(2, k, 0.1)).unwrap();
+            assert_eq!(p.is_gone(1), (2..5).contains(&k), "tick {k}");
+            if p.barrier_after(k) {
+                barriers.push(k);
+            }
+            p.advance();
+        }
+        assert_eq!(barriers, vec![2, 4], "kill at 2, restart at 5");
     }
 
     #[test]

@@ -23,6 +23,13 @@ pub struct Governor {
     pub alpha: f64,
     /// k_ij ≥ 0, coupling to every live neighbour, s⁻¹.
     pub k_ij: f64,
+    /// The reference point never moves faster than this, m/s: 80 % of the base's v_max.
+    /// (Beyond SPEC: a reference governor that respects the actuator. It never binds in
+    /// normal operation — u_i ≈ the slot speed — but after a large disturbance, a robot
+    /// that rejoins a metre behind its slot, it keeps p_i where the base can follow with
+    /// a margin; at 100 % the chase keeps the base at its limit, the anti-windup keeps the
+    /// coupling frozen at its huge first value, and the group runs away.)
+    pub u_max: f64,
 }
 
 /// The governor's memory: the reference point and the frozen coupling term.
@@ -32,6 +39,8 @@ pub struct GovernorState {
     pub p: Vec2,
     /// The coupling term Σ g k (e_i − ê_j) last computed while the base was not limiting.
     pub coupling: Vec2,
+    /// Driving back to the slot after a restart; the coupling is off until it arrives.
+    pub returning: bool,
 }
 
 impl GovernorState {
@@ -40,6 +49,16 @@ impl GovernorState {
         Self {
             p: slot,
             coupling: Vec2::zeros(),
+            returning: false,
+        }
+    }
+
+    /// Starts where a restarted robot stands, to drive back to its slot.
+    pub fn returning_from(position: Vec2) -> Self {
+        Self {
+            p: position,
+            coupling: Vec2::zeros(),
+            returning: true,
         }
     }
 }
@@ -62,7 +81,51 @@ impl Governor {
                 .iter()
                 .fold(Vec2::zeros(), |acc, ej| acc + (e - ej) * self.k_ij);
         }
-        slot_rate - (state.p - slot) * self.alpha - state.coupling
+        let u = slot_rate - (state.p - slot) * self.alpha - state.coupling;
+        let speed = u.norm();
+        if speed > self.u_max {
+            u * (self.u_max / speed)
+        } else {
+            u
+        }
+    }
+}
+
+/// Back on the slot: the reference point within this of it, m.
+pub const RETURNED_POINT_M: f64 = 0.005;
+/// Back on the slot: the robot within this of it, m.
+pub const RETURNED_ROBOT_M: f64 = 0.02;
+/// How fast a returning robot's point closes on its slot, s⁻¹.
+pub const RETURN_GAIN: f64 = 1.0;
+/// The fastest a returning robot's point closes on its slot, m/s.
+pub const RETURN_SPEED_MPS: f64 = 0.25;
+
+impl Governor {
+    /// u_i of a robot driving back to its slot after a restart: the slot velocity plus
+    /// a bounded pull of p_i onto the slot, no coupling. Ends the return once the point
+    /// and the robot are on the slot.
+    pub fn returning(
+        &self,
+        state: &mut GovernorState,
+        e: &Vec2,
+        slot: &Vec2,
+        slot_rate: &Vec2,
+    ) -> Vec2 {
+        let gap = state.p - slot;
+        if gap.norm() < RETURNED_POINT_M && e.norm() < RETURNED_ROBOT_M {
+            state.returning = false;
+        }
+        let mut pull = gap * RETURN_GAIN;
+        if pull.norm() > RETURN_SPEED_MPS {
+            pull *= RETURN_SPEED_MPS / pull.norm();
+        }
+        let u = slot_rate - pull;
+        let speed = u.norm();
+        if speed > self.u_max {
+            u * (self.u_max / speed)
+        } else {
+            u
+        }
     }
 }
 
@@ -136,6 +199,7 @@ mod tests {
     const G: Governor = Governor {
         alpha: 0.1,
         k_ij: 2.0,
+        u_max: 0.7,
     };
 
     #[test]
@@ -163,10 +227,46 @@ mod tests {
         let mut s = GovernorState::at(Vec2::zeros());
         let z = Vec2::zeros();
         let before = G.velocity(&mut s, &Vec2::new(0.1, 0.0), &[z], &z, &z, false);
-        let frozen = G.velocity(&mut s, &Vec2::new(5.0, 0.0), &[z], &z, &z, true);
+        let frozen = G.velocity(&mut s, &Vec2::new(0.25, 0.0), &[z], &z, &z, true);
         assert_eq!(before, frozen);
-        let after = G.velocity(&mut s, &Vec2::new(5.0, 0.0), &[z], &z, &z, false);
-        assert_relative_eq!(after.x, -10.0);
+        let after = G.velocity(&mut s, &Vec2::new(0.25, 0.0), &[z], &z, &z, false);
+        assert_relative_eq!(after.x, -0.5);
+    }
+
+    #[test]
+    fn a_returning_robot_drives_back_to_its_slot_and_then_joins() {
+        let mut s = GovernorState::returning_from(Vec2::new(-0.7, 0.0));
+        let slot_rate = Vec2::new(0.1, 0.0);
+        let mut slot = Vec2::zeros();
+        let dt = 0.01;
+        let mut k = 0;
+        while s.returning {
+            let e = s.p - slot; // tracking p perfectly
+            let u = G.returning(&mut s, &e, &slot, &slot_rate);
+            assert!(u.norm() <= G.u_max + 1e-12);
+            s.p += u * dt;
+            slot += slot_rate * dt;
+            k += 1;
+            assert!(k < 2000, "returns within 20 s");
+        }
+        assert!((s.p - slot).norm() < RETURNED_POINT_M);
+        assert!(k < 800, "0.7 m at up to 0.25 m/s: {k} ticks");
+    }
+
+    #[test]
+    fn the_point_never_outruns_the_base() {
+        let mut s = GovernorState::at(Vec2::zeros());
+        let far = Vec2::new(-3.0, 0.0);
+        let u = G.velocity(
+            &mut s,
+            &far,
+            &[Vec2::zeros()],
+            &Vec2::zeros(),
+            &Vec2::zeros(),
+            false,
+        );
+        assert_relative_eq!(u.norm(), 0.7, epsilon = 1e-12);
+        assert!(u.x > 0.0, "towards the slot");
     }
 
     #[test]

@@ -137,6 +137,11 @@ impl Inbox {
         }
     }
 
+    /// Whether the robot has any incoming link at all.
+    pub fn has_links(&self) -> bool {
+        !self.links.is_empty()
+    }
+
     /// The model in use.
     pub fn model(&self) -> &LinkModel {
         &self.model

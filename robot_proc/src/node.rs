@@ -124,16 +124,32 @@ pub fn run(
 ) -> Result<Outcome, NodeError> {
     let mut robot = Robot::new(scenario, id)?;
     let t = Transport::join(prefix, &node_names::robot(id), true)?;
-    let ports = Ports::open(&t, prefix, scenario, id)?;
+    let outcome = run_ticks(scenario, &t, prefix, &mut robot, supervisor_pid);
+    transport::leave(t, prefix);
+    outcome
+}
+
+fn run_ticks(
+    scenario: &Scenario,
+    t: &Transport,
+    prefix: &RunPrefix,
+    robot: &mut Robot,
+    supervisor_pid: Option<u32>,
+) -> Result<Outcome, NodeError> {
+    let id = robot.id();
+    let ports = Ports::open(t, prefix, scenario, id)?;
     let last_tick = scenario.ticks().saturating_sub(1);
     let supervisor_alive =
         || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
 
-    // Until the plant sends state 0 it may not have heard that we are ready: say it again
-    // on every short wait (a notification without a listener is lost).
+    // Until the plant sends our first state it may not have heard that we are ready:
+    // say it again on every short wait (a notification without a listener is lost).
     let mut first = true;
-    let mut last_seen = Instant::now();
+    let mut last_check = Instant::now();
     loop {
+        if t.termination_requested() {
+            return Ok(Outcome::Stopped);
+        }
         if first {
             transport::notify(
                 &ports.cmd_event,
@@ -144,7 +160,7 @@ pub fn run(
         let mut state: Option<PlantState> = None;
         transport::drain(&ports.state, &ports.name_state, |s| state = Some(s))?;
         let Some(state) = state else {
-            if ports.stop_requested()? || t.termination_requested() {
+            if ports.stop_requested()? {
                 return Ok(Outcome::Stopped);
             }
             let timeout = if first {
@@ -152,23 +168,19 @@ pub fn run(
             } else {
                 WAIT_TIMEOUT
             };
-            if transport::wait(&ports.tick, timeout, &ports.name_tick)? {
-                last_seen = Instant::now();
-                continue;
-            }
-            if last_seen.elapsed() >= WAIT_TIMEOUT {
+            let woke = transport::wait(&ports.tick, timeout, &ports.name_tick)?;
+            if (!woke && !first) || last_check.elapsed() >= WAIT_TIMEOUT {
+                last_check = Instant::now();
                 if !supervisor_alive() {
                     return Err(NodeError::SupervisorGone(id));
                 }
                 if !t.node_alive(node_names::PLANT) {
                     return Err(NodeError::PlantGone(id));
                 }
-                last_seen = Instant::now();
             }
             continue;
         };
         first = false;
-        last_seen = Instant::now();
         let k = state.tick;
         for (_, name, sub) in &ports.neighbours {
             transport::drain(sub, name, |m| {
@@ -177,7 +189,9 @@ pub fn run(
             })?;
         }
         let out = robot.step(&state);
-        transport::send(&ports.peer, out.peer, &ports.name_peer)?;
+        if let Some(peer) = out.peer {
+            transport::send(&ports.peer, peer, &ports.name_peer)?;
+        }
         transport::send(&ports.telemetry, out.telemetry, &ports.name_telemetry)?;
         transport::send(&ports.cmd, out.cmd, &ports.name_cmd)?;
         transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;

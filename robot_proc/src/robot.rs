@@ -16,8 +16,8 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, STARTED,
-    TELEMETRY_STARTED,
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING,
+    STARTED, TELEMETRY_STARTED,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -35,8 +35,9 @@ pub enum RobotError {
 pub struct TickOutput {
     /// For the base.
     pub cmd: VelocityCommand,
-    /// For the neighbours.
-    pub peer: PeerMessage,
+    /// For the neighbours (none while a restarted robot waits for its neighbours'
+    /// estimates: it has nothing to tell them yet).
+    pub peer: Option<PeerMessage>,
     /// For the supervisor.
     pub telemetry: RobotTelemetry,
 }
@@ -98,6 +99,7 @@ impl Robot {
             governor: Governor {
                 alpha: g.alpha,
                 k_ij: g.k_ij,
+                u_max: 0.8 * base.v_max_mps,
             },
             kinematic: Kinematic {
                 zeta: g.zeta,
@@ -162,19 +164,31 @@ impl Robot {
             }
         });
         // 2. link liveness, then the clock-sync step (it takes effect next tick)
-        let live: Vec<Delivered> = if self.mode == ControlMode::Full {
-            self.inbox.live(clock).copied().collect()
+        let heard: Vec<Delivered> = self.inbox.live(clock).copied().collect();
+        let links_alive = heard
+            .iter()
+            .fold(0u64, |bits, d| bits | 1 << (d.msg.from - 1));
+        let offsets: Vec<(u32, f64)> = heard.iter().map(|d| (d.msg.from, d.msg.offset_s)).collect();
+        self.sync.step(&offsets, dt);
+        let live = if self.mode == ControlMode::Full {
+            heard
         } else {
             Vec::new()
         };
-        let offsets: Vec<(u32, f64)> = self
-            .inbox
-            .live(clock)
-            .map(|d| (d.msg.from, d.msg.offset_s))
-            .collect();
-        self.sync.step(&offsets, dt);
         // 3. start check
         self.started |= tau >= self.t_start;
+        // A restarted process (first tick > 0) with neighbours rejoins from their
+        // estimates; until the first of them arrives it holds its base still.
+        if self.running.is_none()
+            && k > 0
+            && self.mode == ControlMode::Full
+            && self.inbox.has_links()
+        {
+            if live.is_empty() {
+                return self.waiting(state, clock, tau, links_alive);
+            }
+            self.rejoin(state, tau, &live);
+        }
         // 4. reference, at τ_i − t_start, or at the virtual time λ_i with formation feedback
         let (ref_time, lambda_dot, r) = match &self.feedback {
             Some(f) => {
@@ -224,13 +238,18 @@ impl Robot {
                 let s = slot(&run.xi, &self.f);
                 let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
                 let e = pos - s;
+                // a neighbour that is still driving back to its slot is not waited for
                 let e_hat: Vec<Vec2> = live
                     .iter()
+                    .filter(|d| d.msg.flags & REJOINING == 0)
                     .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]))
                     .collect();
-                let u = self
-                    .governor
-                    .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited);
+                let u = if run.governor.returning {
+                    self.governor.returning(&mut run.governor, &e, &s, &s_rate)
+                } else {
+                    self.governor
+                        .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited)
+                };
                 let track = run
                     .heading
                     .step(&u, s_rate.norm(), run.xi.theta, self.hold_speed, dt);
@@ -267,7 +286,8 @@ impl Robot {
         // 7. messages of tick k
         let mut peer = PeerMessage::empty(self.id);
         peer.tick = k;
-        peer.flags = if self.started { STARTED } else { 0 };
+        peer.flags = if self.started { STARTED } else { 0 }
+            | if run.governor.returning { REJOINING } else { 0 };
         peer.clock_s = clock;
         peer.tau_s = tau;
         peer.offset_s = self.sync.correction_s();
@@ -291,6 +311,7 @@ impl Robot {
             }
         }
         let telemetry = RobotTelemetry {
+            links_alive,
             tick: k,
             robot: self.id,
             flags: if self.started { TELEMETRY_STARTED } else { 0 },
@@ -328,8 +349,86 @@ impl Robot {
         }
         TickOutput {
             cmd,
-            peer,
+            peer: Some(peer),
             telemetry,
+        }
+    }
+
+    /// Joins a running group: ξ_i from the neighbours' newest estimates (brought to now
+    /// by their age and rate), λ_i likewise, p_i where the robot stands, θ_r(−1) its
+    /// heading, u_k(−1) its measured velocities (so the first command has no step).
+    /// Until it is back on its slot the robot drives there on its own and tells its
+    /// neighbours so ([`REJOINING`]): they do not slow down for a robot that is a metre
+    /// away because it was dead (with the coupling on, k·e of a metre sets the whole
+    /// group rushing and, with the bases at their limits, oscillating).
+    fn rejoin(&mut self, state: &PlantState, tau: f64, live: &[Delivered]) {
+        let timeout = self.inbox.model().timeout_s;
+        let now = |d: &Delivered| {
+            let age = (tau - d.msg.tau_s).clamp(0.0, timeout);
+            Xi::from_array(d.msg.xi).add_wrapped(&Xi::from_array(d.msg.xi_dot).scale(age))
+        };
+        let first = now(&live[0]);
+        let mean_offset = live
+            .iter()
+            .map(|d| now(d).diff(&first))
+            .fold(Xi::default(), |a, b| a.plus(&b))
+            .scale(1.0 / live.len() as f64);
+        let xi = first.add_wrapped(&mean_offset);
+        if let Some(f) = self.feedback.as_mut() {
+            let lambda: f64 = live
+                .iter()
+                .map(|d| {
+                    d.msg.lambda_s + (tau - d.msg.tau_s).clamp(0.0, timeout) * d.msg.lambda_dot
+                })
+                .sum();
+            f.lambda = lambda / live.len() as f64;
+        }
+        let mut dynamic = self.dynamic;
+        dynamic.prev = KinematicDemand {
+            v: state.v,
+            w: state.omega,
+        };
+        self.running = Some(Running {
+            xi,
+            history: History::new(timeout, self.dt, xi),
+            governor: GovernorState::returning_from(Vec2::new(state.x, state.y)),
+            heading: HeadingRef::new(state.theta),
+            gains: KinematicGains::default(),
+            dynamic,
+        });
+    }
+
+    /// The output of a tick spent waiting to rejoin: a zero command, no peer message.
+    fn waiting(&self, state: &PlantState, clock: f64, tau: f64, links_alive: u64) -> TickOutput {
+        TickOutput {
+            cmd: VelocityCommand {
+                tick: state.tick,
+                robot: self.id,
+                reserved: 0,
+                u_v: 0.0,
+                u_w: 0.0,
+            },
+            peer: None,
+            telemetry: RobotTelemetry {
+                tick: state.tick,
+                robot: self.id,
+                flags: if self.started { TELEMETRY_STARTED } else { 0 },
+                clock_s: clock,
+                tau_s: tau,
+                lambda_s: tau - self.t_start,
+                x_ref: state.x,
+                y_ref: state.y,
+                theta_ref: state.theta,
+                u_kv: 0.0,
+                u_kw: 0.0,
+                u_v: 0.0,
+                u_w: 0.0,
+                xi: [state.x, state.y, state.theta],
+                slot: [state.x, state.y],
+                rejected_messages: self.inbox.rejected(),
+                links_alive,
+                links: self.inbox.stats(),
+            },
         }
     }
 }

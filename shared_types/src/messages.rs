@@ -13,7 +13,8 @@ pub const LIMITED_LINEAR: u32 = 1 << 0;
 pub const LIMITED_ANGULAR: u32 = 1 << 1;
 /// `PlantState::flags`: the command watchdog fired; the base is braking to a stop.
 pub const WATCHDOG: u32 = 1 << 2;
-/// `PlantState::flags`: the robot is gone from the run (killed, not restarted).
+/// `PlantState::flags`: the robot is gone from the run (killed or dead, not restarted);
+/// in [`PlantTelemetry`]: it did not take part in this tick.
 pub const GONE: u32 = 1 << 3;
 
 /// What the plant tells robot i at the start of tick k (service `state/i`).
@@ -90,6 +91,8 @@ pub struct ErrorEntry {
 
 /// `PeerMessage::flags`: the sender has started its reference (τ ≥ t_start).
 pub const STARTED: u32 = 1 << 0;
+/// `PeerMessage::flags`: the sender restarted and is still driving back to its slot.
+pub const REJOINING: u32 = 1 << 1;
 
 /// What robot j tells its neighbours once a tick (service `peer/j`, SPEC §16 step 7).
 #[repr(C)]
@@ -100,7 +103,7 @@ pub struct PeerMessage {
     pub tick: u64,
     /// Sender's robot id (1-based).
     pub from: u32,
-    /// Bits: [`STARTED`].
+    /// Bits: [`STARTED`], [`REJOINING`].
     pub flags: u32,
     /// Send stamp in the sender's hardware clock c_j, s.
     pub clock_s: f64,
@@ -199,6 +202,8 @@ pub struct RobotTelemetry {
     pub slot: [f64; 2],
     /// Peer messages this robot refused so far (malformed, unknown sender, future tick).
     pub rejected_messages: u64,
+    /// Bit j − 1 set: the link j → i is alive (g_ij = 1).
+    pub links_alive: u64,
     /// Per neighbour j (index j − 1): the link j → i as this robot saw it.
     pub links: [LinkStats; MAX_ROBOTS],
 }
@@ -224,7 +229,8 @@ pub struct PlantRobotRecord {
     pub omega: f64,
 }
 
-/// The plant's record of tick k: every robot's state at t = k·dt
+/// The plant's record of tick k: every robot's state at t = k·dt, published once the
+/// tick's commands are in, so [`GONE`] says exactly which robots took part in tick k
 /// (service `telemetry/plant`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -248,9 +254,9 @@ pub struct PlantTelemetry {
 pub mod control_kind {
     /// The run is over: finish the current tick and exit cleanly.
     pub const STOP: u32 = 1;
-    /// Robot `robot` is gone from tick `tick` on (killed or died).
+    /// Robot `robot` died (its process is gone): do not wait for it any more.
     pub const ROBOT_GONE: u32 = 2;
-    /// Robot `robot` rejoins at tick `tick` (a fresh process).
+    /// A fresh process of robot `robot` was started: take it back once it is ready.
     pub const ROBOT_BACK: u32 = 3;
     /// The supervisor releases the barrier of tick `tick`.
     pub const RELEASE: u32 = 4;

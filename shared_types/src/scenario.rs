@@ -346,20 +346,42 @@ pub enum Event {
         /// New v_max, m/s (> 0).
         value: f64,
     },
+    /// The supervisor sends SIGKILL to the robot's process: from this tick on it is gone,
+    /// its base gets no commands (the watchdog brakes it), its neighbours lose its link.
+    Kill {
+        /// When, s of simulated time.
+        t_s: f64,
+        /// Which robot.
+        robot: u32,
+    },
+    /// A fresh process of a killed robot rejoins at this tick: pose and velocity from the
+    /// plant, its estimate from its neighbours', its reference point where it stands.
+    Restart {
+        /// When, s of simulated time.
+        t_s: f64,
+        /// Which robot.
+        robot: u32,
+    },
 }
 
 impl Event {
     /// When the event happens, s of simulated time.
     pub fn t_s(&self) -> f64 {
         match self {
-            Event::Efficiency { t_s, .. } | Event::VMax { t_s, .. } => *t_s,
+            Event::Efficiency { t_s, .. }
+            | Event::VMax { t_s, .. }
+            | Event::Kill { t_s, .. }
+            | Event::Restart { t_s, .. } => *t_s,
         }
     }
 
     /// The robot the event concerns.
     pub fn robot(&self) -> u32 {
         match self {
-            Event::Efficiency { robot, .. } | Event::VMax { robot, .. } => *robot,
+            Event::Efficiency { robot, .. }
+            | Event::VMax { robot, .. }
+            | Event::Kill { robot, .. }
+            | Event::Restart { robot, .. } => *robot,
         }
     }
 }
@@ -638,9 +660,47 @@ impl Scenario {
                         "v-max event at t_s = {t}: value = {value}: must be within (0, 100] m/s"
                     ),
                 ),
+                Event::Kill { .. } | Event::Restart { .. } => {}
             }
         }
+        self.validate_lifecycle(&mut check);
         p
+    }
+
+    /// Kills and restarts must alternate per robot, in time order, a tick apart at least.
+    fn validate_lifecycle(&self, check: &mut impl FnMut(bool, String)) {
+        let mut lifecycle: Vec<(f64, bool, u32)> = self
+            .events
+            .iter()
+            .filter_map(|e| match e {
+                Event::Kill { t_s, robot } => Some((*t_s, true, *robot)),
+                Event::Restart { t_s, robot } => Some((*t_s, false, *robot)),
+                _ => None,
+            })
+            .collect();
+        lifecycle.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut killed_at = std::collections::BTreeMap::new();
+        for (t, kill, robot) in lifecycle {
+            if kill {
+                check(
+                    killed_at.insert(robot, t).is_none(),
+                    format!("kill at t_s = {t}: robot {robot} is already dead (restart it first)"),
+                );
+            } else {
+                match killed_at.remove(&robot) {
+                    None => check(
+                        false,
+                        format!("restart at t_s = {t}: robot {robot} is not dead (kill it first)"),
+                    ),
+                    Some(k) => check(
+                        self.tick_of(t) > self.tick_of(k),
+                        format!(
+                            "restart at t_s = {t}: must come at least a tick after robot {robot}'s kill at {k} s"
+                        ),
+                    ),
+                }
+            }
+        }
     }
 
     /// Whether every robot can reach every other over the links.

@@ -118,6 +118,13 @@ pub mod event_ids {
     pub const TICK: usize = 0;
     /// Supervisor event: the plant ran the last tick.
     pub const DONE: usize = 1;
+    /// Supervisor event: the plant waits at a barrier for the supervisor's release.
+    pub const BARRIER: usize = 2;
+    /// Supervisor event: the plant published a tick's telemetry (sent now and then, so
+    /// the supervisor drains before buffers fill).
+    pub const PROGRESS: usize = 3;
+    /// Cmd event: the supervisor published a control message for the plant.
+    pub const CONTROL: usize = 200;
 }
 
 /// Node names, so that liveness checks can tell who is who.

@@ -14,7 +14,7 @@ use crate::MAX_ROBOTS;
 use core::fmt::Debug;
 use core::time::Duration;
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -143,6 +143,7 @@ pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
 pub struct Transport {
     node: Node<Ipc>,
     config: Config,
+    terminating: std::cell::Cell<bool>,
 }
 
 impl Transport {
@@ -167,7 +168,11 @@ impl Transport {
             .signal_handling_mode(mode)
             .create::<Ipc>()
             .map_err(|e| err(format!("{e:?}")))?;
-        Ok(Self { node, config })
+        Ok(Self {
+            node,
+            config,
+            terminating: std::cell::Cell::new(false),
+        })
     }
 
     /// The node, for liveness checks.
@@ -180,9 +185,16 @@ impl Transport {
         &self.config
     }
 
-    /// True once SIGINT or SIGTERM arrived (only with `handle_signals`).
+    /// True once SIGINT or SIGTERM arrived (only with `handle_signals`). An atomic load,
+    /// cheap enough for every tick (`Node::wait(0)` would sleep for the timer slack).
     pub fn termination_requested(&self) -> bool {
-        self.node.wait(Duration::ZERO).is_err()
+        if !self.terminating.get()
+            && self.node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests
+            && iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        {
+            self.terminating.set(true);
+        }
+        self.terminating.get()
     }
 
     fn service_name(name: &str) -> Result<ServiceName, IpcError> {
@@ -385,14 +397,7 @@ pub fn notify(notifier: &Notify, id: usize, service: &str) -> Result<(), IpcErro
 /// Blocks on `listener` until a notification arrives or `timeout` passes; consumes every
 /// pending notification. Returns whether any arrived.
 pub fn wait(listener: &Listen, timeout: Duration, service: &str) -> Result<bool, IpcError> {
-    listener
-        .timed_wait(|_| {}, timeout)
-        .map(|n| n > 0)
-        .map_err(|e| IpcError::Port {
-            what: "wait",
-            service: service.to_owned(),
-            detail: format!("{e:?}"),
-        })
+    wait_ids(listener, timeout, service, |_| {})
 }
 
 /// Like [`wait`], handing every event id received to `on_id`.
@@ -402,14 +407,17 @@ pub fn wait_ids(
     service: &str,
     mut on_id: impl FnMut(usize),
 ) -> Result<bool, IpcError> {
-    listener
-        .timed_wait(|ev| on_id(ev.id.as_value()), timeout)
-        .map(|n| n > 0)
-        .map_err(|e| IpcError::Port {
+    match listener.timed_wait(|ev| on_id(ev.id.as_value()), timeout) {
+        Ok(n) => Ok(n > 0),
+        // a signal (SIGTERM from a dying parent, say) ends the wait early: the caller
+        // checks `termination_requested` as after a timeout
+        Err(ListenerWaitError::InterruptSignal) => Ok(false),
+        Err(e) => Err(IpcError::Port {
             what: "wait",
             service: service.to_owned(),
             detail: format!("{e:?}"),
-        })
+        }),
+    }
 }
 
 /// Consumes pending notifications without blocking.
@@ -422,6 +430,66 @@ pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
             service: service.to_owned(),
             detail: format!("{e:?}"),
         })
+}
+
+/// Leaves a run: removes the resources of the run's dead nodes (a killed supervisor's,
+/// say), drops this process's node, and if no node of the run is alive any more — this
+/// process was the last one out — removes every file of the run's prefix.
+pub fn leave(t: Transport, prefix: &RunPrefix) {
+    t.cleanup_dead_nodes();
+    let config = t.config.clone();
+    drop(t);
+    let mut anyone = false;
+    let _ = Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Alive(_) = state {
+            anyone = true;
+        }
+        CallbackProgression::Continue
+    });
+    if !anyone {
+        remove_run_files(prefix);
+    }
+}
+
+/// Where iceoryx2 keeps its files besides `/dev/shm` (its default root).
+pub const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
+
+fn walk_run_files(dir: &std::path::Path, prefix: &str, out: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        if e.file_name().to_string_lossy().starts_with(prefix) {
+            out.push(path);
+        } else if e.file_type().is_ok_and(|t| t.is_dir()) {
+            walk_run_files(&path, prefix, out);
+        }
+    }
+}
+
+/// Every file and folder named with the run's prefix under `/dev/shm` and the iceoryx2
+/// root folder.
+pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for root in ["/dev/shm", ICEORYX2_ROOT] {
+        walk_run_files(std::path::Path::new(root), prefix, &mut out);
+    }
+    out
+}
+
+/// Removes every file and folder of [`run_files`]; returns how many it removed.
+pub fn remove_run_files(prefix: &RunPrefix) -> usize {
+    run_files(prefix.as_str())
+        .iter()
+        .filter(|p| {
+            if p.is_dir() {
+                std::fs::remove_dir_all(p).is_ok()
+            } else {
+                std::fs::remove_file(p).is_ok()
+            }
+        })
+        .count()
 }
 
 /// Keeps iceoryx2 to errors on stderr (`IOX2_LOG_LEVEL` overrides), so a run's output

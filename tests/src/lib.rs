@@ -98,7 +98,7 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
 
 /// Files a run with `prefix` left in /dev/shm or the iceoryx2 root folder.
 pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
-    group_proc::supervisor::run_files(prefix)
+    shared_types::transport::run_files(prefix)
 }
 
 /// Parses a summary printed by `run --json`.
