@@ -3,5 +3,6 @@
 
 mod errors;
 mod experiments;
+mod faults;
 mod fidelity;
 mod processes;

@@ -160,8 +160,9 @@ impl Recorder {
                 break;
             }
             let (tick, row) = entry.remove_entry();
-            self.next_tick = tick + 1;
+            // (forced at the end: a tick whose plant record never came was not run)
             let Some(plant) = row.plant else { continue };
+            self.next_tick = tick + 1;
             self.write_row(&plant, &row.robots)?;
         }
         Ok(())

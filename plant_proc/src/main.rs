@@ -3,9 +3,10 @@
 use anyhow::Context;
 use clap::Parser;
 use plant_proc::node::{self, Outcome};
+use shared_types::child::RunContext;
 use shared_types::scenario::Scenario;
 use shared_types::services::RunPrefix;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// The plant simulator of a formation run: every robot's base (RK4, limits, watchdog,
@@ -43,6 +44,10 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
     let text =
         std::fs::read_to_string(&args.scenario).with_context(|| format!("cannot read {path}"))?;
     let scenario = Scenario::from_toml(&text, &path)?;
-    let prefix = RunPrefix::new(&args.prefix)?;
-    Ok(node::run(&scenario, &prefix, args.supervisor_pid)?)
+    let ctx = RunContext {
+        prefix: RunPrefix::new(&args.prefix)?,
+        supervisor_pid: args.supervisor_pid,
+        run_dir: args.scenario.parent().map(Path::to_path_buf),
+    };
+    Ok(node::run(&scenario, &ctx)?)
 }

@@ -9,13 +9,14 @@
 //! supervisor, are still alive: a slow process is waited for, a dead one is reported.
 
 use crate::plant::{Lifecycle, Plant, PlantError};
+use shared_types::child::RunContext;
 use shared_types::messages::{
     control_kind, ControlMessage, PlantState, PlantTelemetry, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -106,13 +107,13 @@ impl Ports {
     }
 }
 
-/// When to look at the peers: after a wait that timed out, and at least once a
-/// [`WAIT_TIMEOUT`] however busy the event is.
+/// When to look at the peers: once a [`WAIT_TIMEOUT`] of waiting, however busy the
+/// event is. (A stop or a signal is looked for after every wait slice.)
 struct Watch(Instant);
 
 impl Watch {
-    fn due(&mut self, woke: bool) -> bool {
-        if !woke || self.0.elapsed() >= WAIT_TIMEOUT {
+    fn due(&mut self) -> bool {
+        if self.0.elapsed() >= WAIT_TIMEOUT {
             self.0 = Instant::now();
             true
         } else {
@@ -172,35 +173,37 @@ impl Heard {
     }
 }
 
-/// Runs the plant of `scenario` in the run `prefix` to the scenario's last tick.
-pub fn run(
-    scenario: &Scenario,
-    prefix: &RunPrefix,
-    supervisor_pid: Option<u32>,
-) -> Result<Outcome, NodeError> {
+/// Runs the plant of `scenario` in the run `ctx` to the scenario's last tick.
+pub fn run(scenario: &Scenario, ctx: &RunContext) -> Result<Outcome, NodeError> {
     let mut plant = Plant::new(scenario)?;
-    let t = Transport::join(prefix, node_names::PLANT, true)?;
-    let outcome = run_ticks(scenario, &t, prefix, &mut plant, supervisor_pid);
-    transport::leave(t, prefix);
+    let t = Transport::join(&ctx.prefix, node_names::PLANT, true)?;
+    let outcome = run_ticks(scenario, &t, ctx, &mut plant);
+    transport::leave(t, &ctx.prefix, ctx.run_dir.as_deref());
     outcome
 }
 
 fn run_ticks(
     scenario: &Scenario,
     t: &Transport,
-    prefix: &RunPrefix,
+    ctx: &RunContext,
     plant: &mut Plant,
-    supervisor_pid: Option<u32>,
 ) -> Result<Outcome, NodeError> {
-    let ports = Ports::open(t, prefix, plant)?;
-    let supervisor_alive =
-        || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
+    let ports = Ports::open(t, &ctx.prefix, plant)?;
+    let supervisor_alive = || ctx.supervisor_alive();
     let mut heard = Heard::default();
-    // Checked after every wait that timed out: stop, supervisor, and whether the
-    // robots in `missing` still exist (a dead one is dropped from the barrier).
-    let check = |plant: &mut Plant, heard: &Heard, missing: &[u32]| -> Result<bool, NodeError> {
+    // Checked after every wait slice: a stop or a signal; once a wait timeout: the
+    // supervisor, and whether the robots in `missing` still exist (a dead one is dropped
+    // from the barrier).
+    let check = |plant: &mut Plant,
+                 heard: &Heard,
+                 watch: &mut Watch,
+                 missing: &[u32]|
+     -> Result<bool, NodeError> {
         if heard.stop || t.termination_requested() {
             return Ok(true);
+        }
+        if !watch.due() {
+            return Ok(false);
         }
         if !supervisor_alive() {
             return Err(NodeError::SupervisorGone);
@@ -219,8 +222,8 @@ fn run_ticks(
             let started = Instant::now();
             let mut watch = Watch(Instant::now());
             while let Some(&missing) = ids.iter().find(|id| !heard.ready.contains(id)) {
-                let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
-                if watch.due(woke) && check(plant, heard, &[])? {
+                heard.wake(&ports, plant, WAIT_SLICE)?;
+                if check(plant, heard, &mut watch, &[])? {
                     return Ok(true);
                 }
                 if started.elapsed() > STARTUP_LIMIT {
@@ -276,8 +279,8 @@ fn run_ticks(
             if heard.stop {
                 return Ok(Outcome::Stopped);
             }
-            let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
-            if watch.due(woke) && check(plant, &heard, &missing)? {
+            heard.wake(&ports, plant, WAIT_SLICE)?;
+            if check(plant, &heard, &mut watch, &missing)? {
                 return Ok(Outcome::Stopped);
             }
         }
@@ -291,8 +294,8 @@ fn run_ticks(
                 &ports.supervisor_name,
             )?;
             while heard.released != Some(k) {
-                let woke = heard.wake(&ports, plant, WAIT_TIMEOUT)?;
-                if watch.due(woke) && check(plant, &heard, &[])? {
+                heard.wake(&ports, plant, WAIT_SLICE)?;
+                if check(plant, &heard, &mut watch, &[])? {
                     return Ok(Outcome::Stopped);
                 }
             }

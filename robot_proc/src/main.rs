@@ -3,9 +3,10 @@
 use anyhow::Context;
 use clap::Parser;
 use robot_proc::node::{self, Outcome};
+use shared_types::child::RunContext;
 use shared_types::scenario::Scenario;
 use shared_types::services::RunPrefix;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// One robot of a formation run: reference, group layer and tracking layer, talking to
@@ -46,11 +47,10 @@ fn run(args: &Args) -> anyhow::Result<Outcome> {
     let text =
         std::fs::read_to_string(&args.scenario).with_context(|| format!("cannot read {path}"))?;
     let scenario = Scenario::from_toml(&text, &path)?;
-    let prefix = RunPrefix::new(&args.prefix)?;
-    Ok(node::run(
-        &scenario,
-        &prefix,
-        args.robot,
-        args.supervisor_pid,
-    )?)
+    let ctx = RunContext {
+        prefix: RunPrefix::new(&args.prefix)?,
+        supervisor_pid: args.supervisor_pid,
+        run_dir: args.scenario.parent().map(Path::to_path_buf),
+    };
+    Ok(node::run(&scenario, &ctx, args.robot)?)
 }

@@ -10,13 +10,14 @@
 //! supervisor that started it, are still alive.
 
 use crate::robot::{Robot, RobotError};
+use shared_types::child::RunContext;
 use shared_types::messages::{
     control_kind, ControlMessage, PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::time::{Duration, Instant};
 
@@ -114,33 +115,25 @@ impl Ports {
     }
 }
 
-/// Runs robot `id` of `scenario` in the run `prefix` until the scenario's last tick.
-/// `supervisor_pid`: the process to outlive no longer than a wait timeout.
-pub fn run(
-    scenario: &Scenario,
-    prefix: &RunPrefix,
-    id: u32,
-    supervisor_pid: Option<u32>,
-) -> Result<Outcome, NodeError> {
+/// Runs robot `id` of `scenario` in the run `ctx` until the scenario's last tick.
+pub fn run(scenario: &Scenario, ctx: &RunContext, id: u32) -> Result<Outcome, NodeError> {
     let mut robot = Robot::new(scenario, id)?;
-    let t = Transport::join(prefix, &node_names::robot(id), true)?;
-    let outcome = run_ticks(scenario, &t, prefix, &mut robot, supervisor_pid);
-    transport::leave(t, prefix);
+    let t = Transport::join(&ctx.prefix, &node_names::robot(id), true)?;
+    let outcome = run_ticks(scenario, &t, ctx, &mut robot);
+    transport::leave(t, &ctx.prefix, ctx.run_dir.as_deref());
     outcome
 }
 
 fn run_ticks(
     scenario: &Scenario,
     t: &Transport,
-    prefix: &RunPrefix,
+    ctx: &RunContext,
     robot: &mut Robot,
-    supervisor_pid: Option<u32>,
 ) -> Result<Outcome, NodeError> {
     let id = robot.id();
-    let ports = Ports::open(t, prefix, scenario, id)?;
+    let ports = Ports::open(t, &ctx.prefix, scenario, id)?;
     let last_tick = scenario.ticks().saturating_sub(1);
-    let supervisor_alive =
-        || supervisor_pid.is_none_or(|pid| std::os::unix::process::parent_id() == pid);
+    let supervisor_alive = || ctx.supervisor_alive();
 
     // Until the plant sends our first state it may not have heard that we are ready:
     // say it again on every short wait (a notification without a listener is lost).
@@ -166,10 +159,10 @@ fn run_ticks(
             let timeout = if first {
                 Duration::from_millis(20)
             } else {
-                WAIT_TIMEOUT
+                WAIT_SLICE
             };
-            let woke = transport::wait(&ports.tick, timeout, &ports.name_tick)?;
-            if (!woke && !first) || last_check.elapsed() >= WAIT_TIMEOUT {
+            transport::wait(&ports.tick, timeout, &ports.name_tick)?;
+            if last_check.elapsed() >= WAIT_TIMEOUT {
                 last_check = Instant::now();
                 if !supervisor_alive() {
                     return Err(NodeError::SupervisorGone(id));

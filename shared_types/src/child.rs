@@ -14,3 +14,23 @@ pub fn die_with_parent(supervisor_pid: Option<u32>) {
         std::process::exit(1);
     }
 }
+
+/// Where a child process belongs: its run, its supervisor, the run's folder.
+#[derive(Debug, Clone)]
+pub struct RunContext {
+    /// The run's prefix.
+    pub prefix: crate::services::RunPrefix,
+    /// The supervisor to outlive by no more than a wait timeout.
+    pub supervisor_pid: Option<u32>,
+    /// The supervisor's folder for the run (the scenario file's), removed by the last
+    /// process out if the supervisor cannot.
+    pub run_dir: Option<std::path::PathBuf>,
+}
+
+impl RunContext {
+    /// Whether the supervisor is still our parent (always true without one).
+    pub fn supervisor_alive(&self) -> bool {
+        self.supervisor_pid
+            .is_none_or(|pid| std::os::unix::process::parent_id() == pid)
+    }
+}

@@ -124,6 +124,12 @@ impl Qos {
 /// (SPEC §16: a slow process on a loaded machine is waited for, a dead one is noticed).
 pub const WAIT_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// A blocking wait returns at least this often, so that a stop or a signal (SIGTERM
+/// from a dying supervisor) is acted on within it; the peers' liveness is checked only
+/// once a [`WAIT_TIMEOUT`]. (iceoryx2's wait resumes after a signal, so a waiting
+/// process notices one only when its wait returns.)
+pub const WAIT_SLICE: Duration = Duration::from_millis(100);
+
 /// How long a publisher waits for a full, non-overflowing subscriber before it gives up:
 /// a supervisor this far behind is stuck or dead.
 pub const BACKPRESSURE_LIMIT: Duration = Duration::from_secs(10);
@@ -434,8 +440,10 @@ pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
 
 /// Leaves a run: removes the resources of the run's dead nodes (a killed supervisor's,
 /// say), drops this process's node, and if no node of the run is alive any more — this
-/// process was the last one out — removes every file of the run's prefix.
-pub fn leave(t: Transport, prefix: &RunPrefix) {
+/// process was the last one out — removes every file of the run's prefix, and the run's
+/// folder `run_dir` (the supervisor's, where the scenario file is) if it is named for
+/// the run.
+pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>) {
     t.cleanup_dead_nodes();
     let config = t.config.clone();
     drop(t);
@@ -448,6 +456,14 @@ pub fn leave(t: Transport, prefix: &RunPrefix) {
     });
     if !anyone {
         remove_run_files(prefix);
+        if let Some(dir) = run_dir {
+            let named = dir
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy() == format!("formation-{prefix}"));
+            if named {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+        }
     }
 }
 

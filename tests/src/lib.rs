@@ -137,3 +137,123 @@ pub fn capture(scenario: &shared_types::scenario::Scenario) -> Capture {
     group_proc::engine::run(scenario, None, &mut cap).expect("in-process run");
     cap
 }
+
+/// Writes an embedded scenario, renamed `name`, with `extra` TOML appended (events, say).
+pub fn scenario_file(dir: &Path, base: &str, name: &str, extra: &str) -> PathBuf {
+    let text = group_proc::scenarios::EMBEDDED
+        .iter()
+        .find(|e| e.name == base)
+        .expect("embedded scenario")
+        .text
+        .replacen(
+            &format!("name = \"{base}\""),
+            &format!("name = \"{name}\""),
+            1,
+        );
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, format!("{text}\n{extra}\n")).expect("write scenario");
+    path
+}
+
+/// The command line of process `pid`.
+pub fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|b| {
+            b.split(|&c| c == 0)
+                .filter(|s| !s.is_empty())
+                .map(|s| String::from_utf8_lossy(s).into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The value after `flag` on process `pid`'s command line.
+pub fn arg_of(pid: u32, flag: &str) -> Option<String> {
+    let args = cmdline(pid);
+    args.iter()
+        .position(|a| a == flag)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+/// Whether process `pid` exists and is not a zombie.
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            s.rfind(')')
+                .is_some_and(|i| !s[i + 1..].trim_start().starts_with('Z'))
+        })
+        .unwrap_or(false)
+}
+
+/// Waits until none of `pids` is alive; returns how long it took, or panics after
+/// `deadline` naming the survivors.
+pub fn wait_all_gone(pids: &[u32], deadline: std::time::Duration) -> std::time::Duration {
+    let start = std::time::Instant::now();
+    loop {
+        let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+        if left.is_empty() {
+            return start.elapsed();
+        }
+        assert!(
+            start.elapsed() < deadline,
+            "processes {left:?} still alive after {deadline:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// Reads a child's stderr on a thread; `wait_for_tick(k)` blocks until the run reports
+/// (with `--progress lines`) that it recorded tick k.
+pub struct Progress {
+    rx: std::sync::mpsc::Receiver<String>,
+    /// Every line seen so far.
+    pub lines: Vec<String>,
+}
+
+impl Progress {
+    /// Starts reading `stderr`.
+    pub fn new(stderr: std::process::ChildStderr) -> Self {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            rx,
+            lines: Vec::new(),
+        }
+    }
+
+    /// Blocks until a `tick K of N` line with K ≥ `tick` (panics after `deadline`).
+    pub fn wait_for_tick(&mut self, tick: u64, deadline: std::time::Duration) -> u64 {
+        let until = std::time::Instant::now() + deadline;
+        loop {
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            let line = self
+                .rx
+                .recv_timeout(left)
+                .unwrap_or_else(|_| panic!("no progress to tick {tick}: {:?}", self.lines));
+            let reached = line
+                .strip_prefix("tick ")
+                .and_then(|r| r.split(' ').next())
+                .and_then(|k| k.parse::<u64>().ok());
+            self.lines.push(line);
+            if let Some(k) = reached.filter(|&k| k >= tick) {
+                return k;
+            }
+        }
+    }
+
+    /// The rest of stderr, once the child is done.
+    pub fn rest(mut self) -> Vec<String> {
+        self.lines.extend(self.rx.iter());
+        self.lines
+    }
+}
