@@ -29,6 +29,10 @@ pub const EMBEDDED: &[Embedded] = &[
         text: include_str!("../../scenarios/paper-lab.toml"),
     },
     Embedded {
+        name: "kill-restart",
+        text: include_str!("../../scenarios/kill-restart.toml"),
+    },
+    Embedded {
         name: "saturation",
         text: include_str!("../../scenarios/saturation.toml"),
     },

@@ -205,6 +205,27 @@ pub fn table(s: &Summary) -> String {
         );
     }
     let f = &s.figures;
+    if !f.events.is_empty() {
+        let shown: Vec<String> = f
+            .events
+            .iter()
+            .take(12)
+            .map(|e| {
+                let who = match (e.from, e.to) {
+                    (Some(a), Some(b)) => format!("{a}→{b}"),
+                    _ if e.robot == 0 => "plant".to_owned(),
+                    _ => format!("robot {}", e.robot),
+                };
+                format!("{} {who} at {:.2} s", e.kind, e.t_s)
+            })
+            .collect();
+        let more = f.events.len().saturating_sub(shown.len());
+        let _ = write!(out, "\nevents: {}", shown.join(", "));
+        if more > 0 {
+            let _ = write!(out, ", and {more} more (see --json)");
+        }
+        let _ = writeln!(out);
+    }
     let _ = writeln!(
         out,
         "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
