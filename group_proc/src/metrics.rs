@@ -183,7 +183,7 @@ impl Metrics {
         let slots: Vec<Vec2> = ids
             .iter()
             .map(|&id| {
-                let f = s.robot(id).map_or([0.0, 0.0], |r| r.slot_m);
+                let f = s.slot(id);
                 Vec2::new(f[0], f[1])
             })
             .collect();

@@ -126,7 +126,7 @@ fn path_plot(
         .ids
         .iter()
         .map(|&id| {
-            let f = scenario.robot(id).map_or([0.0, 0.0], |r| r.slot_m);
+            let f = scenario.slot(id);
             let f = Vec2::new(f[0], f[1]);
             trace
                 .t

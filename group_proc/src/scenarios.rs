@@ -33,6 +33,10 @@ pub const EMBEDDED: &[Embedded] = &[
         text: include_str!("../../scenarios/kill-restart.toml"),
     },
     Embedded {
+        name: "ring-16",
+        text: include_str!("../../scenarios/ring-16.toml"),
+    },
+    Embedded {
         name: "saturation",
         text: include_str!("../../scenarios/saturation.toml"),
     },
@@ -97,7 +101,8 @@ pub fn resolve(mut s: Scenario) -> Scenario {
         if r.initial.is_some() {
             continue;
         }
-        let f = Vec2::new(r.slot_m[0], r.slot_m[1]);
+        let f = r.slot_m.unwrap_or_default();
+        let f = Vec2::new(f[0], f[1]);
         let p = slot(&start.xi, &f);
         let v = slot_rate(&moving.xi, &moving.xi_dot, &f);
         let heading = if v.norm() > 1e-9 {

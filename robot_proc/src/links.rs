@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use shared_types::messages::{LinkStats, PeerMessage};
 use shared_types::MAX_ROBOTS;
 
-/// The model of every link of a run.
+/// The model of one link.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkModel {
     /// Mean delay d, ticks.
@@ -48,6 +48,7 @@ struct Held {
 #[derive(Debug, Clone)]
 struct Link {
     from: u32,
+    model: LinkModel,
     rng: ChaCha8Rng,
     queue: Vec<Held>,
     newest: Option<Delivered>,
@@ -112,18 +113,20 @@ pub fn is_finite(msg: &PeerMessage) -> bool {
 /// Robot i's incoming links.
 #[derive(Debug, Clone)]
 pub struct Inbox {
-    model: LinkModel,
+    timeout_s: f64,
     links: Vec<Link>,
     rejected: u64,
 }
 
 impl Inbox {
-    /// Links from each of `neighbours` to robot `me`, seeded from the scenario `seed`.
-    pub fn new(me: u32, neighbours: &[u32], model: LinkModel, seed: u64) -> Self {
+    /// Links from each neighbour (id and link model) to robot `me`, seeded from the
+    /// scenario `seed`; `timeout_s` is every link's liveness timeout.
+    pub fn new(me: u32, neighbours: &[(u32, LinkModel)], timeout_s: f64, seed: u64) -> Self {
         let links = neighbours
             .iter()
-            .map(|&from| Link {
+            .map(|&(from, model)| Link {
                 from,
+                model,
                 rng: ChaCha8Rng::seed_from_u64(link_seed(seed, from, me)),
                 queue: Vec::new(),
                 newest: None,
@@ -131,7 +134,7 @@ impl Inbox {
             })
             .collect();
         Self {
-            model,
+            timeout_s,
             links,
             rejected: 0,
         }
@@ -142,9 +145,9 @@ impl Inbox {
         !self.links.is_empty()
     }
 
-    /// The model in use.
-    pub fn model(&self) -> &LinkModel {
-        &self.model
+    /// The links' liveness timeout, s.
+    pub fn timeout_s(&self) -> f64 {
+        self.timeout_s
     }
 
     /// Takes a message from the transport (any time up to the tick it is due).
@@ -154,10 +157,10 @@ impl Inbox {
             self.rejected += 1;
             return verdict;
         }
-        let m = self.model;
         let Some(link) = self.links.iter_mut().find(|l| l.from == msg.from) else {
             return Err(Rejection::UnknownSender(msg.from));
         };
+        let m = link.model;
         let lost = link.rng.gen::<f64>() < m.loss;
         let j = m.jitter_ticks as i64;
         let jitter = if j > 0 { link.rng.gen_range(-j..=j) } else { 0 };
@@ -197,7 +200,7 @@ impl Inbox {
         tau_s: f64,
         mut on_delivery: impl FnMut(&Delivered),
     ) {
-        let timeout = self.model.timeout_s;
+        let timeout = self.timeout_s;
         for link in &mut self.links {
             let mut i = 0;
             while i < link.queue.len() {
@@ -236,12 +239,12 @@ impl Inbox {
     /// g_ij: the newest message from `from` arrived less than `timeout_s` ago (c_i).
     pub fn alive(&self, from: u32, clock_s: f64) -> bool {
         self.newest(from)
-            .is_some_and(|d| clock_s - d.arrival_clock_s < self.model.timeout_s)
+            .is_some_and(|d| clock_s - d.arrival_clock_s < self.timeout_s)
     }
 
     /// The neighbours whose link is alive, with their newest message, in id order.
     pub fn live(&self, clock_s: f64) -> impl Iterator<Item = &Delivered> + '_ {
-        let timeout = self.model.timeout_s;
+        let timeout = self.timeout_s;
         self.links.iter().filter_map(move |l| {
             l.newest
                 .as_ref()
@@ -295,7 +298,7 @@ mod tests {
     /// Sends one message a tick from robot 2 and returns the ticks at which robot 1
     /// received each (by send tick).
     fn run(model: LinkModel, seed: u64, ticks: u64) -> (Vec<(u64, u64)>, LinkStats) {
-        let mut inbox = Inbox::new(1, &[2], model, seed);
+        let mut inbox = Inbox::new(1, &[(2, model)], model.timeout_s, seed);
         let mut got = Vec::new();
         for k in 0..ticks {
             inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d| {
@@ -341,7 +344,7 @@ mod tests {
 
     #[test]
     fn link_dies_after_its_timeout() {
-        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
         inbox.accept(msg(2, 0), 0).unwrap();
         inbox.deliver(1, 0.01, 0.01, |_| {});
         assert!(inbox.alive(2, 0.01));
@@ -352,7 +355,7 @@ mod tests {
 
     #[test]
     fn newest_is_the_highest_send_stamp() {
-        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
         inbox.accept(msg(2, 5), 5).unwrap();
         inbox.accept(msg(2, 3), 5).unwrap();
         inbox.deliver(10, 0.1, 0.1, |_| {});
@@ -361,7 +364,7 @@ mod tests {
 
     #[test]
     fn malformed_messages_are_rejected_and_counted() {
-        let mut inbox = Inbox::new(1, &[2], model(1, 0, 0.0), 1);
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
         let mut nan = msg(2, 1);
         nan.xi[1] = f64::NAN;
         assert_eq!(inbox.accept(nan, 3), Err(Rejection::NotFinite(2)));

@@ -91,7 +91,7 @@ impl Robot {
             mode: scenario.control,
             dt: scenario.dt_s,
             t_start: scenario.t_start_s,
-            f: Vec2::new(spec.slot_m[0], spec.slot_m[1]),
+            f: Vec2::new(scenario.slot(id)[0], scenario.slot(id)[1]),
             compensation: links.compensation,
             hold_speed: g.hold_speed_mps,
             reference: Reference::new(&scenario.trajectory),
@@ -118,13 +118,21 @@ impl Robot {
             ),
             inbox: Inbox::new(
                 id,
-                &scenario.neighbours(id),
-                LinkModel {
-                    delay_ticks: links.delay_ticks,
-                    jitter_ticks: links.jitter_ticks,
-                    loss: links.loss,
-                    timeout_s: links.timeout_s,
-                },
+                &scenario
+                    .neighbours(id)
+                    .into_iter()
+                    .map(|j| {
+                        let l = scenario.link_model(j, id);
+                        let model = LinkModel {
+                            delay_ticks: l.delay_ticks,
+                            jitter_ticks: l.jitter_ticks,
+                            loss: l.loss,
+                            timeout_s: l.timeout_s,
+                        };
+                        (j, model)
+                    })
+                    .collect::<Vec<_>>(),
+                links.timeout_s,
                 scenario.seed,
             ),
             feedback: (g.kappa > 0.0 && scenario.control == ControlMode::Full)
@@ -210,7 +218,7 @@ impl Robot {
             let xi = r.xi;
             Running {
                 xi,
-                history: History::new(self.inbox.model().timeout_s, dt, xi),
+                history: History::new(self.inbox.timeout_s(), dt, xi),
                 governor: GovernorState::at(slot(&xi, &self.f)),
                 heading: HeadingRef::new(state.theta),
                 gains: KinematicGains::default(),
@@ -227,7 +235,7 @@ impl Robot {
                     .map(|d| {
                         let xj = Xi::from_array(d.msg.xi);
                         if self.compensation {
-                            let age = (tau - d.msg.tau_s).clamp(0.0, self.inbox.model().timeout_s);
+                            let age = (tau - d.msg.tau_s).clamp(0.0, self.inbox.timeout_s());
                             run.history.compensate(&xj, age / dt)
                         } else {
                             xj
@@ -362,7 +370,7 @@ impl Robot {
     /// away because it was dead (with the coupling on, k·e of a metre sets the whole
     /// group rushing and, with the bases at their limits, oscillating).
     fn rejoin(&mut self, state: &PlantState, tau: f64, live: &[Delivered]) {
-        let timeout = self.inbox.model().timeout_s;
+        let timeout = self.inbox.timeout_s();
         let now = |d: &Delivered| {
             let age = (tau - d.msg.tau_s).clamp(0.0, timeout);
             Xi::from_array(d.msg.xi).add_wrapped(&Xi::from_array(d.msg.xi_dot).scale(age))

@@ -114,6 +114,46 @@ pub enum Trajectory {
         #[serde(default)]
         direction: Direction,
     },
+    /// The lemniscate of Bernoulli with phase linear in time: φ(t) = phase0 + rate·t,
+    /// (X, Y) = (a cos φ, a sin φ cos φ) / (1 + sin²φ), rotated by `rot_deg` and moved to
+    /// `centre_m`. The heading is the velocity's direction (well defined at the crossing,
+    /// an inflection).
+    Lemniscate {
+        /// Centre (the crossing), m. Default (0, 0).
+        #[serde(default)]
+        centre_m: [f64; 2],
+        /// Half-width a, m (> 0).
+        a_m: f64,
+        /// Phase rate, rad/s (negative runs it the other way round).
+        rate_radps: f64,
+        /// Phase at the start, rad. Default −π/2: start at the crossing.
+        #[serde(default = "default_phase0")]
+        phase0_rad: f64,
+        /// Turns to drive. Default 1.
+        #[serde(default = "default_turns")]
+        turns: f64,
+        /// Rotation of the figure, degrees. Default 0.
+        #[serde(default)]
+        rot_deg: f64,
+    },
+    /// A smooth path through points (m) at about `speed_mps`: a cubic Hermite spline in
+    /// time, each leg lasting its chord length over the speed, tangents from the
+    /// neighbouring points (Catmull-Rom). The speed is only approximately constant: it
+    /// dips or swells a little where the path bends.
+    Waypoints {
+        /// At least two points (x, y), m; consecutive points distinct.
+        points_m: Vec<[f64; 2]>,
+        /// Speed along the chords, m/s (> 0).
+        speed_mps: f64,
+    },
+}
+
+fn default_phase0() -> f64 {
+    -std::f64::consts::FRAC_PI_2
+}
+
+fn default_turns() -> f64 {
+    1.0
 }
 
 impl Trajectory {
@@ -131,6 +171,19 @@ impl Trajectory {
                 speed_mps,
                 ..
             } => sweep_deg.to_radians() * radius_m / speed_mps,
+            Trajectory::Lemniscate {
+                rate_radps, turns, ..
+            } => turns * std::f64::consts::TAU / rate_radps.abs(),
+            Trajectory::Waypoints {
+                points_m,
+                speed_mps,
+            } => {
+                points_m
+                    .windows(2)
+                    .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+                    .sum::<f64>()
+                    / speed_mps
+            }
         }
     }
 }
@@ -283,6 +336,97 @@ impl Default for Sync {
     }
 }
 
+/// Generated formations (SPEC §16): slots numbered by the robots' rank in id order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FormationKind {
+    /// Abreast, across the direction of motion: centre out, left first.
+    Line,
+    /// One behind the other, front to back.
+    Column,
+    /// The apex first, then alternating left and right, each rank a step further back
+    /// and out (arms at ±45° behind the apex).
+    Wedge,
+    /// Row by row from the front, left to right, rows of ⌈√N⌉.
+    Grid,
+    /// On a circle: robot 1 in front (angle 0), then counter-clockwise.
+    Ring,
+}
+
+/// A formation generator: slots for the robots that give none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Formation {
+    /// The shape.
+    pub kind: FormationKind,
+    /// Distance between neighbouring slots (line, column, wedge, grid), m. Default 0.5.
+    #[serde(default = "default_spacing")]
+    pub spacing_m: f64,
+    /// Radius of a ring, m. Default 1.
+    #[serde(default = "default_radius")]
+    pub radius_m: f64,
+    /// With no `[[robots]]` at all: make robots 1..=count, on their slots.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count: Option<u32>,
+}
+
+fn default_spacing() -> f64 {
+    0.5
+}
+
+fn default_radius() -> f64 {
+    1.0
+}
+
+impl Formation {
+    /// The slot of the robot of rank `k` (0-based) in a group of `n`.
+    pub fn slot(&self, k: usize, n: usize) -> [f64; 2] {
+        let s = self.spacing_m;
+        match self.kind {
+            FormationKind::Line => {
+                let step = k.div_ceil(2) as f64 * s;
+                [0.0, if k % 2 == 1 { step } else { -step }]
+            }
+            FormationKind::Column => [-(k as f64) * s, 0.0],
+            FormationKind::Wedge => {
+                let rank = k.div_ceil(2) as f64 * s;
+                [-rank, if k % 2 == 1 { rank } else { -rank }]
+            }
+            FormationKind::Grid => {
+                let cols = (n as f64).sqrt().ceil().max(1.0) as usize;
+                let (row, col) = (k / cols, k % cols);
+                [
+                    -(row as f64) * s,
+                    ((cols - 1) as f64 / 2.0 - col as f64) * s,
+                ]
+            }
+            FormationKind::Ring => {
+                let a = std::f64::consts::TAU * k as f64 / n.max(1) as f64;
+                [self.radius_m * a.cos(), self.radius_m * a.sin()]
+            }
+        }
+    }
+}
+
+/// One directed link whose model differs from `[links]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkOverride {
+    /// Sender.
+    pub from: u32,
+    /// Receiver.
+    pub to: u32,
+    /// Mean delay, ticks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delay_ticks: Option<u32>,
+    /// Delay spread, ± ticks.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jitter_ticks: Option<u32>,
+    /// Loss probability.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loss: Option<f64>,
+}
+
 /// A robot's initial state (x, y, θ, v, ω).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -308,8 +452,10 @@ pub struct Initial {
 pub struct RobotSpec {
     /// Robot id, 1..=64, unique.
     pub id: u32,
-    /// Slot f_i in the structure frame (x forward, y left), m.
-    pub slot_m: [f64; 2],
+    /// Slot f_i in the structure frame (x forward, y left), m; default: from the
+    /// scenario's `[formation]` generator, by the robot's rank in id order.
+    #[serde(default)]
+    pub slot_m: Option<[f64; 2]>,
     /// Initial state; default: at rest on its slot, heading along the structure.
     #[serde(default)]
     pub initial: Option<Initial>,
@@ -424,13 +570,21 @@ pub struct Scenario {
     /// Every robot's base unless a robot gives its own.
     #[serde(default)]
     pub base: Base,
-    /// The communication model.
+    /// The communication model of every link.
     #[serde(default)]
     pub links: Links,
+    /// Links whose model differs (`[[link]]`: from, to, delay_ticks, jitter_ticks, loss).
+    #[serde(default, rename = "link", skip_serializing_if = "Vec::is_empty")]
+    pub link_overrides: Vec<LinkOverride>,
+    /// Generates the slots of robots that give none (and the robots themselves, with
+    /// `count`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub formation: Option<Formation>,
     /// Clock synchronization.
     #[serde(default)]
     pub sync: Sync,
-    /// The group, in any order.
+    /// The group, in any order (may be left out with `[formation] count`).
+    #[serde(default)]
     pub robots: Vec<RobotSpec>,
     /// Faults and changes at given times.
     #[serde(default)]
@@ -456,7 +610,7 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
 impl Scenario {
     /// Parses and validates a scenario; `source_name` labels the errors.
     pub fn from_toml(text: &str, source_name: &str) -> Result<Scenario, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+        let mut scenario: Scenario = toml::from_str(text).map_err(|e| {
             let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
             ScenarioError::Syntax {
                 source_name: source_name.to_owned(),
@@ -465,6 +619,7 @@ impl Scenario {
                 message: e.message().trim().replace('\n', " "),
             }
         })?;
+        scenario.generate_formation();
         let problems = scenario.validate();
         if problems.is_empty() {
             Ok(scenario)
@@ -474,6 +629,63 @@ impl Scenario {
                 problems,
             })
         }
+    }
+
+    /// Applies the `[formation]` generator: robots 1..=count if the file lists none, and
+    /// a slot for every robot that gives none, by its rank in id order.
+    pub fn generate_formation(&mut self) {
+        let Some(f) = self.formation.clone() else {
+            return;
+        };
+        if self.robots.is_empty() {
+            for id in 1..=f.count.unwrap_or(0).min(MAX_ROBOTS as u32) {
+                self.robots.push(RobotSpec {
+                    id,
+                    slot_m: None,
+                    initial: None,
+                    base: None,
+                    clock_offset_s: 0.0,
+                    clock_drift_ppm: 0.0,
+                });
+            }
+        }
+        if let Some(form) = self.formation.as_mut() {
+            form.count = None;
+        }
+        let ids = self.robot_ids();
+        let n = ids.len();
+        for r in &mut self.robots {
+            if r.slot_m.is_none() {
+                let rank = ids.iter().position(|&i| i == r.id).unwrap_or(0);
+                r.slot_m = Some(f.slot(rank, n));
+            }
+        }
+    }
+
+    /// Robot `id`'s slot f_i, m (the origin for an unknown robot).
+    pub fn slot(&self, id: u32) -> [f64; 2] {
+        self.robot(id).and_then(|r| r.slot_m).unwrap_or([0.0, 0.0])
+    }
+
+    /// The model of link `from` → `to`: `[links]` with its `[[link]]` override, if any.
+    pub fn link_model(&self, from: u32, to: u32) -> Links {
+        let mut l = self.links.clone();
+        for o in self
+            .link_overrides
+            .iter()
+            .filter(|o| o.from == from && o.to == to)
+        {
+            if let Some(d) = o.delay_ticks {
+                l.delay_ticks = d;
+            }
+            if let Some(j) = o.jitter_ticks {
+                l.jitter_ticks = j;
+            }
+            if let Some(p) = o.loss {
+                l.loss = p;
+            }
+        }
+        l
     }
 
     /// The scenario as TOML, floats in shortest round-trip form.
@@ -563,13 +775,22 @@ impl Scenario {
                 ids.insert(r.id),
                 format!("robots.id = {}: appears twice, ids must be unique", r.id),
             );
-            check(
-                r.slot_m.iter().all(|v| v.is_finite() && v.abs() <= 1e4),
-                format!(
-                    "robot {}: slot_m = {:?}: must be finite, within ±1e4 m",
-                    r.id, r.slot_m
+            match r.slot_m {
+                None => check(
+                    false,
+                    format!(
+                        "robot {}: no slot_m and no [formation] to generate one",
+                        r.id
+                    ),
                 ),
-            );
+                Some(slot) => check(
+                    slot.iter().all(|v| v.is_finite() && v.abs() <= 1e4),
+                    format!(
+                        "robot {}: slot_m = {slot:?}: must be finite, within ±1e4 m",
+                        r.id
+                    ),
+                ),
+            }
             if let Some(i) = &r.initial {
                 check(
                     [i.x_m, i.y_m, i.theta_deg, i.v_mps, i.w_radps]
@@ -598,17 +819,57 @@ impl Scenario {
         }
         for (a, ra) in self.robots.iter().enumerate() {
             for rb in &self.robots[a + 1..] {
-                let d = ((ra.slot_m[0] - rb.slot_m[0]).powi(2)
-                    + (ra.slot_m[1] - rb.slot_m[1]).powi(2))
-                .sqrt();
+                let (Some(sa), Some(sb)) = (ra.slot_m, rb.slot_m) else {
+                    continue;
+                };
                 check(
-                    d > 1e-3,
+                    (sa[0] - sb[0]).hypot(sa[1] - sb[1]) > 1e-3,
                     format!(
-                        "robots {} and {}: slots {:?} and {:?} coincide; slots must be distinct",
-                        ra.id, rb.id, ra.slot_m, rb.slot_m
+                        "robots {} and {}: slots {sa:?} and {sb:?} coincide; slots must be distinct",
+                        ra.id, rb.id
                     ),
                 );
             }
+        }
+        if let Some(f) = &self.formation {
+            check(
+                f.spacing_m.is_finite() && f.spacing_m >= 0.01 && f.spacing_m <= 1e3,
+                format!(
+                    "formation.spacing_m = {}: must be within 0.01..=1000 m",
+                    f.spacing_m
+                ),
+            );
+            check(
+                f.radius_m.is_finite() && f.radius_m >= 0.01 && f.radius_m <= 1e3,
+                format!(
+                    "formation.radius_m = {}: must be within 0.01..=1000 m",
+                    f.radius_m
+                ),
+            );
+        }
+        for o in &self.link_overrides {
+            check(
+                ids.contains(&o.from) && ids.contains(&o.to) && o.from != o.to,
+                format!(
+                    "link {} → {}: must join two different robots of the group",
+                    o.from, o.to
+                ),
+            );
+            let m = self.link_model(o.from, o.to);
+            check(
+                m.delay_ticks >= 1 && m.jitter_ticks < m.delay_ticks && m.delay_ticks <= 1000,
+                format!(
+                    "link {} → {}: delay_ticks = {}, jitter_ticks = {}: need 1 ≤ delay ≤ 1000 and jitter < delay",
+                    o.from, o.to, m.delay_ticks, m.jitter_ticks
+                ),
+            );
+            check(
+                m.loss.is_finite() && (0.0..1.0).contains(&m.loss),
+                format!(
+                    "link {} → {}: loss = {}: must be within [0, 1)",
+                    o.from, o.to, m.loss
+                ),
+            );
         }
         if self.topology == Topology::Edges {
             check(
@@ -856,6 +1117,59 @@ fn validate_trajectory(t: &Trajectory, check: &mut impl FnMut(bool, String)) {
                 format!("trajectory.speed_mps = {speed_mps}: must be within 0.001..=10 m/s"),
             );
         }
+        Trajectory::Lemniscate {
+            centre_m,
+            a_m,
+            rate_radps,
+            phase0_rad,
+            turns,
+            rot_deg,
+        } => {
+            check(
+                finite(centre_m) && phase0_rad.is_finite() && rot_deg.is_finite(),
+                "trajectory: centre_m, phase0_rad and rot_deg must be finite".to_owned(),
+            );
+            check(
+                a_m.is_finite() && *a_m >= 0.01 && *a_m <= 1e5,
+                format!("trajectory.a_m = {a_m}: must be within 0.01..=1e5 m"),
+            );
+            check(
+                rate_radps.is_finite() && rate_radps.abs() >= 1e-4 && rate_radps.abs() <= 10.0,
+                format!(
+                    "trajectory.rate_radps = {rate_radps}: |rate| must be within 1e-4..=10 rad/s"
+                ),
+            );
+            check(
+                turns.is_finite() && *turns > 0.0 && *turns <= 1000.0,
+                format!("trajectory.turns = {turns}: must be within (0, 1000]"),
+            );
+        }
+        Trajectory::Waypoints {
+            points_m,
+            speed_mps,
+        } => {
+            check(
+                (2..=10_000).contains(&points_m.len()),
+                format!(
+                    "trajectory.points_m: {} points, need 2..=10000",
+                    points_m.len()
+                ),
+            );
+            check(
+                points_m.iter().all(|p| finite(p)),
+                "trajectory.points_m: every point must be finite, within ±1e6 m".to_owned(),
+            );
+            check(
+                points_m
+                    .windows(2)
+                    .all(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) > 1e-3),
+                "trajectory.points_m: consecutive points must be at least 1 mm apart".to_owned(),
+            );
+            check(
+                speed_mps.is_finite() && *speed_mps >= 1e-3 && *speed_mps <= 10.0,
+                format!("trajectory.speed_mps = {speed_mps}: must be within 0.001..=10 m/s"),
+            );
+        }
     }
 }
 
@@ -1020,12 +1334,86 @@ slot_m = [0.0, 0.5]
     }
 
     #[test]
+    fn generated_formations_number_their_slots_as_spec_says() {
+        let f = |kind| Formation {
+            kind,
+            spacing_m: 1.0,
+            radius_m: 2.0,
+            count: None,
+        };
+        let line: Vec<_> = (0..5).map(|k| f(FormationKind::Line).slot(k, 5)).collect();
+        assert_eq!(
+            line,
+            [[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.0, 2.0], [0.0, -2.0]]
+        );
+        let column: Vec<_> = (0..3)
+            .map(|k| f(FormationKind::Column).slot(k, 3))
+            .collect();
+        assert_eq!(column, [[0.0, 0.0], [-1.0, 0.0], [-2.0, 0.0]]);
+        let wedge: Vec<_> = (0..5).map(|k| f(FormationKind::Wedge).slot(k, 5)).collect();
+        assert_eq!(
+            wedge,
+            [
+                [0.0, 0.0],
+                [-1.0, 1.0],
+                [-1.0, -1.0],
+                [-2.0, 2.0],
+                [-2.0, -2.0]
+            ]
+        );
+        let grid: Vec<_> = (0..5).map(|k| f(FormationKind::Grid).slot(k, 5)).collect();
+        assert_eq!(
+            grid,
+            [
+                [0.0, 1.0],
+                [0.0, 0.0],
+                [0.0, -1.0],
+                [-1.0, 1.0],
+                [-1.0, 0.0]
+            ]
+        );
+        let ring = f(FormationKind::Ring);
+        assert_eq!(ring.slot(0, 4), [2.0, 0.0]);
+        let q = ring.slot(1, 4);
+        assert!(
+            q[0].abs() < 1e-12 && (q[1] - 2.0).abs() < 1e-12,
+            "counter-clockwise: {q:?}"
+        );
+    }
+
+    #[test]
+    fn a_formation_with_a_count_makes_the_robots() {
+        let text = MINIMAL.split("[[robots]]").next().unwrap().to_owned()
+            + "[formation]\nkind = \"ring\"\nradius_m = 1.5\ncount = 16\n";
+        let s = Scenario::from_toml(&text, "ring").unwrap();
+        assert_eq!(s.robot_ids(), (1..=16).collect::<Vec<_>>());
+        assert_eq!(s.slot(1), [1.5, 0.0]);
+        // written back, the slots are explicit and the robots are not made twice
+        let back = Scenario::from_toml(&s.to_toml().unwrap(), "back").unwrap();
+        assert_eq!(back, s);
+    }
+
+    #[test]
+    fn link_overrides_change_one_direction_only() {
+        let text = MINIMAL.to_owned() + "[[link]]\nfrom = 1\nto = 2\ndelay_ticks = 7\nloss = 0.5\n";
+        let s = Scenario::from_toml(&text, "links").unwrap();
+        assert_eq!(s.link_model(1, 2).delay_ticks, 7);
+        assert_eq!(s.link_model(1, 2).loss, 0.5);
+        assert_eq!(s.link_model(2, 1).delay_ticks, 1);
+        let bad = MINIMAL.to_owned() + "[[link]]\nfrom = 1\nto = 9\n";
+        assert!(Scenario::from_toml(&bad, "bad")
+            .unwrap_err()
+            .to_string()
+            .contains("link 1 → 9"));
+    }
+
+    #[test]
     fn topologies_follow_robot_ids() {
         let mut s = Scenario::from_toml(MINIMAL, "t").unwrap();
         for id in 3..=5 {
             s.robots.push(RobotSpec {
                 id,
-                slot_m: [id as f64, 0.0],
+                slot_m: Some([id as f64, 0.0]),
                 initial: None,
                 base: None,
                 clock_offset_s: 0.0,
