@@ -5,4 +5,5 @@ mod errors;
 mod experiments;
 mod faults;
 mod fidelity;
+mod hostile;
 mod processes;

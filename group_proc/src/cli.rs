@@ -372,16 +372,30 @@ pub fn main(cli: Cli) -> u8 {
             }
             Ok(0)
         }
-        Command::Validate { file } => scenarios::load(&file).map_err(CliError::from).map(|s| {
-            println!(
-                "{file}: ok — {} robots, {} ticks of {} s, control {}",
-                s.robots.len(),
-                s.ticks(),
-                s.dt_s,
-                s.control
-            );
-            0
-        }),
+        Command::Validate { file } => match scenarios::load(&file) {
+            Ok(s) => {
+                println!(
+                    "{file}: ok — {} robots, {} ticks of {} s, control {}",
+                    s.robots.len(),
+                    s.ticks(),
+                    s.dt_s,
+                    s.control
+                );
+                Ok(0)
+            }
+            // every problem on its own line
+            Err(LoadError::Invalid(ScenarioError::Invalid {
+                source_name,
+                problems,
+            })) => {
+                eprintln!("{source_name}: {} problem(s):", problems.len());
+                for p in &problems {
+                    eprintln!("  - {p}");
+                }
+                Ok(2)
+            }
+            Err(e) => Err(e.into()),
+        },
     };
     match result {
         Ok(code) => code,
