@@ -8,6 +8,7 @@ use crate::summary::{self, Summary};
 use crate::supervisor::{self, Ending, ProcessOptions, Progress, RestartPolicy, SupervisorError};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use shared_types::scenario::{ControlMode, Scenario, ScenarioError};
+use shared_types::transport::{WaitStrategy, Waiter};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -126,6 +127,40 @@ pub struct RunArgs {
     /// `tick K of N` as rows are recorded), `off`.
     #[arg(long, value_enum, default_value_t = ProgressArg::Auto)]
     pub progress: ProgressArg,
+    /// Real-time mode: the plant runs at 1/dt on the wall clock, robots on arrival of
+    /// their state, commands apply when they arrive (SPEC §13).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Override the scenario's tick, s (real time: 0.01 = 100 Hz, down to 0.001 = 1 kHz).
+    #[arg(long)]
+    pub dt_s: Option<f64>,
+    /// How every process waits for its next message.
+    #[arg(long, value_enum, default_value_t = WaitArg::Block)]
+    pub wait: WaitArg,
+    /// The spin budget of `--wait spin-then-block`, µs.
+    #[arg(long, default_value_t = 30)]
+    pub spin_us: u64,
+}
+
+/// `--wait`.
+#[derive(ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitArg {
+    /// Block on the iceoryx2 event at once.
+    Block,
+    /// Poll for a bounded budget (--spin-us), then block.
+    SpinThenBlock,
+    /// Poll (dedicated cores only); every wait keeps its timeout.
+    Poll,
+}
+
+impl From<WaitArg> for WaitStrategy {
+    fn from(w: WaitArg) -> Self {
+        match w {
+            WaitArg::Block => WaitStrategy::Block,
+            WaitArg::SpinThenBlock => WaitStrategy::SpinThenBlock,
+            WaitArg::Poll => WaitStrategy::Poll,
+        }
+    }
 }
 
 /// `--restart-policy`.
@@ -164,6 +199,10 @@ impl Default for RunArgs {
             restart_policy: RestartPolicyArg::Never,
             max_restarts: 3,
             progress: ProgressArg::Auto,
+            realtime: false,
+            dt_s: None,
+            wait: WaitArg::Block,
+            spin_us: 30,
         }
     }
 }
@@ -174,6 +213,9 @@ pub enum CliError {
     /// Bad input: exit code 2.
     #[error(transparent)]
     Load(#[from] LoadError),
+    /// Options that do not go together: exit code 2.
+    #[error("{0}")]
+    Usage(String),
     /// Bad input: exit code 2.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
@@ -200,7 +242,7 @@ impl CliError {
     /// The process exit code for this error.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CliError::Load(_) | CliError::Scenario(_) => 2,
+            CliError::Load(_) | CliError::Scenario(_) | CliError::Usage(_) => 2,
             _ => 1,
         }
     }
@@ -221,13 +263,18 @@ pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
         s.control = c.into();
     }
     if let Some(until) = args.until_s {
+        // a shortened run never reaches the events past its end
         s.duration_s = Some(until);
+        s.events.retain(|e| e.t_s() < until);
     }
     if let Some(kappa) = args.kappa {
         s.gains.kappa = kappa;
     }
     if let Some(seed) = args.seed {
         s.seed = seed;
+    }
+    if let Some(dt) = args.dt_s {
+        s.dt_s = dt;
     }
     s.sync.enabled &= !args.no_sync;
     s.links.compensation &= !args.no_compensation;
@@ -245,6 +292,12 @@ pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
 /// Runs a scenario as `run` does, without printing.
 pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, CliError> {
     let s = scenario_for(args)?;
+    if args.realtime && args.in_process {
+        return Err(CliError::Usage(
+            "--realtime paces the plant process by the wall clock; it cannot run --in-process"
+                .to_owned(),
+        ));
+    }
     let out_err = |path: &std::path::Path| {
         let path = path.display().to_string();
         move |source| CliError::Output { path, source }
@@ -280,6 +333,11 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
                 RestartPolicyArg::OnFailure => RestartPolicy::OnFailure,
             },
             max_restarts: args.max_restarts,
+            waiter: Waiter {
+                strategy: args.wait.into(),
+                spin: std::time::Duration::from_micros(args.spin_us),
+            },
+            realtime: args.realtime,
         };
         let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
         (done.ending, done.prefix.to_string())
@@ -292,6 +350,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     let summary = Summary::new(
         &s,
         args.in_process,
+        args.realtime,
         recorded.rows,
         wall,
         ending,

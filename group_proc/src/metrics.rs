@@ -138,6 +138,23 @@ pub struct Figures {
     pub rejected_messages: u64,
     /// What happened, in tick order.
     pub events: Vec<RunEvent>,
+    /// Real time: ticks that missed their deadline.
+    pub deadline_misses: u64,
+    /// Real time: `deadline_misses` over the ticks run.
+    pub deadline_miss_fraction: f64,
+    /// Closed-loop cycle latency (state k published → command k at the plant), µs.
+    pub cycle_latency_us: CycleLatency,
+}
+
+/// Percentiles of the closed-loop cycle latency, µs.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub struct CycleLatency {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
 }
 
 struct PairAcc {
@@ -167,6 +184,7 @@ pub struct Metrics {
     rejected_robots: Vec<u64>,
     rejected_plant: u64,
     clock_error: Vec<f64>,
+    last_plant: Option<(u64, u64, CycleLatency)>,
     link_stats: std::collections::BTreeMap<(u32, u32), LinkSummary>,
     scheduled_kills: Vec<(u64, u32)>,
     events: Vec<RunEvent>,
@@ -220,6 +238,7 @@ impl Metrics {
             rejected_robots: vec![0; n],
             rejected_plant: 0,
             clock_error: vec![0.0; n],
+            last_plant: None,
             link_stats: Default::default(),
             scheduled_kills: s
                 .events
@@ -319,6 +338,15 @@ impl Metrics {
             }
         }
         self.rejected_plant = plant.rejected_commands;
+        self.last_plant = Some((
+            plant.tick,
+            plant.deadline_misses,
+            CycleLatency {
+                p50: plant.cycle_p50_us,
+                p99: plant.cycle_p99_us,
+                max: plant.cycle_max_us,
+            },
+        ));
         let mut taus = Vec::new();
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
@@ -468,6 +496,11 @@ impl Metrics {
             sync_error_final_s: self.sync_last,
             rejected_messages: self.rejected_plant + self.rejected_robots.iter().sum::<u64>(),
             events,
+            deadline_misses: self.last_plant.map_or(0, |p| p.1),
+            deadline_miss_fraction: self
+                .last_plant
+                .map_or(0.0, |(tick, misses, _)| misses as f64 / (tick + 1) as f64),
+            cycle_latency_us: self.last_plant.map_or_else(CycleLatency::default, |p| p.2),
         }
     }
 }

@@ -7,7 +7,7 @@
 //! files are byte-identical exactly when the runs were identical to the bit.
 
 use crate::metrics::{Figures, Metrics};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE};
+use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE, NO_COMMAND};
 use shared_types::scenario::Scenario;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -146,9 +146,9 @@ impl Recorder {
         let Some(plant) = &p.plant else {
             return false;
         };
-        ids.iter()
-            .zip(&p.robots)
-            .all(|(id, r)| r.is_some() || plant.records[*id as usize - 1].flags & GONE != 0)
+        ids.iter().zip(&p.robots).all(|(id, r)| {
+            r.is_some() || plant.records[*id as usize - 1].flags & (GONE | NO_COMMAND) != 0
+        })
     }
 
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
@@ -239,6 +239,10 @@ impl TelemetrySink for Recorder {
         let Some(i) = self.ids.iter().position(|&id| id == t.robot) else {
             return Ok(());
         };
+        if t.tick < self.next_tick {
+            // real time: a robot that reported after the plant closed the tick without it
+            return Ok(());
+        }
         self.slot(t.tick).robots[i] = Some(*t);
         self.write_ready(false)
     }

@@ -12,7 +12,7 @@ use std::fmt::Write;
 pub struct Summary {
     /// Scenario name.
     pub scenario: String,
-    /// `lockstep` (the plant is the clock).
+    /// `lockstep` (the plant is the clock) or `realtime` (the wall clock is).
     pub mode: &'static str,
     /// `full`, `tracking-only` or `feedforward`.
     pub control: &'static str,
@@ -55,6 +55,7 @@ impl Summary {
     pub fn new(
         scenario: &Scenario,
         in_process: bool,
+        realtime: bool,
         ticks: u64,
         wall_time_s: f64,
         ending: Ending,
@@ -63,7 +64,7 @@ impl Summary {
     ) -> Self {
         Self {
             scenario: scenario.name.clone(),
-            mode: "lockstep",
+            mode: if realtime { "realtime" } else { "lockstep" },
             control: scenario.control.as_str(),
             variant: variant(scenario),
             in_process,
@@ -205,6 +206,18 @@ pub fn table(s: &Summary) -> String {
         );
     }
     let f = &s.figures;
+    if s.mode == "realtime" {
+        let _ = writeln!(
+            out,
+            "\nreal time at {:.0} Hz: {} deadline misses ({:.3} %) · cycle latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+            1.0 / s.dt_s,
+            f.deadline_misses,
+            f.deadline_miss_fraction * 100.0,
+            f.cycle_latency_us.p50,
+            f.cycle_latency_us.p99,
+            f.cycle_latency_us.max
+        );
+    }
     if !f.events.is_empty() {
         let shown: Vec<String> = f
             .events

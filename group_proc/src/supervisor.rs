@@ -260,6 +260,10 @@ pub struct ProcessOptions {
     pub restart_policy: RestartPolicy,
     /// Restarts per robot under `on-failure`.
     pub max_restarts: u32,
+    /// How every process waits for its messages.
+    pub waiter: transport::Waiter,
+    /// Real-time mode: the plant paced by the wall clock.
+    pub realtime: bool,
 }
 
 /// The barriers of a scenario: after tick k, kill these, start those (their restart
@@ -312,7 +316,14 @@ pub fn run_processes(
             prefix.to_string(),
             "--supervisor-pid".to_owned(),
             std::process::id().to_string(),
-        ],
+            "--wait".to_owned(),
+            opts.waiter.strategy.as_str().to_owned(),
+            "--spin-us".to_owned(),
+            opts.waiter.spin.as_micros().to_string(),
+        ]
+        .into_iter()
+        .chain(opts.realtime.then(|| "--realtime".to_owned()))
+        .collect(),
         robot_bin,
         plant: None,
         robots: Default::default(),

@@ -16,7 +16,7 @@ use shared_types::messages::{
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, Waiter, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -122,6 +122,69 @@ impl Watch {
     }
 }
 
+/// The closed-loop cycle latency: state k published → robot i's command k taken.
+struct Latency {
+    histogram: hdrhistogram::Histogram<u64>,
+    tick: u64,
+    published: Instant,
+    /// p50, p99, max as last refreshed, µs.
+    percentiles: [f64; 3],
+}
+
+impl Latency {
+    fn new() -> Self {
+        Self {
+            // 1 µs .. 60 s at 3 significant figures
+            histogram: hdrhistogram::Histogram::new_with_bounds(1, 60_000_000, 3)
+                .expect("valid histogram bounds"),
+            tick: 0,
+            published: Instant::now(),
+            percentiles: [0.0; 3],
+        }
+    }
+
+    fn published(&mut self, tick: u64) {
+        self.tick = tick;
+        self.published = Instant::now();
+    }
+
+    /// A fresh command for the tick just published came in.
+    fn command(&mut self, tick: u64) {
+        if tick == self.tick {
+            let us = self.published.elapsed().as_micros() as u64;
+            let _ = self.histogram.record(us.clamp(1, 60_000_000));
+        }
+    }
+
+    fn refresh(&mut self) {
+        if !self.histogram.is_empty() {
+            self.percentiles = [
+                self.histogram.value_at_quantile(0.5) as f64,
+                self.histogram.value_at_quantile(0.99) as f64,
+                self.histogram.max() as f64,
+            ];
+        }
+    }
+
+    fn fill(&self, t: &mut PlantTelemetry) {
+        [t.cycle_p50_us, t.cycle_p99_us, t.cycle_max_us] = self.percentiles;
+    }
+}
+
+/// Takes every command waiting, timing the fresh ones; refused ones are counted by the
+/// plant.
+fn take_commands(ports: &Ports, plant: &mut Plant, latency: &mut Latency) -> Result<(), IpcError> {
+    for r in &ports.robots {
+        transport::drain(&r.cmd, &r.cmd_name, |c| {
+            let fresh = !plant.has_command(c.robot);
+            if plant.command(&c).is_ok() && fresh {
+                latency.command(c.tick);
+            }
+        })?;
+    }
+    Ok(())
+}
+
 /// What the plant has heard from the robots and the supervisor between ticks.
 #[derive(Debug, Default)]
 struct Heard {
@@ -143,12 +206,22 @@ impl Heard {
         &mut self,
         ports: &Ports,
         plant: &mut Plant,
+        waiter: &Waiter,
         timeout: Duration,
     ) -> Result<bool, IpcError> {
         let mut ids = Vec::new();
-        let woke = transport::wait_ids(&ports.cmd_event, timeout, &ports.cmd_event_name, |id| {
-            ids.push(id)
-        })?;
+        let woke = waiter.wait(
+            &ports.cmd_event,
+            timeout,
+            &ports.cmd_event_name,
+            || {
+                ports
+                    .robots
+                    .iter()
+                    .any(|r| r.cmd.has_samples().unwrap_or(true))
+            },
+            |id| ids.push(id),
+        )?;
         // the supervisor notifies after each control message; a timeout looks anyway
         if woke && !ids.contains(&event_ids::CONTROL) {
             self.ready
@@ -222,7 +295,7 @@ fn run_ticks(
             let started = Instant::now();
             let mut watch = Watch(Instant::now());
             while let Some(&missing) = ids.iter().find(|id| !heard.ready.contains(id)) {
-                heard.wake(&ports, plant, WAIT_SLICE)?;
+                heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
                 if check(plant, heard, &mut watch, &[])? {
                     return Ok(true);
                 }
@@ -237,8 +310,31 @@ fn run_ticks(
         return Ok(Outcome::Stopped);
     }
 
+    // the clock: lockstep waits for every command; real time keeps the wall clock's
+    // deadlines, start + k·dt, and applies what has come when a deadline passes
+    if ctx.realtime {
+        plant.accept_late_commands();
+    }
+    let dt = Duration::from_secs_f64(scenario.dt_s);
+    let epoch = Instant::now();
+    let deadline = |k: u64| epoch + dt.mul_f64(k as f64);
+    let mut latency = Latency::new();
+    let mut misses = 0u64;
     for _ in 0..scenario.ticks() {
         let k = plant.tick();
+        if ctx.realtime {
+            // every command of the last tick is in (or its deadline passed): sleep to this
+            // tick's deadline — a plain timed sleep, which keeps to the microsecond where
+            // an event wait with a timeout can overshoot by milliseconds
+            if let Some(left) = deadline(k).checked_duration_since(Instant::now()) {
+                std::thread::sleep(left);
+            }
+            heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
+            take_commands(&ports, plant, &mut latency)?;
+            if heard.stop || t.termination_requested() {
+                return Ok(Outcome::Stopped);
+            }
+        }
         for change in plant.begin_tick() {
             if let Lifecycle::Kill(id) = change {
                 heard.ready.remove(&id);
@@ -259,32 +355,44 @@ fn run_ticks(
             }
         }
         transport::notify(&ports.tick, event_ids::TICK, &ports.tick_name)?;
+        latency.published(k);
+        let late = ctx.realtime && Instant::now() > deadline(k) + dt / 2;
 
-        // the tick barrier: every live robot's command k
+        // lockstep: every live robot's command k; real time: what comes by the next deadline
         let mut watch = Watch(Instant::now());
         loop {
-            for r in &ports.robots {
-                transport::drain(&r.cmd, &r.cmd_name, |c| {
-                    // refused commands are counted by the plant
-                    let _ = plant.command(&c);
-                })?;
-            }
+            take_commands(&ports, plant, &mut latency)?;
             let missing: Vec<u32> = plant
                 .robot_ids()
                 .filter(|&id| !plant.is_gone(id) && !plant.has_command(id))
                 .collect();
-            if missing.is_empty() {
+            let left = deadline(k + 1).checked_duration_since(Instant::now());
+            if missing.is_empty() || (ctx.realtime && left.is_none()) {
+                if ctx.realtime && (late || !missing.is_empty()) {
+                    misses += 1;
+                }
                 break;
             }
             if heard.stop {
                 return Ok(Outcome::Stopped);
             }
-            heard.wake(&ports, plant, WAIT_SLICE)?;
+            let slice = match left {
+                Some(left) if ctx.realtime => left.min(WAIT_SLICE),
+                _ => WAIT_SLICE,
+            };
+            heard.wake(&ports, plant, &ctx.waiter, slice)?;
             if check(plant, &heard, &mut watch, &missing)? {
                 return Ok(Outcome::Stopped);
             }
         }
-        transport::send(&ports.telemetry, plant.telemetry(), &ports.telemetry_name)?;
+        let mut record = plant.telemetry();
+        record.deadline_misses = misses;
+        // percentiles walk the histogram: refreshed now and then, and on the last tick
+        if k % 128 == 0 || k + 1 == scenario.ticks() {
+            latency.refresh();
+        }
+        latency.fill(&mut record);
+        transport::send(&ports.telemetry, record, &ports.telemetry_name)?;
 
         // the supervisor's barrier: kills at k, restarts at k + 1
         if plant.barrier_after(k) {
@@ -294,7 +402,7 @@ fn run_ticks(
                 &ports.supervisor_name,
             )?;
             while heard.released != Some(k) {
-                heard.wake(&ports, plant, WAIT_SLICE)?;
+                heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
                 if check(plant, &heard, &mut watch, &[])? {
                     return Ok(Outcome::Stopped);
                 }

@@ -9,7 +9,7 @@
 use crate::model::{BaseParams, BaseState};
 use shared_types::messages::{
     PlantRobotRecord, PlantState, PlantTelemetry, VelocityCommand, GONE, LIMITED_ANGULAR,
-    LIMITED_LINEAR, WATCHDOG,
+    LIMITED_LINEAR, NO_COMMAND, WATCHDOG,
 };
 use shared_types::scenario::{Event, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -55,7 +55,8 @@ struct Base {
     /// The command being held (zero-order hold), already clamped.
     applied: (f64, f64),
     last_cmd_tick: Option<u64>,
-    pending: Option<(f64, f64)>,
+    /// The newest command taken since the last integration: (its tick, u_v, u_ω).
+    pending: Option<(u64, f64, f64)>,
     flags: u32,
 }
 
@@ -80,6 +81,9 @@ pub struct Plant {
     next_event: usize,
     lifecycle: Vec<(u64, Lifecycle)>,
     rejected: u64,
+    /// Real time: a command that arrives late still applies (zero-order hold of the
+    /// newest); in lockstep only the current tick's command is taken.
+    late_commands: bool,
 }
 
 impl Plant {
@@ -132,6 +136,7 @@ impl Plant {
             next_event: 0,
             lifecycle,
             rejected: 0,
+            late_commands: false,
         })
     }
 
@@ -162,6 +167,11 @@ impl Plant {
             }
         }
         now
+    }
+
+    /// Real-time mode: take late commands too (the newest applies).
+    pub fn accept_late_commands(&mut self) {
+        self.late_commands = true;
     }
 
     /// The current tick k.
@@ -203,8 +213,14 @@ impl Plant {
     pub fn telemetry(&self) -> PlantTelemetry {
         let mut records = [PlantRobotRecord::default(); MAX_ROBOTS];
         for b in &self.bases {
+            let fresh = b.pending.is_some_and(|(t, _, _)| t == self.tick);
             records[b.id as usize - 1] = PlantRobotRecord {
-                flags: b.flags,
+                flags: b.flags
+                    | if fresh || b.flags & GONE != 0 {
+                        0
+                    } else {
+                        NO_COMMAND
+                    },
                 reserved: 0,
                 x: b.state.x,
                 y: b.state.y,
@@ -219,6 +235,10 @@ impl Plant {
             robots: self.bases.len() as u32,
             reserved: 0,
             rejected_commands: self.rejected,
+            deadline_misses: 0,
+            cycle_p50_us: 0.0,
+            cycle_p99_us: 0.0,
+            cycle_max_us: 0.0,
             records,
         }
     }
@@ -228,7 +248,7 @@ impl Plant {
         let now = self.tick;
         let verdict = if !cmd.u_v.is_finite() || !cmd.u_w.is_finite() {
             Err(CommandRejection::NotFinite(cmd.robot))
-        } else if cmd.tick != now {
+        } else if cmd.tick > now || (cmd.tick < now && !self.late_commands) {
             Err(CommandRejection::WrongTick {
                 robot: cmd.robot,
                 tick: cmd.tick,
@@ -237,7 +257,9 @@ impl Plant {
         } else {
             match self.base_mut(cmd.robot) {
                 Some(b) => {
-                    b.pending = Some((cmd.u_v, cmd.u_w));
+                    if b.pending.is_none_or(|(t, _, _)| cmd.tick >= t) {
+                        b.pending = Some((cmd.tick, cmd.u_v, cmd.u_w));
+                    }
                     Ok(())
                 }
                 None => Err(CommandRejection::UnknownRobot(cmd.robot)),
@@ -251,7 +273,10 @@ impl Plant {
 
     /// Whether robot `id` has sent its command for the current tick.
     pub fn has_command(&self, id: u32) -> bool {
-        self.bases.iter().any(|b| b.id == id && b.pending.is_some())
+        let now = self.tick;
+        self.bases
+            .iter()
+            .any(|b| b.id == id && b.pending.is_some_and(|(t, _, _)| t == now))
     }
 
     /// Marks robot `id` gone (killed) or back; a gone robot is not waited for.
@@ -296,7 +321,7 @@ impl Plant {
         for b in &mut self.bases {
             let gone = b.flags & GONE;
             let mut flags = gone;
-            if let Some((u_v, u_w)) = b.pending.take() {
+            if let Some((_, u_v, u_w)) = b.pending.take() {
                 let c = b.params.clamp(u_v, u_w);
                 b.applied = (c.u_v, c.u_w);
                 b.last_cmd_tick = Some(k);

@@ -161,7 +161,13 @@ fn run_ticks(
             } else {
                 WAIT_SLICE
             };
-            transport::wait(&ports.tick, timeout, &ports.name_tick)?;
+            ctx.waiter.wait(
+                &ports.tick,
+                timeout,
+                &ports.name_tick,
+                || ports.state.has_samples().unwrap_or(true),
+                |_| {},
+            )?;
             if last_check.elapsed() >= WAIT_TIMEOUT {
                 last_check = Instant::now();
                 if !supervisor_alive() {

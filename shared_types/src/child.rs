@@ -25,6 +25,10 @@ pub struct RunContext {
     /// The supervisor's folder for the run (the scenario file's), removed by the last
     /// process out if the supervisor cannot.
     pub run_dir: Option<std::path::PathBuf>,
+    /// How to wait for messages.
+    pub waiter: crate::transport::Waiter,
+    /// Real-time mode: the plant runs on the wall clock.
+    pub realtime: bool,
 }
 
 impl RunContext {
@@ -32,5 +36,77 @@ impl RunContext {
     pub fn supervisor_alive(&self) -> bool {
         self.supervisor_pid
             .is_none_or(|pid| std::os::unix::process::parent_id() == pid)
+    }
+}
+
+/// The command line every child process of a run takes from the supervisor.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ChildArgs {
+    /// The resolved scenario file the supervisor wrote for this run.
+    #[arg(long)]
+    pub scenario: std::path::PathBuf,
+    /// The run's service prefix.
+    #[arg(long)]
+    pub prefix: String,
+    /// Exit when this process (the supervisor) is no longer our parent.
+    #[arg(long)]
+    pub supervisor_pid: Option<u32>,
+    /// How to wait for messages: block, spin-then-block, poll.
+    #[arg(long, default_value = "block")]
+    pub wait: String,
+    /// Spin budget of spin-then-block, µs.
+    #[arg(long, default_value_t = 30)]
+    pub spin_us: u64,
+    /// Real-time mode: the plant runs on the wall clock.
+    #[arg(long)]
+    pub realtime: bool,
+}
+
+/// A child's command line that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ChildError {
+    /// The scenario file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The scenario file is not valid.
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    /// The prefix is not valid.
+    #[error(transparent)]
+    Prefix(#[from] crate::services::InvalidPrefix),
+    /// Unknown wait strategy.
+    #[error("unknown wait strategy {0:?}: use block, spin-then-block or poll")]
+    Wait(String),
+}
+
+impl ChildArgs {
+    /// Ties this process to its supervisor ([`die_with_parent`]), reads the scenario
+    /// and builds the run context.
+    pub fn load(&self) -> Result<(crate::scenario::Scenario, RunContext), ChildError> {
+        die_with_parent(self.supervisor_pid);
+        let path = self.scenario.display().to_string();
+        let text = std::fs::read_to_string(&self.scenario).map_err(|source| ChildError::Read {
+            path: path.clone(),
+            source,
+        })?;
+        let scenario = crate::scenario::Scenario::from_toml(&text, &path)?;
+        let strategy = crate::transport::WaitStrategy::parse(&self.wait)
+            .ok_or_else(|| ChildError::Wait(self.wait.clone()))?;
+        let ctx = RunContext {
+            prefix: crate::services::RunPrefix::new(&self.prefix)?,
+            supervisor_pid: self.supervisor_pid,
+            run_dir: self.scenario.parent().map(std::path::Path::to_path_buf),
+            waiter: crate::transport::Waiter {
+                strategy,
+                spin: std::time::Duration::from_micros(self.spin_us),
+            },
+            realtime: self.realtime,
+        };
+        Ok((scenario, ctx))
     }
 }

@@ -16,6 +16,9 @@ pub const WATCHDOG: u32 = 1 << 2;
 /// `PlantState::flags`: the robot is gone from the run (killed or dead, not restarted);
 /// in [`PlantTelemetry`]: it did not take part in this tick.
 pub const GONE: u32 = 1 << 3;
+/// In [`PlantTelemetry`] (real time): the robot's command for this tick did not come
+/// in time; the plant held its previous one.
+pub const NO_COMMAND: u32 = 1 << 4;
 
 /// What the plant tells robot i at the start of tick k (service `state/i`).
 #[repr(C)]
@@ -246,6 +249,15 @@ pub struct PlantTelemetry {
     pub reserved: u32,
     /// Commands the plant refused so far (malformed, unknown robot, wrong tick).
     pub rejected_commands: u64,
+    /// Real time: ticks so far that missed their deadline (integrated without a fresh
+    /// command from a live robot, or published more than half a tick late).
+    pub deadline_misses: u64,
+    /// Closed-loop cycle latency so far (state k published → command k in), µs: p50.
+    pub cycle_p50_us: f64,
+    /// … p99.
+    pub cycle_p99_us: f64,
+    /// … max.
+    pub cycle_max_us: f64,
     /// Entry i − 1 is robot i.
     pub records: [PlantRobotRecord; MAX_ROBOTS],
 }

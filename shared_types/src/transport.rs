@@ -413,7 +413,16 @@ pub fn wait_ids(
     service: &str,
     mut on_id: impl FnMut(usize),
 ) -> Result<bool, IpcError> {
-    match listener.timed_wait(|ev| on_id(ev.id.as_value()), timeout) {
+    // A zero timeout would block for good, and so can one under a millisecond (seen
+    // here: waits of a few hundred µs came back only with the next event, milliseconds
+    // later). Zero looks without waiting; anything else waits at least a millisecond.
+    let outcome = if timeout.is_zero() {
+        listener.try_wait(|ev| on_id(ev.id.as_value()))
+    } else {
+        let timeout = timeout.max(Duration::from_millis(1));
+        listener.timed_wait(|ev| on_id(ev.id.as_value()), timeout)
+    };
+    match outcome {
         Ok(n) => Ok(n > 0),
         // a signal (SIGTERM from a dying parent, say) ends the wait early: the caller
         // checks `termination_requested` as after a timeout
@@ -423,6 +432,108 @@ pub fn wait_ids(
             service: service.to_owned(),
             detail: format!("{e:?}"),
         }),
+    }
+}
+
+/// How a process waits for its next message (`--wait`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WaitStrategy {
+    /// Block on the event at once (the default: no CPU while waiting).
+    #[default]
+    Block,
+    /// Poll the data for a bounded budget, then block: the wake-up of a blocked process
+    /// costs tens of µs; a short spin catches a reply that is about to come.
+    SpinThenBlock,
+    /// Poll until the data comes (or the timeout): for dedicated cores only.
+    Poll,
+}
+
+impl WaitStrategy {
+    /// The name on the command line.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            WaitStrategy::Block => "block",
+            WaitStrategy::SpinThenBlock => "spin-then-block",
+            WaitStrategy::Poll => "poll",
+        }
+    }
+
+    /// Parses a command-line name.
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "block" => Some(WaitStrategy::Block),
+            "spin-then-block" => Some(WaitStrategy::SpinThenBlock),
+            "poll" => Some(WaitStrategy::Poll),
+            _ => None,
+        }
+    }
+}
+
+/// A wait strategy with its spin budget.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Waiter {
+    /// How to wait.
+    pub strategy: WaitStrategy,
+    /// The spin budget of `spin-then-block`.
+    pub spin: Duration,
+}
+
+impl Default for Waiter {
+    fn default() -> Self {
+        Self {
+            strategy: WaitStrategy::Block,
+            spin: Duration::from_micros(30),
+        }
+    }
+}
+
+impl Waiter {
+    /// Waits at most `timeout` for `ready()` (data is there) or a notification on
+    /// `listener`; event ids that arrive go to `on_id`. Returns whether anything came.
+    /// Every strategy keeps the timeout, so a dead peer is noticed.
+    pub fn wait(
+        &self,
+        listener: &Listen,
+        timeout: Duration,
+        service: &str,
+        mut ready: impl FnMut() -> bool,
+        mut on_id: impl FnMut(usize),
+    ) -> Result<bool, IpcError> {
+        let collect = |on_id: &mut dyn FnMut(usize)| {
+            listener
+                .try_wait(|ev| on_id(ev.id.as_value()))
+                .map(|n| n > 0)
+                .map_err(|e| IpcError::Port {
+                    what: "wait",
+                    service: service.to_owned(),
+                    detail: format!("{e:?}"),
+                })
+        };
+        let budget = match self.strategy {
+            WaitStrategy::Block => Duration::ZERO,
+            WaitStrategy::SpinThenBlock => self.spin.min(timeout),
+            WaitStrategy::Poll => timeout,
+        };
+        if !budget.is_zero() {
+            let start = std::time::Instant::now();
+            let mut spins = 0u32;
+            while start.elapsed() < budget {
+                if ready() {
+                    collect(&mut on_id)?;
+                    return Ok(true);
+                }
+                spins = spins.wrapping_add(1);
+                // now and then, look for events that carry no data (control, ready)
+                if spins % 256 == 0 && collect(&mut on_id)? {
+                    return Ok(true);
+                }
+                std::hint::spin_loop();
+            }
+            if self.strategy == WaitStrategy::Poll {
+                return collect(&mut on_id);
+            }
+        }
+        wait_ids(listener, timeout, service, on_id)
     }
 }
 
