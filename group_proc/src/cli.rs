@@ -4,7 +4,7 @@ use crate::engine;
 use crate::plot::{self, PlotError};
 use crate::record::Recorder;
 use crate::scenarios::{self, LoadError, EMBEDDED};
-use crate::summary::{self, Summary};
+use crate::summary::{self, RunFacts, Summary};
 use crate::supervisor::{self, Ending, ProcessOptions, Progress, RestartPolicy, SupervisorError};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use shared_types::scenario::{ControlMode, Scenario, ScenarioError};
@@ -347,16 +347,15 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
     ))?;
-    let summary = Summary::new(
-        &s,
-        args.in_process,
-        args.realtime,
-        recorded.rows,
-        wall,
+    let facts = RunFacts {
+        in_process: args.in_process,
+        realtime: args.realtime,
+        ticks: recorded.rows,
+        wall_time_s: wall,
         ending,
-        prefix,
-        recorded.figures,
-    );
+        service_prefix: prefix,
+    };
+    let summary = Summary::new(&s, facts, recorded.figures);
     if let (Some(dir), Some(trace)) = (&args.out, &recorded.trace) {
         let label = format!("{} · {}", s.name, summary::variant(&s));
         plot::write_all(dir, &label, &s, trace)?;

@@ -50,18 +50,34 @@ pub struct Summary {
     pub figures: Figures,
 }
 
+/// How a run went, besides its figures.
+#[derive(Debug, Clone)]
+pub struct RunFacts {
+    /// In one process, without IPC.
+    pub in_process: bool,
+    /// On the wall clock.
+    pub realtime: bool,
+    /// Ticks recorded.
+    pub ticks: u64,
+    /// Wall time, s.
+    pub wall_time_s: f64,
+    /// How it ended.
+    pub ending: Ending,
+    /// The run's iceoryx2 prefix (empty in process).
+    pub service_prefix: String,
+}
+
 impl Summary {
-    /// The summary of a run of `scenario` that recorded `ticks` ticks.
-    pub fn new(
-        scenario: &Scenario,
-        in_process: bool,
-        realtime: bool,
-        ticks: u64,
-        wall_time_s: f64,
-        ending: Ending,
-        service_prefix: String,
-        figures: Figures,
-    ) -> Self {
+    /// The summary of a run of `scenario`.
+    pub fn new(scenario: &Scenario, run: RunFacts, figures: Figures) -> Self {
+        let RunFacts {
+            in_process,
+            realtime,
+            ticks,
+            wall_time_s,
+            ending,
+            service_prefix,
+        } = run;
         Self {
             scenario: scenario.name.clone(),
             mode: if realtime { "realtime" } else { "lockstep" },
