@@ -208,6 +208,7 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
         reserved: 0,
         u_v: f64::NAN,
         u_w: 0.0,
+        sent_ns: 0,
     };
     let stranger = VelocityCommand {
         robot: 99,

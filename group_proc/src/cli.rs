@@ -41,24 +41,66 @@ pub enum Command {
     },
     /// List the embedded scenarios.
     Scenarios,
-    /// Measure lockstep throughput: the multi-process runtime against the in-process
-    /// engine, side by side (a benchmark, not a test).
-    Bench {
-        /// The scenario to run.
-        #[arg(long, default_value = scenarios::DEFAULT)]
-        scenario: String,
-        /// Runs of each kind.
-        #[arg(long, default_value_t = 5)]
-        repeat: usize,
-        /// Print the result as JSON.
+    /// Measure latency (one-way and closed-loop cycle) over iceoryx2, UDP, Unix sockets and
+    /// in process, for every wait strategy and group size, plus lockstep throughput and
+    /// the CPU of a real-time run (a benchmark, not a test; see BENCHMARKS.md).
+    Bench(BenchArgs),
+    /// One robot process of `bench` (started by it).
+    #[command(hide = true)]
+    BenchPeer {
+        /// iceoryx2, udp or uds.
         #[arg(long)]
-        json: bool,
+        transport: String,
+        /// block, spin-then-block or poll.
+        #[arg(long)]
+        wait: String,
+        /// Spin budget, µs.
+        #[arg(long)]
+        spin_us: u64,
+        /// This robot's id.
+        #[arg(long)]
+        robot: u32,
+        /// Robots in the group.
+        #[arg(long)]
+        robots: u32,
+        /// Where the driver listens.
+        #[arg(long)]
+        endpoint: String,
+        /// The benchmark's folder (Unix sockets).
+        #[arg(long)]
+        dir: PathBuf,
+        /// Exit when this process is no longer our parent.
+        #[arg(long)]
+        supervisor_pid: Option<u32>,
     },
     /// Check a scenario file and explain every problem in it.
     Validate {
         /// The scenario file (TOML) or an embedded scenario's name.
         file: String,
     },
+}
+
+/// Options of `bench`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// A run of under 30 s: N = 1 and 3, 500 samples, short throughput runs.
+    #[arg(long)]
+    pub quick: bool,
+    /// Print the result as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot counts, comma-separated (default 1,3,8,16,32; quick 1,3).
+    #[arg(long, value_delimiter = ',')]
+    pub robots: Option<Vec<u32>>,
+    /// Samples per transport, wait strategy and N.
+    #[arg(long)]
+    pub samples: Option<u32>,
+    /// Skip the lockstep-throughput and real-time runs (latency only).
+    #[arg(long)]
+    pub latency_only: bool,
+    /// The spin budget of spin-then-block, µs.
+    #[arg(long, default_value_t = 30)]
+    pub spin_us: u64,
 }
 
 /// `--control`: which layers run.
@@ -225,6 +267,9 @@ pub enum CliError {
     /// The in-process run failed: exit code 1.
     #[error(transparent)]
     Engine(#[from] engine::EngineError),
+    /// The benchmark failed: exit code 1.
+    #[error("bench: {0}")]
+    Bench(String),
     /// A figure could not be drawn: exit code 1.
     #[error(transparent)]
     Plot(#[from] PlotError),
@@ -393,18 +438,65 @@ pub fn main(cli: Cli) -> u8 {
                 }
             })
         }
-        Command::Bench {
-            scenario,
-            repeat,
-            json,
-        } => crate::bench::lockstep(&scenario, repeat).map(|b| {
-            if json {
-                println!("{}", serde_json::to_string_pretty(&b).unwrap_or_default());
+        Command::Bench(b) => {
+            let mut opts = if b.quick {
+                crate::bench::BenchOptions::quick()
             } else {
-                print!("{}", crate::bench::table(&b));
+                crate::bench::BenchOptions::full()
+            };
+            if let Some(r) = b.robots {
+                opts.robots = r;
             }
-            0
-        }),
+            if let Some(n) = b.samples {
+                opts.samples = n;
+            }
+            if b.latency_only {
+                opts.lockstep_s = 0.0;
+                opts.realtime.1 = 0.0;
+            }
+            opts.spin = std::time::Duration::from_micros(b.spin_us);
+            let quiet = b.json;
+            crate::bench::run(&opts, |what| {
+                if !quiet {
+                    eprintln!("measuring {what} …");
+                }
+            })
+            .map_err(|e| CliError::Bench(e.to_string()))
+            .map(|r| {
+                if b.json {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                } else {
+                    print!("{}", crate::bench::table(&r));
+                }
+                0
+            })
+        }
+        Command::BenchPeer {
+            transport,
+            wait,
+            spin_us,
+            robot,
+            robots,
+            endpoint,
+            dir,
+            supervisor_pid,
+        } => {
+            shared_types::child::die_with_parent(supervisor_pid);
+            let kind = crate::bench::Kind::parse(&transport)
+                .ok_or_else(|| CliError::Usage(format!("unknown transport {transport:?}")));
+            let strategy = WaitStrategy::parse(&wait)
+                .ok_or_else(|| CliError::Usage(format!("unknown wait strategy {wait:?}")));
+            kind.and_then(|kind| strategy.map(|s| (kind, s)))
+                .and_then(|(kind, strategy)| {
+                    let waiter = Waiter {
+                        strategy,
+                        spin: std::time::Duration::from_micros(spin_us),
+                    };
+                    crate::bench::peer(kind, waiter, robot, robots, &endpoint, &dir)
+                        .map(|()| 0)
+                        .map_err(|e| CliError::Bench(e.to_string()))
+                })
+        }
         Command::Paper { json, out } => {
             let quiet = json || !std::io::IsTerminal::is_terminal(&std::io::stderr());
             crate::paper::run_all(out.as_deref(), |name| {

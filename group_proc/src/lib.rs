@@ -1,6 +1,6 @@
 //! The supervisor of the formation runtime.
 //!
-//! * [`bench`] — lockstep throughput, multi-process against in-process
+//! * [`bench`] — latency and throughput, iceoryx2 against sockets and in process
 //! * [`cli`] — the command line (`run`, `scenarios`, `validate`)
 //! * [`scenarios`] — embedded scenarios, loading and resolving
 //! * [`supervisor`] — spawning, watching, reaping and cleaning up the processes of a run

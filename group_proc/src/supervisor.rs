@@ -32,8 +32,9 @@ use std::time::{Duration, Instant};
 
 /// How long children get to stop after a STOP and SIGTERM before they are killed.
 const STOP_GRACE: Duration = Duration::from_secs(2);
-/// How often the supervisor wakes to drain telemetry when nobody notifies it.
-const DRAIN_PERIOD: Duration = Duration::from_millis(20);
+/// How often the supervisor wakes to drain telemetry when nobody notifies it (the
+/// buffers hold 2048 ticks: 20 s at 100 Hz, 2 s at 1 kHz).
+const DRAIN_PERIOD: Duration = Duration::from_millis(50);
 
 /// What can go wrong while running the processes of a run.
 #[derive(Debug, thiserror::Error)]

@@ -127,6 +127,7 @@ struct Latency {
     histogram: hdrhistogram::Histogram<u64>,
     tick: u64,
     published: Instant,
+    published_ns: u64,
     /// p50, p99, max as last refreshed, µs.
     percentiles: [f64; 3],
 }
@@ -139,6 +140,7 @@ impl Latency {
                 .expect("valid histogram bounds"),
             tick: 0,
             published: Instant::now(),
+            published_ns: 0,
             percentiles: [0.0; 3],
         }
     }
@@ -146,12 +148,19 @@ impl Latency {
     fn published(&mut self, tick: u64) {
         self.tick = tick;
         self.published = Instant::now();
+        self.published_ns = transport::monotonic_ns();
     }
 
-    /// A fresh command for the tick just published came in.
-    fn command(&mut self, tick: u64) {
+    /// A fresh command for the tick just published came in: timed from the publication
+    /// to the robot's send stamp when it has one (real time reads commands only at the
+    /// deadline), else to now.
+    fn command(&mut self, tick: u64, sent_ns: u64) {
         if tick == self.tick {
-            let us = self.published.elapsed().as_micros() as u64;
+            let us = if sent_ns > self.published_ns {
+                (sent_ns - self.published_ns) / 1000
+            } else {
+                self.published.elapsed().as_micros() as u64
+            };
             let _ = self.histogram.record(us.clamp(1, 60_000_000));
         }
     }
@@ -173,12 +182,17 @@ impl Latency {
 
 /// Takes every command waiting, timing the fresh ones; refused ones are counted by the
 /// plant.
-fn take_commands(ports: &Ports, plant: &mut Plant, latency: &mut Latency) -> Result<(), IpcError> {
+fn take_commands(
+    ports: &Ports,
+    plant: &mut Plant,
+    latency: &mut Latency,
+    realtime: bool,
+) -> Result<(), IpcError> {
     for r in &ports.robots {
         transport::drain(&r.cmd, &r.cmd_name, |c| {
             let fresh = !plant.has_command(c.robot);
             if plant.command(&c).is_ok() && fresh {
-                latency.command(c.tick);
+                latency.command(c.tick, if realtime { c.sent_ns } else { 0 });
             }
         })?;
     }
@@ -330,7 +344,7 @@ fn run_ticks(
                 std::thread::sleep(left);
             }
             heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
-            take_commands(&ports, plant, &mut latency)?;
+            take_commands(&ports, plant, &mut latency, ctx.realtime)?;
             if heard.stop || t.termination_requested() {
                 return Ok(Outcome::Stopped);
             }
@@ -361,7 +375,7 @@ fn run_ticks(
         // lockstep: every live robot's command k; real time: what comes by the next deadline
         let mut watch = Watch(Instant::now());
         loop {
-            take_commands(&ports, plant, &mut latency)?;
+            take_commands(&ports, plant, &mut latency, ctx.realtime)?;
             let missing: Vec<u32> = plant
                 .robot_ids()
                 .filter(|&id| !plant.is_gone(id) && !plant.has_command(id))
@@ -376,11 +390,18 @@ fn run_ticks(
             if heard.stop {
                 return Ok(Outcome::Stopped);
             }
-            let slice = match left {
-                Some(left) if ctx.realtime => left.min(WAIT_SLICE),
-                _ => WAIT_SLICE,
-            };
-            heard.wake(&ports, plant, &ctx.waiter, slice)?;
+            match left {
+                // Real time: robots do not notify their commands; sleep to the deadline,
+                // then take them all. A plain sleep keeps to the microsecond; an event
+                // wait's timeout is a socket timeout, counted in kernel ticks (4 ms here).
+                Some(left) if ctx.realtime => {
+                    std::thread::sleep(left.min(WAIT_SLICE));
+                    heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
+                }
+                _ => {
+                    heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
+                }
+            }
             if check(plant, &heard, &mut watch, &missing)? {
                 return Ok(Outcome::Stopped);
             }

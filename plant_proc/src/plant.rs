@@ -382,6 +382,7 @@ value = 0.05
             reserved: 0,
             u_v,
             u_w: 0.0,
+            sent_ns: 0,
         }
     }
 

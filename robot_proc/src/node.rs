@@ -180,6 +180,8 @@ fn run_ticks(
             continue;
         };
         first = false;
+        // a state is news from the plant: the peers need a look only after a silence
+        last_check = Instant::now();
         let k = state.tick;
         for (_, name, sub) in &ports.neighbours {
             transport::drain(sub, name, |m| {
@@ -192,8 +194,16 @@ fn run_ticks(
             transport::send(&ports.peer, peer, &ports.name_peer)?;
         }
         transport::send(&ports.telemetry, out.telemetry, &ports.name_telemetry)?;
-        transport::send(&ports.cmd, out.cmd, &ports.name_cmd)?;
-        transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
+        let cmd = VelocityCommand {
+            sent_ns: transport::monotonic_ns(),
+            ..out.cmd
+        };
+        transport::send(&ports.cmd, cmd, &ports.name_cmd)?;
+        // in lockstep the plant waits for this; in real time it takes what has come at
+        // its deadline, so no wake-up is owed
+        if !ctx.realtime {
+            transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
+        }
         if k >= last_tick {
             return Ok(Outcome::Finished);
         }

@@ -344,6 +344,7 @@ impl Robot {
             reserved: 0,
             u_v: cmd.v,
             u_w: cmd.w,
+            sent_ns: 0,
         };
 
         // 8. advance the integrators
@@ -415,6 +416,7 @@ impl Robot {
                 reserved: 0,
                 u_v: 0.0,
                 u_w: 0.0,
+                sent_ns: 0,
             },
             peer: None,
             telemetry: RobotTelemetry {

@@ -60,6 +60,8 @@ pub struct VelocityCommand {
     pub u_v: f64,
     /// Demanded angular velocity u_ω, rad/s (the base clamps it).
     pub u_w: f64,
+    /// CLOCK_MONOTONIC when the robot sent it, ns (for the cycle latency; 0: unknown).
+    pub sent_ns: u64,
 }
 
 /// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (SPEC §8).
@@ -285,4 +287,31 @@ pub struct ControlMessage {
     pub robot: u32,
     /// The tick it applies from.
     pub tick: u64,
+}
+
+/// `group_proc bench`: a plant state stamped when it was sent (service `bench/state/i`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::BenchState")]
+pub struct BenchState {
+    /// Sample number.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC when sent, ns.
+    pub sent_ns: u64,
+    /// The state itself.
+    pub state: PlantState,
+}
+
+/// `group_proc bench`: the answer, stamped when the state arrived (service
+/// `bench/cmd/i`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::BenchCmd")]
+pub struct BenchCmd {
+    /// The sample number it answers.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC when the state arrived, ns.
+    pub received_ns: u64,
+    /// The command the controller computed.
+    pub cmd: VelocityCommand,
 }

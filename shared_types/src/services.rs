@@ -127,6 +127,26 @@ pub mod event_ids {
     pub const CONTROL: usize = 200;
 }
 
+/// `group_proc bench`: driver → robot i.
+pub fn bench_state(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/bench/state/{robot}")
+}
+
+/// `group_proc bench`: robot i → driver.
+pub fn bench_cmd(prefix: &RunPrefix, robot: u32) -> String {
+    format!("{prefix}/bench/cmd/{robot}")
+}
+
+/// `group_proc bench`: the driver sent a state (robots listen).
+pub fn bench_state_event(prefix: &RunPrefix) -> String {
+    format!("{prefix}/bench/event/state")
+}
+
+/// `group_proc bench`: a robot answered (the driver listens).
+pub fn bench_cmd_event(prefix: &RunPrefix) -> String {
+    format!("{prefix}/bench/event/cmd")
+}
+
 /// Node names, so that liveness checks can tell who is who.
 pub mod node_names {
     /// The plant simulator's node.

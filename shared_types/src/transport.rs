@@ -413,9 +413,10 @@ pub fn wait_ids(
     service: &str,
     mut on_id: impl FnMut(usize),
 ) -> Result<bool, IpcError> {
-    // A zero timeout would block for good, and so can one under a millisecond (seen
-    // here: waits of a few hundred µs came back only with the next event, milliseconds
-    // later). Zero looks without waiting; anything else waits at least a millisecond.
+    // iceoryx2's timed wait is a socket receive with SO_RCVTIMEO, which the kernel counts
+    // in its ticks (4 ms here): zero would block for good, and waits under a tick came
+    // back only with the next event. Zero looks without waiting; anything else waits at
+    // least a millisecond. (Deadlines are kept with plain sleeps, not with these.)
     let outcome = if timeout.is_zero() {
         listener.try_wait(|ev| on_id(ev.id.as_value()))
     } else {
@@ -518,8 +519,10 @@ impl Waiter {
             let start = std::time::Instant::now();
             let mut spins = 0u32;
             while start.elapsed() < budget {
+                // data: go at once — the notifications that came with it are left for the
+                // next blocking wait (one early return) or the periodic look below; a
+                // system call here would sit between the data and the one waiting for it
                 if ready() {
-                    collect(&mut on_id)?;
                     return Ok(true);
                 }
                 spins = spins.wrapping_add(1);
@@ -617,6 +620,13 @@ pub fn remove_run_files(prefix: &RunPrefix) -> usize {
             }
         })
         .count()
+}
+
+/// CLOCK_MONOTONIC, ns: one clock for every process of this machine.
+pub fn monotonic_ns() -> u64 {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
+        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
+        .unwrap_or(0)
 }
 
 /// Keeps iceoryx2 to errors on stderr (`IOX2_LOG_LEVEL` overrides), so a run's output

@@ -1,0 +1,545 @@
+//! `group_proc bench`: latency and throughput, every figure measured in the same run,
+//! with the same message sizes, for every wait strategy (a benchmark, not a test).
+//!
+//! * **one-way**: driver (the plant's role) sends a stamped state → the robot process
+//!   stamps its arrival (CLOCK_MONOTONIC is one clock for every process);
+//! * **cycle**: state sent → the robot's command, computed by the real controller
+//!   ([`Robot::step`]), back at the driver;
+//! * over iceoryx2, UDP on loopback and Unix datagram sockets (what a user would
+//!   otherwise pick), and as plain calls in one process (the floor); for N robot
+//!   processes, each answering every state;
+//! * lockstep throughput of the whole runtime (plant + N robot processes) for the same N;
+//! * the CPU a real-time run of 32 robots takes, blocking and spinning.
+
+mod link;
+mod throughput;
+mod wire;
+
+pub use link::Kind;
+use link::{now_ns, Driver, Peer};
+
+use crate::cli::{CliError, WaitArg};
+use hdrhistogram::Histogram;
+use robot_proc::robot::Robot;
+use serde::Serialize;
+use shared_types::messages::{BenchCmd, BenchState, PlantState};
+use shared_types::scenario::Scenario;
+use shared_types::services::RunPrefix;
+use shared_types::transport::{WaitStrategy, Waiter};
+use std::fmt::Write;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub use throughput::RealtimeCost;
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Robot counts.
+    pub robots: Vec<u32>,
+    /// Samples per (transport, wait, N).
+    pub samples: u32,
+    /// Wall-time budget per (transport, wait, N): stop sampling after it.
+    pub budget: Duration,
+    /// Lockstep throughput: simulated seconds per run (0: skip).
+    pub lockstep_s: f64,
+    /// Real-time cost: robots and seconds (0 s: skip).
+    pub realtime: (u32, f64),
+    /// Wait strategies.
+    pub waits: Vec<WaitStrategy>,
+    /// Spin budget of spin-then-block.
+    pub spin: Duration,
+}
+
+impl BenchOptions {
+    /// The full benchmark.
+    pub fn full() -> Self {
+        Self {
+            robots: vec![1, 3, 8, 16, 32],
+            samples: 3000,
+            budget: Duration::from_secs(4),
+            lockstep_s: 20.0,
+            realtime: (32, 10.0),
+            waits: vec![
+                WaitStrategy::Block,
+                WaitStrategy::SpinThenBlock,
+                WaitStrategy::Poll,
+            ],
+            spin: Duration::from_micros(30),
+        }
+    }
+
+    /// `--quick`: under 30 s here.
+    pub fn quick() -> Self {
+        Self {
+            robots: vec![1, 3],
+            samples: 500,
+            budget: Duration::from_millis(800),
+            lockstep_s: 5.0,
+            realtime: (32, 2.0),
+            ..Self::full()
+        }
+    }
+}
+
+/// Percentiles of one latency, µs.
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl Percentiles {
+    fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        let us = |ns: u64| ns as f64 / 1000.0;
+        Self {
+            p50: us(h.value_at_quantile(0.5)),
+            p90: us(h.value_at_quantile(0.9)),
+            p99: us(h.value_at_quantile(0.99)),
+            p999: us(h.value_at_quantile(0.999)),
+            max: us(h.max()),
+        }
+    }
+}
+
+/// One measured combination.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchResult {
+    /// `iceoryx2`, `udp`, `uds` or `in-process`.
+    pub transport: &'static str,
+    /// `block`, `spin-then-block` or `poll`.
+    pub wait: &'static str,
+    /// Robot processes.
+    pub robots: u32,
+    /// Samples taken (per robot).
+    pub samples: u32,
+    /// State sent → state received by the robot.
+    pub one_way_us: Percentiles,
+    /// State sent → command back.
+    pub cycle_us: Percentiles,
+    /// Lockstep throughput of the runtime for this N and wait (iceoryx2 and in-process
+    /// rows only; null for the socket baselines, which the runtime does not run over).
+    pub lockstep_ticks_per_s: Option<f64>,
+}
+
+/// The whole benchmark.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// What machine this ran on.
+    pub machine: String,
+    /// Wall time of the benchmark, s.
+    pub wall_time_s: f64,
+    /// CPU time of the benchmark and every process it started, s.
+    pub cpu_time_s: f64,
+    /// Every combination.
+    pub results: Vec<BenchResult>,
+    /// Real-time runs of a large group, per wait strategy.
+    pub realtime_cost: Vec<RealtimeCost>,
+    /// paper-circle lockstep ticks/s for block and spin-then-block: what chose the
+    /// default `--wait`.
+    pub default_wait: Vec<(String, f64)>,
+}
+
+/// A state for robot `id` when nothing else matters (the stop message).
+pub fn idle_state(id: u32) -> PlantState {
+    PlantState {
+        tick: 0,
+        t_s: 0.0,
+        robot: id,
+        flags: 0,
+        x: 0.0,
+        y: 0.0,
+        theta: 0.0,
+        v: 0.0,
+        omega: 0.0,
+    }
+}
+
+/// The group the benchmark drives: N robots on a ring of 1.5 m (ring topology) on a
+/// 3 m circle — the same scenario for every transport, and for the lockstep runs.
+pub fn bench_scenario(n: u32) -> Scenario {
+    let text = format!(
+        "name = \"bench-{n}\"\ntopology = \"{}\"\n[trajectory]\nkind = \"circle\"\ncentre_m = [0.0, 3.0]\nradius_m = 3.0\nstart_angle_deg = -90.0\nsweep_deg = 360.0\nspeed_mps = 0.1\n[formation]\nkind = \"ring\"\nradius_m = 1.5\ncount = {n}\n",
+        if n > 2 { "ring" } else { "complete" }
+    );
+    let s = Scenario::from_toml(&text, "bench").expect("the bench scenario is valid");
+    crate::scenarios::resolve(s)
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
+}
+
+fn wait_arg(w: WaitStrategy) -> WaitArg {
+    match w {
+        WaitStrategy::Block => WaitArg::Block,
+        WaitStrategy::SpinThenBlock => WaitArg::SpinThenBlock,
+        WaitStrategy::Poll => WaitArg::Poll,
+    }
+}
+
+/// A benchmark run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// A transport failed.
+    #[error(transparent)]
+    Link(#[from] link::LinkError),
+    /// A robot process could not be started or did not answer.
+    #[error("{0}")]
+    Peer(String),
+    /// A whole-runtime run failed.
+    #[error(transparent)]
+    Run(#[from] Box<CliError>),
+}
+
+/// The plant's side of one (transport, wait, N) measurement, robots as processes.
+fn measure_processes(
+    kind: Kind,
+    waiter: Waiter,
+    n: u32,
+    opts: &BenchOptions,
+) -> Result<BenchResult, BenchError> {
+    let prefix = RunPrefix::unique();
+    let dir = std::env::temp_dir().join(format!("formation-bench-{prefix}"));
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| BenchError::Peer(format!("{}: {e}", dir.display())))?;
+    let mut cleanup = Cleanup {
+        dir: dir.clone(),
+        prefix: prefix.clone(),
+        children: Vec::new(),
+    };
+    let (mut driver, endpoint) = Driver::open(kind, n, &prefix, &dir)?;
+    let exe = std::env::current_exe().map_err(|e| BenchError::Peer(e.to_string()))?;
+    for id in 1..=n {
+        let child = Command::new(&exe)
+            .args(["bench-peer", "--transport", kind.as_str(), "--wait"])
+            .arg(waiter.strategy.as_str())
+            .args(["--spin-us", &waiter.spin.as_micros().to_string()])
+            .args(["--robot", &id.to_string(), "--robots", &n.to_string()])
+            .args(["--endpoint", &endpoint, "--dir"])
+            .arg(&dir)
+            .args(["--supervisor-pid", &std::process::id().to_string()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .process_group(0)
+            .spawn()
+            .map_err(|e| BenchError::Peer(format!("cannot start bench-peer: {e}")))?;
+        cleanup.children.push(child);
+    }
+    if !driver.await_peers(n, Duration::from_secs(30))? {
+        return Err(BenchError::Peer(format!(
+            "{} robots did not start",
+            kind.as_str()
+        )));
+    }
+    let s = bench_scenario(n);
+    let mut plant =
+        plant_proc::plant::Plant::new(&s).map_err(|e| BenchError::Peer(e.to_string()))?;
+    let (mut one_way, mut cycle) = (histogram(), histogram());
+    let start = Instant::now();
+    let mut taken = 0;
+    for seq in 0..opts.samples as u64 {
+        if start.elapsed() > opts.budget && taken >= 50 {
+            break;
+        }
+        let states = driver.send_all(&waiter, n, |id| BenchState {
+            seq,
+            state: plant.state_of(id).unwrap_or_else(|| idle_state(id)),
+            sent_ns: now_ns(),
+        })?;
+        let mut answered = 0;
+        while answered < n {
+            let Some(c) = driver.recv(&waiter, Duration::from_secs(5))? else {
+                return Err(BenchError::Peer(format!(
+                    "{} robots stopped answering",
+                    kind.as_str()
+                )));
+            };
+            if c.seq != seq {
+                continue;
+            }
+            let arrived = now_ns();
+            let sent = states[c.cmd.robot as usize - 1].sent_ns;
+            let _ = one_way.record(c.received_ns.saturating_sub(sent).max(1));
+            let _ = cycle.record(arrived.saturating_sub(sent).max(1));
+            let _ = plant.command(&c.cmd);
+            answered += 1;
+        }
+        plant.advance();
+        taken += 1;
+    }
+    driver.stop(n)?;
+    drop(driver);
+    cleanup.reap();
+    Ok(BenchResult {
+        transport: kind.as_str(),
+        wait: waiter.strategy.as_str(),
+        robots: n,
+        samples: taken,
+        one_way_us: Percentiles::of(&one_way),
+        cycle_us: Percentiles::of(&cycle),
+        lockstep_ticks_per_s: None,
+    })
+}
+
+/// The floor: the same exchange as plain calls in one process.
+fn measure_in_process(n: u32, opts: &BenchOptions) -> BenchResult {
+    let s = bench_scenario(n);
+    let mut plant = plant_proc::plant::Plant::new(&s).expect("bench plant");
+    let mut robots: Vec<Robot> = (1..=n)
+        .map(|id| Robot::new(&s, id).expect("bench robot"))
+        .collect();
+    let (mut one_way, mut cycle) = (histogram(), histogram());
+    for _ in 0..opts.samples {
+        for r in &mut robots {
+            let sent = now_ns();
+            let state = plant.state_of(r.id()).unwrap_or_else(|| idle_state(r.id()));
+            let received = now_ns();
+            let out = r.step(&state);
+            let _ = plant.command(&out.cmd);
+            let _ = one_way.record(received.saturating_sub(sent).max(1));
+            let _ = cycle.record(now_ns().saturating_sub(sent).max(1));
+        }
+        plant.advance();
+    }
+    BenchResult {
+        transport: "in-process",
+        wait: "block",
+        robots: n,
+        samples: opts.samples,
+        one_way_us: Percentiles::of(&one_way),
+        cycle_us: Percentiles::of(&cycle),
+        lockstep_ticks_per_s: None,
+    }
+}
+
+/// Reaps the robot processes and removes the benchmark's files, however it ends.
+struct Cleanup {
+    dir: PathBuf,
+    prefix: RunPrefix,
+    children: Vec<std::process::Child>,
+}
+
+impl Cleanup {
+    fn reap(&mut self) {
+        let deadline = Instant::now() + Duration::from_secs(2);
+        for c in &mut self.children {
+            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        self.children.clear();
+    }
+}
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        self.reap();
+        shared_types::transport::remove_run_files(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_owned())
+        })
+        .unwrap_or_else(|| "unknown CPU".to_owned());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
+        .map(|k| k.trim().to_owned())
+        .unwrap_or_default();
+    format!("{cpu}, {cores} cores, Linux {kernel}")
+}
+
+/// Runs the benchmark; `progress` gets a line per measurement.
+pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchReport, BenchError> {
+    let (t0, cpu0) = (Instant::now(), throughput::cpu_time_s());
+    let dir =
+        std::env::temp_dir().join(format!("formation-bench-scenarios-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| BenchError::Peer(e.to_string()))?;
+    let scenario_file = |n: u32| -> Result<PathBuf, BenchError> {
+        let path = dir.join(format!("bench-{n}.toml"));
+        let text = bench_scenario(n)
+            .to_toml()
+            .map_err(|e| BenchError::Peer(e.to_string()))?;
+        std::fs::write(&path, text).map_err(|e| BenchError::Peer(e.to_string()))?;
+        Ok(path)
+    };
+    let mut results = Vec::new();
+    for &n in &opts.robots {
+        let file = scenario_file(n)?;
+        for &w in &opts.waits {
+            let waiter = Waiter {
+                strategy: w,
+                spin: opts.spin,
+            };
+            for kind in [Kind::Iceoryx2, Kind::Udp, Kind::Uds] {
+                progress(&format!("{} {} N={n}", kind.as_str(), w.as_str()));
+                let mut r = measure_processes(kind, waiter, n, opts)?;
+                if kind == Kind::Iceoryx2 && opts.lockstep_s > 0.0 {
+                    // polling with more processes than cores crawls (each spins out its
+                    // time slice); a short run tells it as well as a long one
+                    let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
+                    let crowded = w == WaitStrategy::Poll && n as usize + 1 > cores;
+                    let sim_s = if crowded {
+                        opts.lockstep_s.min(0.5)
+                    } else {
+                        opts.lockstep_s
+                    };
+                    r.lockstep_ticks_per_s = Some(
+                        throughput::lockstep_ticks_per_s(&file, sim_s, wait_arg(w), false)
+                            .map_err(Box::new)?,
+                    );
+                }
+                results.push(r);
+            }
+        }
+        progress(&format!("in-process N={n}"));
+        let mut r = measure_in_process(n, opts);
+        if opts.lockstep_s > 0.0 {
+            r.lockstep_ticks_per_s = Some(
+                throughput::lockstep_ticks_per_s(&file, opts.lockstep_s, WaitArg::Block, true)
+                    .map_err(Box::new)?,
+            );
+        }
+        results.push(r);
+    }
+    let mut realtime_cost = Vec::new();
+    let (rt_n, rt_s) = opts.realtime;
+    if rt_s > 0.0 {
+        let file = scenario_file(rt_n)?;
+        for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
+            progress(&format!("real time, {rt_n} robots, {w:?}"));
+            realtime_cost.push(throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?);
+        }
+    }
+    let mut default_wait = Vec::new();
+    if opts.lockstep_s > 0.0 {
+        let paper = crate::scenarios::EMBEDDED[0].name;
+        let file = dir.join("paper-circle.toml");
+        let text = crate::scenarios::load(paper)
+            .map_err(|e| Box::new(CliError::from(e)))?
+            .to_toml()
+            .map_err(|e| BenchError::Peer(e.to_string()))?;
+        std::fs::write(&file, text).map_err(|e| BenchError::Peer(e.to_string()))?;
+        for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
+            progress(&format!("paper-circle lockstep, {w:?}"));
+            let tps = throughput::lockstep_ticks_per_s(&file, 94.25, w, false).map_err(Box::new)?;
+            default_wait.push((format!("{w:?}").to_lowercase(), tps));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(BenchReport {
+        machine: machine(),
+        wall_time_s: t0.elapsed().as_secs_f64(),
+        cpu_time_s: throughput::cpu_time_s() - cpu0,
+        results,
+        realtime_cost,
+        default_wait,
+    })
+}
+
+/// The benchmark as tables.
+pub fn table(r: &BenchReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "{}\n", r.machine);
+    let _ = writeln!(
+        out,
+        "{:<11} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10}",
+        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep"
+    );
+    let _ = writeln!(
+        out,
+        "{:<11} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10}",
+        "", "", "", "µs", "µs", "ticks/s"
+    );
+    for x in &r.results {
+        let p = |v: &Percentiles| {
+            format!(
+                "{:>8.1} {:>8.1} {:>8.1} {:>8.1} {:>8.1}",
+                v.p50, v.p90, v.p99, v.p999, v.max
+            )
+        };
+        let _ = writeln!(
+            out,
+            "{:<11} {:<16} {:>3} │ {} │ {} │ {:>10}",
+            x.transport,
+            x.wait,
+            x.robots,
+            p(&x.one_way_us),
+            p(&x.cycle_us),
+            x.lockstep_ticks_per_s
+                .map_or("—".to_owned(), |t| format!("{t:.0}"))
+        );
+    }
+    for c in &r.realtime_cost {
+        let _ = writeln!(
+            out,
+            "\nreal time, {} robot processes at 100 Hz, {}: CPU {:.2} s over {:.2} s wall = {:.3} of one core with start-up, {:.3} once running ({} deadline misses)",
+            c.robots, c.wait, c.cpu_time_s, c.wall_time_s, c.cpu_over_wall, c.steady_cpu_over_wall, c.deadline_misses
+        );
+    }
+    for (w, tps) in &r.default_wait {
+        let _ = writeln!(out, "paper-circle lockstep, --wait {w}: {tps:.0} ticks/s");
+    }
+    let _ = writeln!(
+        out,
+        "\nbenchmark: {:.1} s wall, {:.1} s CPU (all processes)",
+        r.wall_time_s, r.cpu_time_s
+    );
+    out
+}
+
+/// `group_proc bench-peer`: one robot answering the driver (started by `bench`).
+pub fn peer(
+    kind: Kind,
+    waiter: Waiter,
+    id: u32,
+    n: u32,
+    endpoint: &str,
+    dir: &Path,
+) -> Result<(), BenchError> {
+    let s = bench_scenario(n);
+    let mut robot = Robot::new(&s, id).map_err(|e| BenchError::Peer(e.to_string()))?;
+    let link = Peer::open(kind, id, endpoint, dir)?;
+    loop {
+        // a driver that stops sending for this long is gone
+        let Some(m) = link.recv(&waiter, Duration::from_secs(10))? else {
+            return Ok(());
+        };
+        let received_ns = now_ns();
+        if m.seq == wire::CONTROL_SEQ {
+            return Ok(());
+        }
+        let out = robot.step(&m.state);
+        link.send(
+            &waiter,
+            &BenchCmd {
+                seq: m.seq,
+                received_ns,
+                cmd: out.cmd,
+            },
+        )?;
+    }
+}

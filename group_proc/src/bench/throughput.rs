@@ -1,0 +1,137 @@
+//! Whole-runtime figures: lockstep throughput (ticks per second) of a scenario with a
+//! given wait strategy, multi-process or in process, and the CPU a real-time run takes.
+
+use crate::cli::{self, CliError, ProgressArg, RunArgs, WaitArg};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// CPU time of this process and of its reaped children so far, s.
+pub fn cpu_time_s() -> f64 {
+    use nix::sys::resource::{getrusage, UsageWho};
+    let secs = |who| {
+        getrusage(who).map_or(0.0, |u| {
+            let t = |tv: nix::sys::time::TimeVal| tv.tv_sec() as f64 + tv.tv_usec() as f64 * 1e-6;
+            t(u.user_time()) + t(u.system_time())
+        })
+    };
+    secs(UsageWho::RUSAGE_SELF) + secs(UsageWho::RUSAGE_CHILDREN)
+}
+
+/// CPU time, s, of this process and its live children, from /proc.
+fn family_cpu_s() -> f64 {
+    let me = std::process::id();
+    let ticks = |stat: &str| -> Option<(u32, f64)> {
+        let close = stat.rfind(')')?;
+        let f: Vec<&str> = stat[close + 2..].split_whitespace().collect();
+        let ppid = f.get(1)?.parse().ok()?;
+        let t: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+        Some((ppid, t))
+    };
+    let hz = 100.0; // USER_HZ on Linux
+    let mut total = 0.0;
+    if let Ok(entries) = std::fs::read_dir("/proc") {
+        for e in entries.flatten() {
+            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+                continue;
+            };
+            let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+                continue;
+            };
+            if let Some((ppid, t)) = ticks(&stat) {
+                if pid == me || ppid == me {
+                    total += t / hz;
+                }
+            }
+        }
+    }
+    total
+}
+
+fn args(scenario: &Path, until_s: f64, wait: WaitArg) -> RunArgs {
+    RunArgs {
+        scenario: scenario.display().to_string(),
+        json: true,
+        until_s: Some(until_s),
+        wait,
+        progress: ProgressArg::Off,
+        ..RunArgs::default()
+    }
+}
+
+/// Lockstep ticks per second of `scenario` for `until_s` of simulated time.
+pub fn lockstep_ticks_per_s(
+    scenario: &Path,
+    until_s: f64,
+    wait: WaitArg,
+    in_process: bool,
+) -> Result<f64, CliError> {
+    let a = RunArgs {
+        in_process,
+        ..args(scenario, until_s, wait)
+    };
+    let o = cli::run(&a, Arc::new(AtomicBool::new(false)))?;
+    Ok(o.summary.ticks as f64 / o.summary.wall_time_s.max(1e-9))
+}
+
+/// A real-time run's cost: CPU time of every process over wall time, and its misses.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RealtimeCost {
+    /// Robot processes.
+    pub robots: u32,
+    /// `block` or `spin-then-block`.
+    pub wait: &'static str,
+    /// Simulated (= wall) time of the run, s.
+    pub run_s: f64,
+    /// Wall time including start-up and shutdown, s.
+    pub wall_time_s: f64,
+    /// CPU time of the supervisor, the plant and every robot, s.
+    pub cpu_time_s: f64,
+    /// `cpu_time_s / wall_time_s` (2 cores: at most 2).
+    pub cpu_over_wall: f64,
+    /// The same once every process has started (sampled from /proc over the middle of
+    /// the run): what the waiting loops cost, without the one-time start-up.
+    pub steady_cpu_over_wall: f64,
+    /// Deadline misses of the run.
+    pub deadline_misses: u64,
+}
+
+/// Runs `scenario` in real time for `until_s` and measures what it costs.
+pub fn realtime_cost(
+    scenario: &Path,
+    robots: u32,
+    until_s: f64,
+    wait: WaitArg,
+) -> Result<RealtimeCost, CliError> {
+    let a = RunArgs {
+        realtime: true,
+        ..args(scenario, until_s, wait)
+    };
+    let (cpu0, t0) = (cpu_time_s(), Instant::now());
+    // the run's processes are this process's children; sample them after start-up
+    let window = (until_s * 0.6).max(0.5);
+    let sampler = std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_secs_f64(2.0));
+        let a = (family_cpu_s(), Instant::now());
+        std::thread::sleep(std::time::Duration::from_secs_f64(window));
+        (family_cpu_s() - a.0) / a.1.elapsed().as_secs_f64()
+    });
+    let o = cli::run(&a, Arc::new(AtomicBool::new(false)))?;
+    let (cpu, wall) = (cpu_time_s() - cpu0, t0.elapsed().as_secs_f64());
+    let steady = sampler.join().unwrap_or(f64::NAN);
+    Ok(RealtimeCost {
+        robots,
+        wait: if wait == WaitArg::Block {
+            "block"
+        } else {
+            "spin-then-block"
+        },
+        run_s: until_s,
+        wall_time_s: wall,
+        cpu_time_s: cpu,
+        cpu_over_wall: cpu / wall,
+        steady_cpu_over_wall: steady,
+        deadline_misses: o.summary.figures.deadline_misses,
+    })
+}
