@@ -98,6 +98,12 @@ pub struct BenchArgs {
     /// Skip the lockstep-throughput and real-time runs (latency only).
     #[arg(long)]
     pub latency_only: bool,
+    /// Simulated seconds of each lockstep-throughput run (default 20; quick 5).
+    #[arg(long)]
+    pub lockstep_s: Option<f64>,
+    /// Seconds of each real-time run of 32 robots (default 10; quick 2; 0 skips them).
+    #[arg(long)]
+    pub realtime_s: Option<f64>,
     /// The spin budget of spin-then-block, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
@@ -449,6 +455,12 @@ pub fn main(cli: Cli) -> u8 {
             }
             if let Some(n) = b.samples {
                 opts.samples = n;
+            }
+            if let Some(s) = b.lockstep_s {
+                opts.lockstep_s = s;
+            }
+            if let Some(s) = b.realtime_s {
+                opts.realtime.1 = s;
             }
             if b.latency_only {
                 opts.lockstep_s = 0.0;

@@ -445,6 +445,11 @@ impl Metrics {
         self.links_prev[i] = Some(now);
     }
 
+    /// Deadline misses the plant reported last.
+    pub fn deadline_misses(&self) -> u64 {
+        self.last_plant.map_or(0, |p| p.1)
+    }
+
     /// Records that the plant process died at `tick` (the run ends there).
     pub fn plant_died(&mut self, tick: u64) {
         self.event(tick, "death", 0, None);
@@ -496,7 +501,7 @@ impl Metrics {
             sync_error_final_s: self.sync_last,
             rejected_messages: self.rejected_plant + self.rejected_robots.iter().sum::<u64>(),
             events,
-            deadline_misses: self.last_plant.map_or(0, |p| p.1),
+            deadline_misses: self.deadline_misses(),
             deadline_miss_fraction: self
                 .last_plant
                 .map_or(0.0, |(tick, misses, _)| misses as f64 / (tick + 1) as f64),

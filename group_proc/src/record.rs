@@ -126,6 +126,11 @@ impl Recorder {
         self.next_tick
     }
 
+    /// Deadline misses so far (real time).
+    pub fn deadline_misses(&self) -> u64 {
+        self.metrics.deadline_misses()
+    }
+
     /// Records that the plant process died: the run ends at the next row.
     pub fn plant_died(&mut self) {
         let tick = self.next_tick;

@@ -352,6 +352,16 @@ pub fn run_processes(
         Progress::Off => false,
     };
     let mut last_progress = (Instant::now(), 0u64);
+    let bar = (opts.progress == Progress::Terminal && show).then(|| {
+        let bar = indicatif::ProgressBar::new(total);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "  {bar:32.cyan/blue} {msg} · {elapsed_precise} wall",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    });
     let ending = loop {
         node.drain(recorder)?;
         // the plant first: without it the run cannot go on
@@ -412,12 +422,23 @@ pub fn run_processes(
             && last_progress.0.elapsed() > Duration::from_millis(100)
             && recorder.rows() > last_progress.1
         {
-            if opts.progress == Progress::Lines {
-                eprintln!("tick {} of {total}", recorder.rows());
-            } else {
-                eprint!("\r  tick {} of {total}", recorder.rows());
+            let rows = recorder.rows();
+            match &bar {
+                Some(bar) => {
+                    bar.set_position(rows);
+                    let t = rows as f64 * scenario.dt_s;
+                    bar.set_message(if opts.realtime {
+                        format!(
+                            "{t:.1} s simulated · {} deadline misses",
+                            recorder.deadline_misses()
+                        )
+                    } else {
+                        format!("{t:.1} s simulated")
+                    });
+                }
+                None => eprintln!("tick {rows} of {total}"),
             }
-            last_progress = (Instant::now(), recorder.rows());
+            last_progress = (Instant::now(), rows);
         }
         let woke = node.wait(DRAIN_PERIOD)?;
         if woke.contains(&event_ids::BARRIER) {
@@ -438,8 +459,8 @@ pub fn run_processes(
             node.release(k)?;
         }
     };
-    if opts.progress == Progress::Terminal && show {
-        eprint!("\r\x1b[2K");
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
     }
     node.drain(recorder)?;
     node.cleanup_dead_nodes();

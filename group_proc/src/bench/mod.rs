@@ -443,9 +443,15 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             .to_toml()
             .map_err(|e| BenchError::Peer(e.to_string()))?;
         std::fs::write(&file, text).map_err(|e| BenchError::Peer(e.to_string()))?;
+        // the whole run, unless the lockstep runs were asked to be short
+        let sim_s = if opts.lockstep_s >= 5.0 {
+            94.25
+        } else {
+            opts.lockstep_s
+        };
         for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
             progress(&format!("paper-circle lockstep, {w:?}"));
-            let tps = throughput::lockstep_ticks_per_s(&file, 94.25, w, false).map_err(Box::new)?;
+            let tps = throughput::lockstep_ticks_per_s(&file, sim_s, w, false).map_err(Box::new)?;
             default_wait.push((format!("{w:?}").to_lowercase(), tps));
         }
     }

@@ -1,0 +1,58 @@
+//! The benchmark is not a test; this only checks that a minimal one runs and that its
+//! JSON has every field (`group_proc bench --json`).
+
+use integration::{group_proc, summary};
+
+#[test]
+fn a_minimal_bench_runs_and_reports_every_field() {
+    let out = group_proc()
+        .args([
+            "bench",
+            "--quick",
+            "--json",
+            "--robots",
+            "3",
+            "--samples",
+            "200",
+        ])
+        .args(["--lockstep-s", "0.3", "--realtime-s", "0"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let b = summary(&out.stdout);
+    assert!(b["machine"].as_str().is_some_and(|m| !m.is_empty()));
+    assert!(b["wall_time_s"].as_f64().unwrap() > 0.0);
+    assert!(b["cpu_time_s"].as_f64().unwrap() > 0.0);
+    let results = b["results"].as_array().unwrap();
+    // 3 transports × 3 wait strategies + the in-process floor
+    assert_eq!(results.len(), 10);
+    for transport in ["iceoryx2", "udp", "uds", "in-process"] {
+        assert!(
+            results.iter().any(|r| r["transport"] == transport),
+            "{transport}"
+        );
+    }
+    for r in results {
+        assert_eq!(r["robots"], 3);
+        assert!(["block", "spin-then-block", "poll"].contains(&r["wait"].as_str().unwrap()));
+        for series in ["one_way_us", "cycle_us"] {
+            for p in ["p50", "p90", "p99", "p999", "max"] {
+                let v = r[series][p]
+                    .as_f64()
+                    .unwrap_or_else(|| panic!("{series}.{p} in {r}"));
+                assert!(v >= 0.0 && v.is_finite());
+            }
+            assert!(r[series]["p50"].as_f64() <= r[series]["max"].as_f64());
+        }
+        let lockstep = &r["lockstep_ticks_per_s"];
+        match r["transport"].as_str().unwrap() {
+            "iceoryx2" | "in-process" => assert!(lockstep.as_f64().unwrap() > 0.0, "{r}"),
+            _ => assert!(lockstep.is_null(), "{r}"),
+        }
+    }
+    assert!(b["default_wait"].as_array().unwrap().len() == 2);
+}
