@@ -189,7 +189,10 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let t = Transport::join(&prefix, "injector", false).unwrap();
     let peer_name = services::peer(&prefix, 1);
     let cmd_name = services::cmd(&prefix, 1);
-    let peer = t.publisher::<PeerMessage>(&peer_name, Qos::PEER).unwrap();
+    // paper-circle: a complete graph of three, two neighbours each
+    let peer = t
+        .publisher::<PeerMessage>(&peer_name, Qos::peer(2))
+        .unwrap();
     let cmd = t.publisher::<VelocityCommand>(&cmd_name, Qos::CMD).unwrap();
     // three bad peer messages "from robot 1" (robots 2 and 3 both receive them) …
     let mut nan = PeerMessage::empty(1);

@@ -79,15 +79,16 @@ impl Ports {
         let name_control = services::control(prefix);
         let name_tick = services::tick_event(prefix);
         let name_cmd_event = services::cmd_event(prefix);
+        let qos = Qos::peer(scenario.max_neighbours());
         let mut neighbours = Vec::new();
         for j in scenario.neighbours(id) {
             let name = services::peer(prefix, j);
-            let sub = t.subscriber::<PeerMessage>(&name, Qos::PEER)?;
+            let sub = t.subscriber::<PeerMessage>(&name, qos)?;
             neighbours.push((j, name, sub));
         }
         Ok(Self {
             state: t.subscriber(&name_state, Qos::STATE)?,
-            peer: t.publisher(&name_peer, Qos::PEER)?,
+            peer: t.publisher(&name_peer, qos)?,
             telemetry: t.publisher(&name_telemetry, Qos::TELEMETRY)?,
             control: t.subscriber(&name_control, Qos::CONTROL)?,
             tick: t.listener(&name_tick)?,

@@ -964,6 +964,15 @@ impl Scenario {
         }
     }
 
+    /// The largest number of neighbours any robot has.
+    pub fn max_neighbours(&self) -> usize {
+        self.robot_ids()
+            .into_iter()
+            .map(|id| self.neighbours(id).len())
+            .max()
+            .unwrap_or(0)
+    }
+
     /// Whether every robot can reach every other over the links.
     pub fn connected(&self) -> bool {
         let ids = self.robot_ids();

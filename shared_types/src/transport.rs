@@ -96,13 +96,17 @@ impl Qos {
         subscribers: 2,
     };
     /// Robot → its neighbours; the receiver drains it every tick. Per-publisher buffers,
-    /// so a foreign publisher cannot push the real sender's samples out.
-    pub const PEER: Qos = Qos {
-        buffer: 16,
-        overflow: true,
-        publishers: 4,
-        subscribers: MAX_ROBOTS + SPARE,
-    };
+    /// so a foreign publisher cannot push the real sender's samples out. Sized to the
+    /// group's largest number of neighbours (every process of a run computes the same
+    /// from the scenario): a publisher visits every subscriber slot on each send.
+    pub const fn peer(max_neighbours: usize) -> Qos {
+        Qos {
+            buffer: 16,
+            overflow: true,
+            publishers: 4,
+            subscribers: max_neighbours + SPARE,
+        }
+    }
     /// Process → supervisor. Never dropped: when the supervisor lags by this many ticks
     /// the publisher waits (bounded, see [`Transport::publisher`]).
     pub const TELEMETRY: Qos = Qos {
@@ -413,10 +417,13 @@ pub fn wait_ids(
     service: &str,
     mut on_id: impl FnMut(usize),
 ) -> Result<bool, IpcError> {
-    // iceoryx2's timed wait is a socket receive with SO_RCVTIMEO, which the kernel counts
-    // in its ticks (4 ms here): zero would block for good, and waits under a tick came
-    // back only with the next event. Zero looks without waiting; anything else waits at
-    // least a millisecond. (Deadlines are kept with plain sleeps, not with these.)
+    // Zero: look without waiting. Otherwise iceoryx2's timed wait, which first looks at
+    // the listener's notification state and only then blocks on its socket. (Blocking
+    // in poll(2) on that socket directly loses wake-ups: a notifier that finds the state
+    // still "notified" sends no byte, so the socket stays empty with an event pending.)
+    // Its timeout is the socket's SO_RCVTIMEO, counted in kernel ticks (4 ms here), and
+    // waits under a tick came back only with the next event: at least a millisecond is
+    // asked for; deadlines are kept with plain sleeps, never with these waits.
     let outcome = if timeout.is_zero() {
         listener.try_wait(|ev| on_id(ev.id.as_value()))
     } else {
@@ -517,7 +524,7 @@ impl Waiter {
         };
         if !budget.is_zero() {
             let start = std::time::Instant::now();
-            let mut spins = 0u32;
+            let mut looked = start;
             while start.elapsed() < budget {
                 // data: go at once — the notifications that came with it are left for the
                 // next blocking wait (one early return) or the periodic look below; a
@@ -525,10 +532,13 @@ impl Waiter {
                 if ready() {
                     return Ok(true);
                 }
-                spins = spins.wrapping_add(1);
-                // now and then, look for events that carry no data (control, ready)
-                if spins % 256 == 0 && collect(&mut on_id)? {
-                    return Ok(true);
+                // once a millisecond, look for events that carry no data (control,
+                // ready): a system call on every turn would slow the spin itself
+                if looked.elapsed() >= Duration::from_millis(1) {
+                    looked = std::time::Instant::now();
+                    if collect(&mut on_id)? {
+                        return Ok(true);
+                    }
                 }
                 std::hint::spin_loop();
             }
