@@ -78,7 +78,7 @@ impl BenchOptions {
             samples: 500,
             budget: Duration::from_millis(800),
             lockstep_s: 5.0,
-            realtime: (32, 2.0),
+            realtime: (32, 4.0),
             ..Self::full()
         }
     }
@@ -430,7 +430,10 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
     if rt_s > 0.0 {
         let file = scenario_file(rt_n)?;
         for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
-            progress(&format!("real time, {rt_n} robots, {w:?}"));
+            progress(&format!(
+                "real time, {rt_n} robots, {}",
+                WaitStrategy::from(w).as_str()
+            ));
             realtime_cost.push(throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?);
         }
     }
@@ -450,9 +453,12 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             opts.lockstep_s
         };
         for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
-            progress(&format!("paper-circle lockstep, {w:?}"));
+            progress(&format!(
+                "paper-circle lockstep, {}",
+                WaitStrategy::from(w).as_str()
+            ));
             let tps = throughput::lockstep_ticks_per_s(&file, sim_s, w, false).map_err(Box::new)?;
-            default_wait.push((format!("{w:?}").to_lowercase(), tps));
+            default_wait.push((WaitStrategy::from(w).as_str().to_owned(), tps));
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -502,8 +508,14 @@ pub fn table(r: &BenchReport) -> String {
     for c in &r.realtime_cost {
         let _ = writeln!(
             out,
-            "\nreal time, {} robot processes at 100 Hz, {}: CPU {:.2} s over {:.2} s wall = {:.3} of one core with start-up, {:.3} once running ({} deadline misses)",
-            c.robots, c.wait, c.cpu_time_s, c.wall_time_s, c.cpu_over_wall, c.steady_cpu_over_wall, c.deadline_misses
+            "\nreal time, {} robot processes at 100 Hz, {}: CPU {:.2} s over {:.2} s wall = {:.3} of one core with start-up, {} once running ({} deadline misses)",
+            c.robots,
+            c.wait,
+            c.cpu_time_s,
+            c.wall_time_s,
+            c.cpu_over_wall,
+            c.steady_cpu_over_wall.map_or("—".to_owned(), |v| format!("{v:.3}")),
+            c.deadline_misses
         );
     }
     for (w, tps) in &r.default_wait {

@@ -90,9 +90,10 @@ pub struct RealtimeCost {
     pub cpu_time_s: f64,
     /// `cpu_time_s / wall_time_s` (2 cores: at most 2).
     pub cpu_over_wall: f64,
-    /// The same once every process has started (sampled from /proc over the middle of
-    /// the run): what the waiting loops cost, without the one-time start-up.
-    pub steady_cpu_over_wall: f64,
+    /// The same once every process has started (sampled from /proc over the run, from
+    /// 1.5 s in to 1 s before its end): what the waiting loops cost, without the one-time
+    /// start-up of 33 processes. Null for runs too short to sample.
+    pub steady_cpu_over_wall: Option<f64>,
     /// Deadline misses of the run.
     pub deadline_misses: u64,
 }
@@ -109,17 +110,27 @@ pub fn realtime_cost(
         ..args(scenario, until_s, wait)
     };
     let (cpu0, t0) = (cpu_time_s(), Instant::now());
-    // the run's processes are this process's children; sample them after start-up
-    let window = (until_s * 0.6).max(0.5);
+    // The run's processes are this process's children: sample them from /proc once
+    // they have started (about a second for 33 processes here) until just before the
+    // end (a reaped child leaves /proc, and its CPU would drop out of the sum).
+    const STARTED_S: f64 = 1.5;
+    let window = until_s - 1.0;
     let sampler = std::thread::spawn(move || {
-        std::thread::sleep(std::time::Duration::from_secs_f64(2.0));
+        if window < 0.5 {
+            return None;
+        }
+        std::thread::sleep(std::time::Duration::from_secs_f64(STARTED_S));
         let a = (family_cpu_s(), Instant::now());
         std::thread::sleep(std::time::Duration::from_secs_f64(window));
-        (family_cpu_s() - a.0) / a.1.elapsed().as_secs_f64()
+        Some((family_cpu_s() - a.0) / a.1.elapsed().as_secs_f64())
     });
     let o = cli::run(&a, Arc::new(AtomicBool::new(false)))?;
     let (cpu, wall) = (cpu_time_s() - cpu0, t0.elapsed().as_secs_f64());
-    let steady = sampler.join().unwrap_or(f64::NAN);
+    let steady = sampler
+        .join()
+        .ok()
+        .flatten()
+        .filter(|v| v.is_finite() && *v >= 0.0);
     Ok(RealtimeCost {
         robots,
         wait: if wait == WaitArg::Block {
