@@ -1,7 +1,7 @@
 //! `plant_proc`: the plant simulator of a formation run. Started by `group_proc`.
 
 use clap::Parser;
-use plant_proc::node::{self, Outcome};
+use plant_proc::node;
 use shared_types::child::ChildArgs;
 use std::process::ExitCode;
 
@@ -23,8 +23,7 @@ fn main() -> ExitCode {
         .map_err(anyhow::Error::from)
         .and_then(|(scenario, ctx)| Ok(node::run(&scenario, &ctx)?));
     match outcome {
-        Ok(Outcome::Finished) => ExitCode::SUCCESS,
-        Ok(Outcome::Stopped) => ExitCode::from(3),
+        Ok(o) => o.exit_code(),
         Err(e) => {
             eprintln!("plant_proc: {e:#}");
             ExitCode::FAILURE

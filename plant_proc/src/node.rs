@@ -9,6 +9,7 @@
 //! supervisor, are still alive: a slow process is waited for, a dead one is reported.
 
 use crate::plant::{Lifecycle, Plant, PlantError};
+pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
     control_kind, ControlMessage, PlantState, PlantTelemetry, VelocityCommand,
@@ -23,15 +24,6 @@ use std::time::{Duration, Instant};
 
 /// How long the robots have to start up and say they are ready.
 pub const STARTUP_LIMIT: Duration = Duration::from_secs(60);
-
-/// How the plant process ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
-    /// Every tick ran.
-    Finished,
-    /// The supervisor asked it to stop, or a signal did.
-    Stopped,
-}
 
 /// What ends the plant with an error.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! `robot_proc`: one robot of a formation run. Started by `group_proc`, not by hand.
 
 use clap::Parser;
-use robot_proc::node::{self, Outcome};
+use robot_proc::node;
 use shared_types::child::ChildArgs;
 use std::process::ExitCode;
 
@@ -26,8 +26,7 @@ fn main() -> ExitCode {
         .map_err(anyhow::Error::from)
         .and_then(|(scenario, ctx)| Ok(node::run(&scenario, &ctx, args.robot)?));
     match outcome {
-        Ok(Outcome::Finished) => ExitCode::SUCCESS,
-        Ok(Outcome::Stopped) => ExitCode::from(3),
+        Ok(o) => o.exit_code(),
         Err(e) => {
             eprintln!("robot_proc {}: {e:#}", args.robot);
             ExitCode::FAILURE

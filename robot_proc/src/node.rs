@@ -10,6 +10,7 @@
 //! supervisor that started it, are still alive.
 
 use crate::robot::{Robot, RobotError};
+pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
     control_kind, ControlMessage, PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
@@ -20,15 +21,6 @@ use shared_types::transport::{
     self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::time::{Duration, Instant};
-
-/// How the robot process ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Outcome {
-    /// It ran every tick of the scenario.
-    Finished,
-    /// The supervisor asked it to stop, or a signal did.
-    Stopped,
-}
 
 /// What ends a robot process with an error.
 #[derive(Debug, thiserror::Error)]

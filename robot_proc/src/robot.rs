@@ -265,28 +265,24 @@ impl Robot {
                 let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &target, &track, dt);
                 (s, target, track, uk, cmd, xi_dot, e, u)
             }
-            ControlMode::TrackingOnly => {
+            // L2 on the robot's own clock-based slot, without neighbours
+            ControlMode::TrackingOnly | ControlMode::Feedforward => {
                 let (s, s_rate) = own_slot(&r, &self.f);
                 run.xi = r.xi;
                 run.governor.p = s;
                 let track =
                     run.heading
                         .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
-                let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &s, &track, dt);
-                (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
-            }
-            ControlMode::Feedforward => {
-                let (s, s_rate) = own_slot(&r, &self.f);
-                run.xi = r.xi;
-                run.governor.p = s;
-                let track =
-                    run.heading
-                        .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
-                let uk = KinematicDemand {
-                    v: track.v,
-                    w: track.omega,
+                let (uk, cmd) = if self.mode == ControlMode::TrackingOnly {
+                    track_with(&self.kinematic, run, &pos, state, &s, &track, dt)
+                } else {
+                    // the slot's velocities through the inverse model, no feedback
+                    let uk = KinematicDemand {
+                        v: track.v,
+                        w: track.omega,
+                    };
+                    (uk, run.dynamic.feedforward(uk, dt))
                 };
-                let cmd = run.dynamic.feedforward(uk, dt);
                 (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
             }
         };

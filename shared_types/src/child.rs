@@ -110,3 +110,22 @@ impl ChildArgs {
         Ok((scenario, ctx))
     }
 }
+
+/// How a child process's run ended (its exit code: 0, or 3 for a stop).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// It ran every tick of the scenario.
+    Finished,
+    /// The supervisor asked it to stop, or a signal did.
+    Stopped,
+}
+
+impl Outcome {
+    /// The exit code the supervisor reads: 0 for a finished run, 3 for a stop.
+    pub fn exit_code(&self) -> std::process::ExitCode {
+        match self {
+            Outcome::Finished => std::process::ExitCode::SUCCESS,
+            Outcome::Stopped => std::process::ExitCode::from(3),
+        }
+    }
+}
