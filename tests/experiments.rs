@@ -2,7 +2,7 @@
 //! link model and the estimator's delay compensation.
 
 use group_proc::scenarios;
-use integration::{capture, group_proc, summary, temp_dir};
+use integration::{capture, group_proc, run_json, summary, temp_dir};
 use robot_proc::reference::Reference;
 use serde_json::Value;
 use shared_types::geometry::Xi;
@@ -241,18 +241,9 @@ fn csv(dir: &Path) -> Vec<u8> {
 }
 
 fn lab_run(dir: &Path, extra: &[&str]) -> Value {
-    let out = group_proc()
-        .args(["run", "--scenario", "paper-lab", "--json", "--out"])
-        .arg(dir)
-        .args(extra)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    summary(&out.stdout)
+    let dir = dir.display().to_string();
+    let args = ["run", "--scenario", "paper-lab", "--json", "--out", &dir];
+    run_json(args.iter().chain(extra))
 }
 
 /// Loss and jitter come from seeded per-link streams drawn in send order, so they do

@@ -1,16 +1,11 @@
 //! Real multi-process runs: the processes a run starts, what it leaves behind, and
 //! determinism across processes.
 
-use integration::{children_of, group_proc, leftover_files, summary, temp_dir};
+use integration::{alive, children_of, group_proc, leftover_files, run_json, summary, temp_dir};
+use std::ffi::OsString;
 use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.contains(") Z "))
-        .unwrap_or(false)
-}
 
 /// paper-circle stretched to 300 s of simulated time (a few seconds of wall time), so
 /// the test sees the children while they run; then every child is gone and the run's
@@ -57,19 +52,13 @@ fn run_starts_one_plant_and_a_process_per_robot_and_leaves_nothing_behind() {
 }
 
 fn run_to(dir: &Path, extra: &[&str]) -> serde_json::Value {
-    let out = group_proc()
-        .args(["run", "--json", "--out"])
-        .arg(dir)
-        .args(extra)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = summary(&out.stdout);
+    let args: Vec<OsString> = ["run", "--json", "--out"]
+        .iter()
+        .map(OsString::from)
+        .chain([dir.as_os_str().to_owned()])
+        .chain(extra.iter().map(OsString::from))
+        .collect();
+    let s = run_json(args);
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s, on_disk, "summary.json is what --json printed");

@@ -167,6 +167,14 @@ struct PairAcc {
     shape_cruise: Series,
 }
 
+/// The sync error of one tick, max_ij |τ_i − τ_j| over the robots that reported, s.
+pub fn sync_spread(robots: &[Option<RobotTelemetry>]) -> Option<f64> {
+    let taus = robots.iter().flatten().map(|r| r.tau_s);
+    let lo = taus.clone().reduce(f64::min)?;
+    let hi = taus.reduce(f64::max)?;
+    Some(hi - lo)
+}
+
 /// Accumulates the metrics of a run, row by row.
 pub struct Metrics {
     ids: Vec<u32>,
@@ -347,7 +355,6 @@ impl Metrics {
                 max: plant.cycle_max_us,
             },
         ));
-        let mut taus = Vec::new();
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
             self.rejected_robots[i] = r.rejected_messages;
@@ -357,15 +364,11 @@ impl Metrics {
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
                 self.start_tick[i] = Some(r.tick);
             }
-            taus.push(r.tau_s);
         }
-        if let (Some(lo), Some(hi)) = (
-            taus.iter().copied().reduce(f64::min),
-            taus.iter().copied().reduce(f64::max),
-        ) {
-            self.sync_last = hi - lo;
+        if let Some(spread) = sync_spread(robots) {
+            self.sync_last = spread;
             if t >= self.t_start {
-                self.sync_max = self.sync_max.max(hi - lo);
+                self.sync_max = self.sync_max.max(spread);
             }
         }
         for r in robots.iter().flatten() {

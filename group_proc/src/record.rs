@@ -193,11 +193,8 @@ impl Recorder {
             for (k, e) in e_d.iter().enumerate() {
                 tr.e_d_mm[k].push(e * 1e3);
             }
-            let taus: Vec<f64> = robots.iter().flatten().map(|r| r.tau_s).collect();
-            let spread = taus.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-                - taus.iter().copied().fold(f64::INFINITY, f64::min);
             tr.sync_error_ms
-                .push(if taus.is_empty() { 0.0 } else { spread * 1e3 });
+                .push(crate::metrics::sync_spread(robots).map_or(0.0, |s| s * 1e3));
         }
         let Some(w) = self.csv.as_mut() else {
             return Ok(());

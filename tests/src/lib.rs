@@ -101,6 +101,22 @@ pub fn leftover_files(prefix: &str) -> Vec<PathBuf> {
     shared_types::transport::run_files(prefix)
 }
 
+/// Runs `group_proc` with `args`, expects success, and parses the JSON it printed.
+pub fn run_json<I, S>(args: I) -> serde_json::Value
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let out = group_proc().args(args).output().expect("run group_proc");
+    assert!(
+        out.status.success(),
+        "{:?}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    summary(&out.stdout)
+}
+
 /// Parses a summary printed by `run --json`.
 pub fn summary(stdout: &[u8]) -> serde_json::Value {
     serde_json::from_slice(stdout).unwrap_or_else(|e| {
