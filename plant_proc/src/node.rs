@@ -269,6 +269,15 @@ fn run_ticks(
 ) -> Result<Outcome, NodeError> {
     let ports = Ports::open(t, &ctx.prefix, plant)?;
     let supervisor_alive = || ctx.supervisor_alive();
+    // Robots on other hosts live in other iceoryx2 domains: their liveness is not ours
+    // to check (their host agents report deaths to the supervisor).
+    let remote: BTreeSet<u32> = match &scenario.placement {
+        Some(p) => plant
+            .robot_ids()
+            .filter(|&id| p.host_of(id).is_some_and(|h| h != 0))
+            .collect(),
+        None => BTreeSet::new(),
+    };
     let mut heard = Heard::default();
     // Checked after every wait slice: a stop or a signal; once a wait timeout: the
     // supervisor, and whether the robots in `missing` still exist (a dead one is dropped
@@ -288,7 +297,7 @@ fn run_ticks(
             return Err(NodeError::SupervisorGone);
         }
         for &id in missing {
-            if !t.node_alive(&node_names::robot(id)) {
+            if !remote.contains(&id) && !t.node_alive(&node_names::robot(id)) {
                 plant.set_gone(id, true);
             }
         }

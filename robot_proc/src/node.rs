@@ -127,6 +127,12 @@ fn run_ticks(
     let ports = Ports::open(t, &ctx.prefix, scenario, id)?;
     let last_tick = scenario.ticks().saturating_sub(1);
     let supervisor_alive = || ctx.supervisor_alive();
+    // On a host without the plant its node is in another iceoryx2 domain: the bridge and
+    // the host agent stand for it (the agent stops this process when the run ends).
+    let plant_here = ctx.plant_here(scenario);
+    // Across hosts the bridge forwards what this robot publishes when woken by the cmd
+    // event, so the event is owed in real time too.
+    let notify_cmd = !ctx.realtime || scenario.placement.is_some();
 
     // Until the plant sends our first state it may not have heard that we are ready:
     // say it again on every short wait (a notification without a listener is lost).
@@ -166,7 +172,7 @@ fn run_ticks(
                 if !supervisor_alive() {
                     return Err(NodeError::SupervisorGone(id));
                 }
-                if !t.node_alive(node_names::PLANT) {
+                if plant_here && !t.node_alive(node_names::PLANT) {
                     return Err(NodeError::PlantGone(id));
                 }
             }
@@ -193,8 +199,8 @@ fn run_ticks(
         };
         transport::send(&ports.cmd, cmd, &ports.name_cmd)?;
         // in lockstep the plant waits for this; in real time it takes what has come at
-        // its deadline, so no wake-up is owed
-        if !ctx.realtime {
+        // its deadline, so no wake-up is owed (but to a bridge)
+        if notify_cmd {
             transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
         }
         if k >= last_tick {

@@ -16,7 +16,7 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING,
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING, WATCHDOG,
     STARTED, TELEMETRY_STARTED,
 };
 use shared_types::scenario::{ControlMode, Scenario};
@@ -76,6 +76,8 @@ pub struct Robot {
     feedback: Option<FormationFeedback>,
     started: bool,
     running: Option<Running>,
+    /// The last tick stepped.
+    last_tick: Option<u64>,
 }
 
 impl Robot {
@@ -139,6 +141,7 @@ impl Robot {
                 .then(|| FormationFeedback::new(g.kappa, g.gamma, links.timeout_s)),
             started: false,
             running: None,
+            last_tick: None,
         })
     }
 
@@ -161,6 +164,13 @@ impl Robot {
     pub fn step(&mut self, state: &PlantState) -> TickOutput {
         let dt = self.dt;
         let k = state.tick;
+        // Cut off from the plant (across hosts: a link outage) long enough for its
+        // watchdog to brake the base: the robot's own state is stale and it stands
+        // behind its slot, so it rejoins the group as a restarted process does.
+        if self.last_tick.is_some_and(|l| k > l + 1) && state.flags & WATCHDOG != 0 {
+            self.running = None;
+        }
+        self.last_tick = Some(k);
         // 1. own clocks, then the messages due at k, stamped on delivery
         let clock = self.clock.read(state.t_s);
         let tau = self.sync.tau(clock);

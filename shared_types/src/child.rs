@@ -29,9 +29,19 @@ pub struct RunContext {
     pub waiter: crate::transport::Waiter,
     /// Real-time mode: the plant runs on the wall clock.
     pub realtime: bool,
+    /// In a run across hosts (`[placement]`): the host this process runs on.
+    pub host: Option<String>,
 }
 
 impl RunContext {
+    /// Whether the plant runs on this process's host (always, without a placement).
+    pub fn plant_here(&self, scenario: &crate::scenario::Scenario) -> bool {
+        match (&scenario.placement, &self.host) {
+            (Some(p), Some(h)) => p.first().name == *h,
+            _ => true,
+        }
+    }
+
     /// Whether the supervisor is still our parent (always true without one).
     pub fn supervisor_alive(&self) -> bool {
         self.supervisor_pid
@@ -60,6 +70,10 @@ pub struct ChildArgs {
     /// Real-time mode: the plant runs on the wall clock.
     #[arg(long)]
     pub realtime: bool,
+    /// In a run across hosts: the name of this process's host in the scenario's
+    /// `[placement]`.
+    #[arg(long)]
+    pub host: Option<String>,
 }
 
 /// A child's command line that cannot be used.
@@ -79,6 +93,9 @@ pub enum ChildError {
     /// The prefix is not valid.
     #[error(transparent)]
     Prefix(#[from] crate::services::InvalidPrefix),
+    /// `--host` names no host of the placement, or the scenario has none.
+    #[error("--host {0:?}: the scenario's [placement] has no such host")]
+    Host(String),
     /// Unknown wait strategy.
     #[error("unknown wait strategy {0:?}: use block, spin-then-block or poll")]
     Wait(String),
@@ -106,7 +123,18 @@ impl ChildArgs {
                 spin: std::time::Duration::from_micros(self.spin_us),
             },
             realtime: self.realtime,
+            host: self.host.clone(),
         };
+        if let Some(h) = &self.host {
+            if scenario
+                .placement
+                .as_ref()
+                .and_then(|p| p.index_of(h))
+                .is_none()
+            {
+                return Err(ChildError::Host(h.clone()));
+            }
+        }
         Ok((scenario, ctx))
     }
 }

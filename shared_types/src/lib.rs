@@ -9,9 +9,11 @@
 pub mod child;
 pub mod geometry;
 pub mod messages;
+pub mod placement;
 pub mod scenario;
 pub mod services;
 pub mod transport;
+pub mod wire;
 
 /// The largest group a run may have; per-neighbour arrays in payloads are sized to it.
 pub const MAX_ROBOTS: usize = 64;

@@ -315,3 +315,48 @@ pub struct BenchCmd {
     /// The command the controller computed.
     pub cmd: VelocityCommand,
 }
+
+/// One host's bridge as [`BridgeStatus`] reports it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("formation::BridgeHostStatus")]
+pub struct BridgeHostStatus {
+    /// 1 while the first host's bridge hears this host's bridge (its Zenoh liveliness
+    /// token is present); always 1 for the first host itself.
+    pub up: u32,
+    /// How many times the host went down so far.
+    pub downs: u32,
+    /// Frames this host's bridge took from Zenoh and published into its iceoryx2 domain.
+    pub frames_in: u64,
+    /// Frames it sent to Zenoh.
+    pub frames_out: u64,
+    /// Frames it received and dropped as invalid (size, version, type, non-finite
+    /// field, unknown or mismatched robot).
+    pub rejected: u64,
+    /// Valid frames it dropped as stale (a tick it had already forwarded).
+    pub stale: u64,
+    /// One-way latency of the peer messages it received, bridge to bridge, µs: p50
+    /// (0: none measured; only meaningful where the hosts share one clock).
+    pub oneway_p50_us: f64,
+    /// … p99.
+    pub oneway_p99_us: f64,
+    /// Closed-loop cycle through the bridges, µs, as the plant's host measures it: a
+    /// state sent to a remote robot → its command for that tick back: p50.
+    pub cycle_p50_us: f64,
+    /// … p99.
+    pub cycle_p99_us: f64,
+}
+
+/// The first host's bridge → the supervisor, about every host of the run, once a
+/// second and whenever a host goes down or comes back (service `bridge/status`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::BridgeStatus")]
+pub struct BridgeStatus {
+    /// Hosts of the run; entries past it are unused.
+    pub hosts: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Entry k is host k of the placement.
+    pub entries: [BridgeHostStatus; crate::placement::MAX_HOSTS],
+}

@@ -589,6 +589,10 @@ pub struct Scenario {
     /// Faults and changes at given times.
     #[serde(default)]
     pub events: Vec<Event>,
+    /// Which host runs which robot, for a run across several computers (see
+    /// [`crate::placement`]); without it every process runs on this machine.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub placement: Option<crate::placement::Placement>,
 }
 
 fn default_dt() -> f64 {
@@ -925,6 +929,19 @@ impl Scenario {
             }
         }
         self.validate_lifecycle(&mut check);
+        if let Some(placement) = &self.placement {
+            placement.validate(&ids, &mut check);
+            for e in &self.events {
+                check(
+                    !matches!(e, Event::Kill { .. } | Event::Restart { .. }),
+                    format!(
+                        "{} event at t_s = {}: scheduled kills and restarts need every robot on one host (no [placement]); to cut a host off, cut its link",
+                        if matches!(e, Event::Kill { .. }) { "kill" } else { "restart" },
+                        e.t_s()
+                    ),
+                );
+            }
+        }
         p
     }
 

@@ -127,6 +127,69 @@ pub mod event_ids {
     pub const CONTROL: usize = 200;
 }
 
+/// First host's bridge → supervisor: [`BridgeStatus`](crate::messages::BridgeStatus).
+pub fn bridge_status(prefix: &RunPrefix) -> String {
+    format!("{prefix}/bridge/status")
+}
+
+/// Zenoh keys of a run across hosts: `formation/<run>/…`, one per bridged service.
+pub mod keys {
+    use super::RunPrefix;
+
+    /// Every key of run `run` starts with this.
+    pub fn run(run: &RunPrefix) -> String {
+        format!("formation/{}", run.as_str().trim_end_matches('_'))
+    }
+    /// Plant → robot i's host.
+    pub fn state(run: &RunPrefix, robot: u32) -> String {
+        format!("{}/state/{robot}", self::run(run))
+    }
+    /// Robot i → the plant's host.
+    pub fn cmd(run: &RunPrefix, robot: u32) -> String {
+        format!("{}/cmd/{robot}", self::run(run))
+    }
+    /// Robot i → its neighbours' hosts.
+    pub fn peer(run: &RunPrefix, robot: u32) -> String {
+        format!("{}/peer/{robot}", self::run(run))
+    }
+    /// Robot i → the supervisor's host.
+    pub fn telemetry(run: &RunPrefix, robot: u32) -> String {
+        format!("{}/telemetry/{robot}", self::run(run))
+    }
+    /// Robot i's process is ready (its ports exist) → the plant's host.
+    pub fn ready(run: &RunPrefix, robot: u32) -> String {
+        format!("{}/ready/{robot}", self::run(run))
+    }
+    /// Supervisor → every host.
+    pub fn control(run: &RunPrefix) -> String {
+        format!("{}/control", self::run(run))
+    }
+    /// A host's bridge counters → the first host.
+    pub fn stats(run: &RunPrefix, host: &str) -> String {
+        format!("{}/stats/{host}", self::run(run))
+    }
+    /// Liveliness token of host `host`'s bridge.
+    pub fn alive(run: &RunPrefix, host: &str) -> String {
+        format!("{}/alive/{host}", self::run(run))
+    }
+    /// Liveliness token of the run's supervisor (agents stop their processes without it).
+    pub fn supervisor(run: &RunPrefix) -> String {
+        format!("{}/supervisor", self::run(run))
+    }
+    /// Agent `host` → supervisor: its processes' fates (JSON).
+    pub fn agent_status(run: &RunPrefix, host: &str) -> String {
+        format!("{}/agent/{host}/status", self::run(run))
+    }
+    /// Supervisor → agent `host`: stop the run's processes.
+    pub fn agent_stop(run: &RunPrefix, host: &str) -> String {
+        format!("{}/agent/{host}/stop", self::run(run))
+    }
+    /// Where agent `host` takes launch requests (a queryable).
+    pub fn agent(host: &str) -> String {
+        format!("formation/agent/{host}")
+    }
+}
+
 /// `group_proc bench`: driver → robot i.
 pub fn bench_state(prefix: &RunPrefix, robot: u32) -> String {
     format!("{prefix}/bench/state/{robot}")
