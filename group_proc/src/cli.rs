@@ -73,6 +73,36 @@ pub enum Command {
         #[arg(long)]
         supervisor_pid: Option<u32>,
     },
+    /// Run this host's part of runs across hosts: wait on a Zenoh endpoint for a
+    /// supervisor's launch request, start this host's bridge and robots, report back.
+    /// Start it on every host of a scenario's [placement] but the first.
+    Host {
+        /// This host's name in the scenario's [placement].
+        #[arg(long)]
+        name: String,
+        /// The Zenoh endpoint to listen on: the host's `agent` in [placement],
+        /// e.g. tcp/10.0.0.2:7446.
+        #[arg(long)]
+        listen: String,
+        /// Serve one run, then exit.
+        #[arg(long)]
+        once: bool,
+        /// Stop a run's processes when its supervisor has not been heard for this long,
+        /// s (it died, or the link to it is down for good).
+        #[arg(long, default_value_t = 30.0)]
+        orphan_timeout_s: f64,
+    },
+    /// One host's bridge between its iceoryx2 domain and Zenoh (started by the
+    /// supervisor and by `group_proc host`).
+    #[command(hide = true)]
+    Bridge {
+        /// The run's common arguments.
+        #[command(flatten)]
+        child: shared_types::child::ChildArgs,
+        /// The run's prefix (the Zenoh keys' `<run>`).
+        #[arg(long)]
+        run: String,
+    },
     /// Check a scenario file and explain every problem in it.
     Validate {
         /// The scenario file (TOML) or an embedded scenario's name.
@@ -261,6 +291,9 @@ pub enum CliError {
     /// Bad input: exit code 2.
     #[error(transparent)]
     Load(#[from] LoadError),
+    /// A bridge or host agent failed while running: exit code 1.
+    #[error("{0}")]
+    Runtime(String),
     /// Options that do not go together: exit code 2.
     #[error("{0}")]
     Usage(String),
@@ -523,6 +556,37 @@ pub fn main(cli: Cli) -> u8 {
                     print!("{}", crate::paper::table(&all));
                 }
                 0
+            })
+        }
+        Command::Host {
+            name,
+            listen,
+            once,
+            orphan_timeout_s,
+        } => {
+            let interrupt = Arc::new(AtomicBool::new(false));
+            let flag = interrupt.clone();
+            let _ =
+                ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+            crate::host::serve(&crate::host::AgentOptions {
+                name,
+                listen,
+                once,
+                interrupt,
+                orphan_timeout: std::time::Duration::try_from_secs_f64(orphan_timeout_s)
+                    .unwrap_or(std::time::Duration::from_secs(30)),
+            })
+            .map_err(|e| CliError::Runtime(e.to_string()))
+        }
+        Command::Bridge { child, run } => {
+            shared_types::transport::quiet_logs();
+            let loaded = child.load().map_err(|e| CliError::Usage(e.to_string()));
+            loaded.and_then(|(scenario, ctx)| {
+                let run = shared_types::services::RunPrefix::new(&run)
+                    .map_err(|e| CliError::Usage(e.to_string()))?;
+                crate::bridge::run(&scenario, &ctx, &run)
+                    .map(|_| 0)
+                    .map_err(|e| CliError::Runtime(format!("bridge: {e}")))
             })
         }
         Command::Scenarios => {

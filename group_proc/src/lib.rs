@@ -10,16 +10,24 @@
 //! * [`paper`] — the paper's experiments side by side with ours
 //! * [`plot`] — the SVG figures of a run
 //! * [`summary`] — the JSON contract and the printed table
-//! * [`node`] — the only module that talks to iceoryx2
+//! * [`node`] — the supervisor's iceoryx2 ports
+//! * [`bridge`] — `group_proc bridge`: a host's iceoryx2 domain ↔ Zenoh
+//! * [`host`] — `group_proc host`: the agent that starts a host's part of a run
+//! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
+//! * [`remote`] — the supervisor's side of the other hosts
 
 pub mod bench;
+pub mod bridge;
 pub mod cli;
 pub mod engine;
+pub mod host;
 pub mod metrics;
+pub mod net;
 pub mod node;
 pub mod paper;
 pub mod plot;
 pub mod record;
+pub mod remote;
 pub mod scenarios;
 pub mod summary;
 pub mod supervisor;

@@ -59,6 +59,39 @@ pub struct RunEvent {
     /// Link events: the receiver.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub to: Option<u32>,
+    /// `host-down`, `host-up` (across hosts: the first host's bridge lost or found
+    /// that host's bridge): the host.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
+}
+
+/// Across hosts: one host's bridge, as last reported.
+#[derive(Debug, Clone, Serialize, PartialEq, Default)]
+pub struct HostSummary {
+    /// The host's name in the placement.
+    pub name: String,
+    /// Its robots.
+    pub robots: Vec<u32>,
+    /// Whether the first host heard its bridge at the end.
+    pub up_at_end: bool,
+    /// How often it went down.
+    pub downs: u32,
+    /// Frames its bridge took from Zenoh into iceoryx2.
+    pub frames_in: u64,
+    /// Frames its bridge sent to Zenoh.
+    pub frames_out: u64,
+    /// Frames its bridge dropped as invalid (garbage, wrong sender, NaN, …).
+    pub rejected_frames: u64,
+    /// Valid frames it dropped as stale (a tick already forwarded).
+    pub stale_frames: u64,
+    /// Peer messages, bridge to bridge, one way, µs (hosts sharing one clock only).
+    pub oneway_p50_us: f64,
+    /// … p99.
+    pub oneway_p99_us: f64,
+    /// First host only: state out → command back through the bridges, µs.
+    pub cycle_p50_us: f64,
+    /// … p99.
+    pub cycle_p99_us: f64,
 }
 
 /// One robot's figures.
@@ -144,6 +177,9 @@ pub struct Figures {
     pub deadline_miss_fraction: f64,
     /// Closed-loop cycle latency (state k published → command k at the plant), µs.
     pub cycle_latency_us: CycleLatency,
+    /// Across hosts: every host's bridge.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub hosts: Vec<HostSummary>,
 }
 
 /// Percentiles of the closed-loop cycle latency, µs.
@@ -200,6 +236,10 @@ pub struct Metrics {
     watchdog: Vec<bool>,
     links_prev: Vec<Option<u64>>,
     links_down: Vec<u64>,
+    hosts: Vec<HostSummary>,
+    /// Per host: heard at least once (a host is down only after it was up).
+    hosts_heard: Vec<bool>,
+    ticks: u64,
 }
 
 impl Metrics {
@@ -263,6 +303,19 @@ impl Metrics {
             watchdog: vec![false; n],
             links_prev: vec![None; n],
             links_down: vec![0; n],
+            ticks: s.ticks(),
+            hosts_heard: vec![false; s.placement.as_ref().map_or(0, |p| p.hosts.len())],
+            hosts: s
+                .placement
+                .iter()
+                .flat_map(|p| &p.hosts)
+                .map(|h| HostSummary {
+                    name: h.name.clone(),
+                    robots: h.robots.clone(),
+                    up_at_end: false,
+                    ..HostSummary::default()
+                })
+                .collect(),
         }
     }
 
@@ -398,7 +451,46 @@ impl Metrics {
             robot,
             from: link.map(|l| l.0),
             to: link.map(|l| l.1),
+            host: None,
         });
+    }
+
+    /// Across hosts: the bridges' report at row `tick`; a host that went down or came
+    /// back is an event.
+    pub fn hosts(&mut self, tick: u64, s: &shared_types::messages::BridgeStatus) {
+        for (k, h) in self.hosts.iter_mut().enumerate() {
+            let Some(e) = s.entries.get(k) else { break };
+            let up = e.up == 1;
+            // a host counts from when it was first heard, and until the run's last row
+            // (the hosts part when the run is over)
+            let heard = &mut self.hosts_heard[k];
+            if up != h.up_at_end && *heard && tick < self.ticks {
+                self.events.push(RunEvent {
+                    tick,
+                    t_s: tick as f64 * self.dt,
+                    kind: if up { "host-up" } else { "host-down" },
+                    robot: 0,
+                    from: None,
+                    to: None,
+                    host: Some(h.name.clone()),
+                });
+            }
+            *heard |= up;
+            *h = HostSummary {
+                name: std::mem::take(&mut h.name),
+                robots: std::mem::take(&mut h.robots),
+                up_at_end: up,
+                downs: e.downs,
+                frames_in: e.frames_in,
+                frames_out: e.frames_out,
+                rejected_frames: e.rejected,
+                stale_frames: e.stale,
+                oneway_p50_us: e.oneway_p50_us,
+                oneway_p99_us: e.oneway_p99_us,
+                cycle_p50_us: e.cycle_p50_us,
+                cycle_p99_us: e.cycle_p99_us,
+            };
+        }
     }
 
     /// Who took part in this tick (the plant's GONE flags), and the watchdog's brakes.
@@ -509,6 +601,7 @@ impl Metrics {
                 .last_plant
                 .map_or(0.0, |(tick, misses, _)| misses as f64 / (tick + 1) as f64),
             cycle_latency_us: self.last_plant.map_or_else(CycleLatency::default, |p| p.2),
+            hosts: self.hosts.clone(),
         }
     }
 }

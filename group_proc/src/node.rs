@@ -6,7 +6,9 @@
 //! supervisor event. It never takes part in control: telemetry is for the record only.
 
 use crate::record::TelemetrySink;
-use shared_types::messages::{control_kind, ControlMessage, PlantTelemetry, RobotTelemetry};
+use shared_types::messages::{
+    control_kind, BridgeStatus, ControlMessage, PlantTelemetry, RobotTelemetry,
+};
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport};
 use std::time::Duration;
@@ -23,6 +25,7 @@ pub struct SupervisorNode {
     plant_event_name: String,
     wake: Listen,
     wake_name: String,
+    bridge: Option<(String, Sub<BridgeStatus>)>,
 }
 
 /// Telemetry could not be taken: the transport failed or the record could not be written.
@@ -37,8 +40,9 @@ pub enum DrainError {
 }
 
 impl SupervisorNode {
-    /// Joins run `prefix` and opens every port for the robots `ids`.
-    pub fn open(prefix: &RunPrefix, ids: &[u32]) -> Result<Self, IpcError> {
+    /// Joins run `prefix` and opens every port for the robots `ids` (and the bridge's
+    /// status across hosts).
+    pub fn open(prefix: &RunPrefix, ids: &[u32], bridge: bool) -> Result<Self, IpcError> {
         let transport = Transport::join(prefix, node_names::SUPERVISOR, false)?;
         let plant_name = services::plant_telemetry(prefix);
         let control_name = services::control(prefix);
@@ -50,7 +54,15 @@ impl SupervisorNode {
             let sub = transport.subscriber(&name, Qos::TELEMETRY)?;
             robots.push((name, sub));
         }
+        let bridge = if bridge {
+            let name = services::bridge_status(prefix);
+            let sub = transport.subscriber(&name, Qos::STATUS)?;
+            Some((name, sub))
+        } else {
+            None
+        };
         Ok(Self {
+            bridge,
             plant: transport.subscriber(&plant_name, Qos::TELEMETRY)?,
             control: transport.publisher(&control_name, Qos::CONTROL)?,
             plant_event: transport.notifier(&plant_event_name)?,
@@ -76,6 +88,13 @@ impl SupervisorNode {
             n += transport::drain(sub, name, |t| {
                 if io.is_ok() {
                     io = sink.robot(&t);
+                }
+            })?;
+        }
+        if let Some((name, sub)) = &self.bridge {
+            n += transport::drain(sub, name, |s| {
+                if io.is_ok() {
+                    io = sink.bridge(&s);
                 }
             })?;
         }

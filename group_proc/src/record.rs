@@ -7,7 +7,7 @@
 //! files are byte-identical exactly when the runs were identical to the bit.
 
 use crate::metrics::{Figures, Metrics};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE, NO_COMMAND};
+use shared_types::messages::{BridgeStatus, PlantTelemetry, RobotTelemetry, GONE, NO_COMMAND};
 use shared_types::scenario::Scenario;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -20,6 +20,10 @@ pub trait TelemetrySink {
     fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()>;
     /// One robot's record of one tick.
     fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()>;
+    /// Across hosts: the bridges' view of the hosts.
+    fn bridge(&mut self, _s: &BridgeStatus) -> io::Result<()> {
+        Ok(())
+    }
 }
 
 struct Pending {
@@ -247,5 +251,11 @@ impl TelemetrySink for Recorder {
         }
         self.slot(t.tick).robots[i] = Some(*t);
         self.write_ready(false)
+    }
+
+    fn bridge(&mut self, s: &BridgeStatus) -> io::Result<()> {
+        let tick = self.next_tick;
+        self.metrics.hosts(tick, s);
+        Ok(())
     }
 }

@@ -32,6 +32,9 @@ use std::time::{Duration, Instant};
 
 /// How long children get to stop after a STOP and SIGTERM before they are killed.
 const STOP_GRACE: Duration = Duration::from_secs(2);
+/// Across hosts: how long after the plant's end the other hosts have to report their
+/// part over before they are told to stop.
+const REMOTE_FINISH: Duration = Duration::from_secs(5);
 /// How often the supervisor wakes to drain telemetry when nobody notifies it (the
 /// buffers hold 2048 ticks: 20 s at 100 Hz, 2 s at 1 kHz).
 const DRAIN_PERIOD: Duration = Duration::from_millis(50);
@@ -77,6 +80,9 @@ pub enum SupervisorError {
     /// The supervisor's own iceoryx2 ports failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// Another host's part of the run could not be started.
+    #[error(transparent)]
+    Remote(#[from] crate::remote::RemoteError),
     /// Telemetry could not be taken.
     #[error(transparent)]
     Drain(#[from] DrainError),
@@ -114,52 +120,21 @@ pub enum RestartPolicy {
     OnFailure,
 }
 
-struct Proc {
-    name: String,
+/// A child process and, once reaped, how it ended.
+pub(crate) struct Proc {
+    pub(crate) name: String,
     child: Child,
     status: Option<ExitStatus>,
 }
 
 impl Proc {
-    fn poll(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                self.status = Some(s);
-            }
-        }
-        self.status
-    }
-
-    fn signal(&self, signal: nix::sys::signal::Signal) {
-        if self.status.is_none() {
-            let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
-            let _ = nix::sys::signal::kill(pid, signal);
-        }
-    }
-
-    /// SIGKILL, then reap (a killed child that is not reaped keeps its iceoryx2 node
-    /// looking alive).
-    fn kill(&mut self) {
-        self.signal(nix::sys::signal::Signal::SIGKILL);
-        if self.status.is_none() {
-            self.status = self.child.wait().ok();
-        }
-    }
-}
-
-/// The processes of a run and the run's files; dropping it kills what still runs, reaps
-/// it and removes the files, whatever path the supervisor leaves by.
-struct Run {
-    prefix: RunPrefix,
-    dir: PathBuf,
-    common: Vec<String>,
-    robot_bin: PathBuf,
-    plant: Option<Proc>,
-    robots: std::collections::BTreeMap<u32, Proc>,
-}
-
-impl Run {
-    fn spawn(bin: &Path, name: String, args: &[String]) -> Result<Proc, SupervisorError> {
+    /// Starts `bin` with `args` in its own process group (a terminal's Ctrl-C reaches
+    /// only its parent, which stops it in order), stdin and stdout closed.
+    pub(crate) fn spawn(
+        bin: &Path,
+        name: String,
+        args: &[String],
+    ) -> Result<Proc, SupervisorError> {
         let child = Command::new(bin)
             .args(args)
             .stdin(Stdio::null())
@@ -178,10 +153,53 @@ impl Run {
         })
     }
 
+    /// How it ended, once it has (reaps it).
+    pub(crate) fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                self.status = Some(s);
+            }
+        }
+        self.status
+    }
+
+    /// Sends `signal` unless it has been reaped.
+    pub(crate) fn signal(&self, signal: nix::sys::signal::Signal) {
+        if self.status.is_none() {
+            let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+            let _ = nix::sys::signal::kill(pid, signal);
+        }
+    }
+
+    /// SIGKILL, then reap (a killed child that is not reaped keeps its iceoryx2 node
+    /// looking alive).
+    pub(crate) fn kill(&mut self) {
+        self.signal(nix::sys::signal::Signal::SIGKILL);
+        if self.status.is_none() {
+            self.status = self.child.wait().ok();
+        }
+    }
+}
+
+/// The processes of a run and the run's files; dropping it kills what still runs, reaps
+/// it and removes the files, whatever path the supervisor leaves by.
+struct Run {
+    prefix: RunPrefix,
+    dir: PathBuf,
+    common: Vec<String>,
+    robot_bin: PathBuf,
+    plant: Option<Proc>,
+    robots: std::collections::BTreeMap<u32, Proc>,
+    /// Across hosts: this host's bridge (stopped last: the other hosts' robots need it
+    /// until they are done).
+    bridge: Option<Proc>,
+}
+
+impl Run {
     fn spawn_robot(&mut self, id: u32) -> Result<(), SupervisorError> {
         let mut args = self.common.clone();
         args.extend(["--robot".to_owned(), id.to_string()]);
-        let p = Self::spawn(&self.robot_bin, format!("robot_proc {id}"), &args)?;
+        let p = Proc::spawn(&self.robot_bin, format!("robot_proc {id}"), &args)?;
         self.robots.insert(id, p);
         Ok(())
     }
@@ -213,17 +231,32 @@ impl Run {
     }
 }
 
+impl Run {
+    /// SIGTERM to the bridge, SIGKILL after the grace; reaped when this returns.
+    fn stop_bridge(&mut self) {
+        if let Some(b) = self.bridge.as_mut() {
+            b.signal(nix::sys::signal::Signal::SIGTERM);
+            let deadline = Instant::now() + STOP_GRACE;
+            while b.poll().is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            b.kill();
+        }
+    }
+}
+
 impl Drop for Run {
     fn drop(&mut self) {
         self.signal_all(nix::sys::signal::Signal::SIGTERM);
         self.stop(STOP_GRACE);
+        self.stop_bridge();
         transport::remove_run_files(&self.prefix);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
 /// The directory group_proc's binary is in, where its siblings are.
-fn sibling(name: &'static str) -> Result<PathBuf, SupervisorError> {
+pub(crate) fn sibling(name: &'static str) -> Result<PathBuf, SupervisorError> {
     let dir = std::env::current_exe()
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
@@ -299,7 +332,13 @@ pub fn run_processes(
 ) -> Result<Finished, SupervisorError> {
     let plant_bin = sibling("plant_proc")?;
     let robot_bin = sibling("robot_proc")?;
-    let prefix = RunPrefix::unique();
+    let placement = scenario.placement.as_ref();
+    // across hosts, every host has its own iceoryx2 prefix; `run` names the whole run
+    let run_prefix = RunPrefix::unique();
+    let prefix = match placement {
+        Some(_) => shared_types::placement::host_prefix(&run_prefix, 0),
+        None => run_prefix.clone(),
+    };
     let dir = std::env::temp_dir().join(format!("formation-{prefix}"));
     let io = |path: &Path| {
         let path = path.display().to_string();
@@ -324,23 +363,52 @@ pub fn run_processes(
         ]
         .into_iter()
         .chain(opts.realtime.then(|| "--realtime".to_owned()))
+        .chain(
+            placement
+                .into_iter()
+                .flat_map(|p| ["--host".to_owned(), p.first().name.clone()]),
+        )
         .collect(),
         robot_bin,
         plant: None,
         robots: Default::default(),
+        bridge: None,
     };
     std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
 
     let ids = scenario.robot_ids();
-    let node = SupervisorNode::open(&prefix, &ids)?;
-    run.plant = Some(Run::spawn(
+    let node = SupervisorNode::open(&prefix, &ids, placement.is_some())?;
+    // Across hosts: this host's bridge first (the others connect to it), then the other
+    // hosts' parts through their agents; the plant waits for every robot to be ready.
+    let mut remote = None;
+    if let Some(p) = placement {
+        let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
+            path: "current executable".into(),
+            source,
+        })?;
+        let mut args = vec!["bridge".to_owned()];
+        args.extend(run.common.iter().cloned());
+        args.extend(["--run".to_owned(), run_prefix.to_string()]);
+        run.bridge = Some(Proc::spawn(&exe, "bridge".to_owned(), &args)?);
+        remote = Some(crate::remote::Remote::launch(
+            p,
+            &run_prefix,
+            &scenario.to_toml()?,
+            opts.waiter.strategy.as_str(),
+            opts.waiter.spin.as_micros() as u64,
+            opts.realtime,
+        )?);
+    }
+    let here = |id: &u32| placement.is_none_or(|p| p.host_of(*id) == Some(0));
+    run.plant = Some(Proc::spawn(
         &plant_bin,
         "plant_proc".to_owned(),
         &run.common,
     )?);
-    for &id in &ids {
+    for &id in ids.iter().filter(|id| here(id)) {
         run.spawn_robot(id)?;
     }
+    let mut local_done: Option<Instant> = None;
 
     let mut barriers = barriers(scenario);
     let mut restarts: std::collections::BTreeMap<u32, u32> = Default::default();
@@ -375,6 +443,9 @@ pub fn run_processes(
                     "group_proc: plant_proc died at tick {tick} ({status}); the run ends there"
                 );
                 let _ = node.stop_all();
+                if let Some(r) = remote.as_ref() {
+                    r.stop();
+                }
                 run.signal_all(nix::sys::signal::Signal::SIGTERM);
                 run.stop(STOP_GRACE);
                 break Ending::PlantDied(tick);
@@ -409,10 +480,47 @@ pub fn run_processes(
                 node.robot_back(id)?;
             }
         }
+        // the other hosts: their robots' fates, and whether their part is over
+        if let Some(r) = remote.as_mut() {
+            for (host, status) in r.poll() {
+                if let crate::net::AgentStatus::RobotExited {
+                    robot,
+                    success: false,
+                    status,
+                } = status
+                {
+                    node.drain(recorder)?;
+                    eprintln!(
+                        "group_proc: robot_proc {robot} on host {host} died ({status}) near tick {}",
+                        recorder.rows()
+                    );
+                    deaths.push((robot, status));
+                    node.robot_gone(robot)?;
+                }
+            }
+        }
         if run.all_exited() {
-            break Ending::Completed;
+            let remote_done = remote.as_ref().is_none_or(|r| r.all_done());
+            let since = *local_done.get_or_insert_with(Instant::now);
+            if remote_done {
+                break Ending::Completed;
+            }
+            // the plant is done: robots elsewhere that have not finished (cut off from
+            // it, say) are stopped, and given a little longer to say so
+            if since.elapsed() > REMOTE_FINISH {
+                if let Some(r) = remote.as_ref() {
+                    r.stop();
+                }
+            }
+            if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
+                eprintln!("group_proc: some host did not report its part of the run over");
+                break Ending::Completed;
+            }
         }
         if opts.interrupt.load(Ordering::SeqCst) {
+            if let Some(r) = remote.as_ref() {
+                r.stop();
+            }
             let _ = node.stop_all();
             run.signal_all(nix::sys::signal::Signal::SIGTERM);
             run.stop(STOP_GRACE);
@@ -462,6 +570,9 @@ pub fn run_processes(
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
+    node.drain(recorder)?;
+    run.stop_bridge();
+    drop(remote);
     node.drain(recorder)?;
     node.cleanup_dead_nodes();
     drop(node);

@@ -16,8 +16,8 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING, WATCHDOG,
-    STARTED, TELEMETRY_STARTED,
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING,
+    STARTED, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;

@@ -23,6 +23,8 @@ use iceoryx2::prelude::*;
 
 /// The iceoryx2 service flavour of the runtime: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
+/// What a payload must be to live in shared memory.
+pub use iceoryx2::prelude::ZeroCopySend;
 /// A publisher of payload `T`.
 pub type Pub<T> = Publisher<Ipc, T, ()>;
 /// A subscriber of payload `T`.
@@ -113,6 +115,13 @@ impl Qos {
         buffer: 2048,
         overflow: false,
         publishers: 4,
+        subscribers: 2,
+    };
+    /// A bridge → the supervisor, once a second or on a change; the newest counts.
+    pub const STATUS: Qos = Qos {
+        buffer: 16,
+        overflow: true,
+        publishers: 2,
         subscribers: 2,
     };
     /// Supervisor → everyone, rare.

@@ -165,7 +165,13 @@ fn flag(name: &'static str, v: u32) -> Result<(), Reject> {
 /// `payload` as a frame from `sender`, stamped `sent_ns`.
 pub fn encode<P: Payload>(payload: &P, sender: u32, sent_ns: u64) -> Vec<u8> {
     let mut w = Writer(Vec::with_capacity(HEADER_LEN + std::mem::size_of::<P>()));
-    header(&mut w, P::KIND, std::mem::size_of::<P>() as u32, sender, sent_ns);
+    header(
+        &mut w,
+        P::KIND,
+        std::mem::size_of::<P>() as u32,
+        sender,
+        sent_ns,
+    );
     payload.put(&mut w);
     w.0
 }
@@ -226,10 +232,7 @@ pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Rej
 /// about a robot) — the robot its key names.
 pub fn decode<P: Payload>(bytes: &[u8], robot: u32) -> Result<(Header, P), Reject> {
     let (h, body) = open(bytes, P::KIND, std::mem::size_of::<P>())?;
-    let p = P::get(&mut Reader {
-        bytes: body,
-        at: 0,
-    });
+    let p = P::get(&mut Reader { bytes: body, at: 0 });
     if h.sender != robot || p.robot() != robot {
         return Err(Reject::Sender(h.sender));
     }

@@ -1,0 +1,375 @@
+//! `group_proc host`: the agent that runs one host's part of runs across hosts.
+//!
+//! The user starts it on every host but the supervisor's (`group_proc host --name b
+//! --listen tcp/10.0.0.2:7446`); no SSH, no remote shell. It waits on its Zenoh
+//! endpoint for a supervisor's launch request ([`LaunchRequest`]), writes the scenario
+//! into a folder of its own, starts the host's bridge and its robot processes (each
+//! tied to the agent by a death signal), and tells the supervisor what becomes of them
+//! ([`AgentStatus`]). The run's processes end when the robots have run their ticks,
+//! when the supervisor asks, or when the supervisor's liveliness token has been gone
+//! for the orphan timeout (it died, or the link to it stayed down; a link that comes
+//! back within it resumes the run) — then the agent stops them, reaps them and removes
+//! the host's shared memory. A bridge that dies is started again.
+
+use crate::net::{self, AgentStatus, LaunchRequest, NetError};
+use crate::supervisor::{sibling, Proc, SupervisorError};
+use shared_types::placement::host_prefix;
+use shared_types::scenario::Scenario;
+use shared_types::services::{keys, RunPrefix};
+use shared_types::transport;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// How often the agent looks at its children and its queue.
+const TICK: Duration = Duration::from_millis(50);
+/// How long children get after SIGTERM before SIGKILL.
+const GRACE: Duration = Duration::from_secs(2);
+/// Times a dead bridge is started again within one run.
+const BRIDGE_RESTARTS: u32 = 10;
+
+/// What stops the agent.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Zenoh failed.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// A process could not be started, or a file written.
+    #[error(transparent)]
+    Supervisor(#[from] SupervisorError),
+}
+
+/// Options of `group_proc host`.
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    /// This host's name in the scenarios' `[placement]`.
+    pub name: String,
+    /// The Zenoh endpoint to listen on.
+    pub listen: String,
+    /// Serve one run, then exit.
+    pub once: bool,
+    /// How long the supervisor may go unheard (dead, or its link down) before the
+    /// agent stops the run's processes.
+    pub orphan_timeout: Duration,
+    /// Set on Ctrl-C / SIGTERM.
+    pub interrupt: Arc<AtomicBool>,
+}
+
+/// A launch request that cannot be served.
+fn refuse(query: &zenoh::query::Query, why: String) {
+    eprintln!("group_proc host: refused a launch: {why}");
+    let _ = query.reply_err(why).wait();
+}
+
+/// Serves launch requests until interrupted (or after one run with `once`).
+pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
+    let session = net::open(std::slice::from_ref(&opts.listen), &[], 1000)?;
+    let key = keys::agent(&opts.name);
+    let queryable = session
+        .declare_queryable(key.clone())
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare queryable",
+            key: key.clone(),
+            detail: e.to_string(),
+        })?;
+    eprintln!(
+        "group_proc host {}: listening on {}; waiting for a run",
+        opts.name, opts.listen
+    );
+    loop {
+        if opts.interrupt.load(Ordering::SeqCst) {
+            return Ok(130);
+        }
+        let Ok(Some(query)) = queryable.recv_timeout(TICK) else {
+            continue;
+        };
+        let request = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .ok_or_else(|| "no request in the query".to_owned())
+            .and_then(|b| {
+                serde_json::from_slice::<LaunchRequest>(&b)
+                    .map_err(|e| format!("not a launch request: {e}"))
+            });
+        let request = match request {
+            Ok(r) => r,
+            Err(why) => {
+                refuse(&query, why);
+                continue;
+            }
+        };
+        let run = match prepare(&request, &opts.name) {
+            Ok(run) => run,
+            Err(why) => {
+                refuse(&query, why);
+                continue;
+            }
+        };
+        let interrupted = serve_run(&session, &queryable, query, run, opts)?;
+        if interrupted {
+            return Ok(130);
+        }
+        if opts.once {
+            return Ok(0);
+        }
+        eprintln!("group_proc host {}: waiting for a run", opts.name);
+    }
+}
+
+/// A checked launch request.
+struct Prepared {
+    request: LaunchRequest,
+    run: RunPrefix,
+    prefix: RunPrefix,
+    robots: Vec<u32>,
+}
+
+fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
+    if request.host != name {
+        return Err(format!(
+            "the request is for host {:?}, this agent is {name:?}",
+            request.host
+        ));
+    }
+    let scenario =
+        Scenario::from_toml(&request.scenario, "<launch request>").map_err(|e| e.to_string())?;
+    let placement = scenario
+        .placement
+        .as_ref()
+        .ok_or("the scenario has no [placement]")?;
+    let index = placement.index_of(name).filter(|&k| k > 0).ok_or_else(|| {
+        format!("the scenario's [placement] has no host {name:?} after the first")
+    })?;
+    let run = RunPrefix::new(&request.run).map_err(|e| e.to_string())?;
+    Ok(Prepared {
+        prefix: host_prefix(&run, index),
+        robots: placement.hosts[index].robots.clone(),
+        run,
+        request: request.clone(),
+    })
+}
+
+/// The processes of one run on this host.
+struct Local {
+    dir: PathBuf,
+    prefix: RunPrefix,
+    common: Vec<String>,
+    bridge: Option<Proc>,
+    robots: BTreeMap<u32, Proc>,
+}
+
+impl Local {
+    fn stop(&mut self) {
+        let all = || self.bridge.iter().chain(self.robots.values());
+        for p in all() {
+            p.signal(nix::sys::signal::Signal::SIGTERM);
+        }
+        let deadline = Instant::now() + GRACE;
+        while Instant::now() < deadline
+            && (self.bridge.iter_mut().chain(self.robots.values_mut())).any(|p| p.poll().is_none())
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        for p in self.bridge.iter_mut().chain(self.robots.values_mut()) {
+            p.kill();
+        }
+        transport::remove_run_files(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Drop for Local {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Runs one launch to its end; returns whether the agent was interrupted.
+fn serve_run(
+    session: &zenoh::Session,
+    queryable: &zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    query: zenoh::query::Query,
+    p: Prepared,
+    opts: &AgentOptions,
+) -> Result<bool, AgentError> {
+    let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
+    let io = |source| SupervisorError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, &p.request.scenario).map_err(io)?;
+    let mut common: Vec<String> = [
+        "--scenario",
+        &file.display().to_string(),
+        "--prefix",
+        p.prefix.as_str(),
+        "--supervisor-pid",
+        &std::process::id().to_string(),
+        "--wait",
+        &p.request.wait,
+        "--spin-us",
+        &p.request.spin_us.to_string(),
+        "--host",
+        &opts.name,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if p.request.realtime {
+        common.push("--realtime".into());
+    }
+    let mut local = Local {
+        dir: dir.clone(),
+        prefix: p.prefix.clone(),
+        common,
+        bridge: None,
+        robots: BTreeMap::new(),
+    };
+    let group_proc = std::env::current_exe().map_err(|source| SupervisorError::Io {
+        path: "current executable".into(),
+        source,
+    })?;
+    let spawn_bridge = |local: &Local| {
+        let mut args = vec!["bridge".to_owned()];
+        args.extend(local.common.iter().cloned());
+        args.extend(["--run".to_owned(), p.run.to_string()]);
+        Proc::spawn(&group_proc, "bridge".into(), &args)
+    };
+    let robot_bin = sibling("robot_proc")?;
+    local.bridge = Some(spawn_bridge(&local)?);
+    for &id in &p.robots {
+        let mut args = local.common.clone();
+        args.extend(["--robot".to_owned(), id.to_string()]);
+        local.robots.insert(
+            id,
+            Proc::spawn(&robot_bin, format!("robot_proc {id}"), &args)?,
+        );
+    }
+    let _ = query.reply(query.key_expr().clone(), "started").wait();
+    drop(query);
+    eprintln!(
+        "group_proc host {}: run {} started: bridge and robots {:?}",
+        opts.name, p.run, p.robots
+    );
+
+    // what ends the run early: the supervisor's stop, or its token's disappearance
+    let stop = Arc::new(AtomicBool::new(false));
+    let status_key = keys::agent_status(&p.run, &opts.name);
+    let stop_key = keys::agent_stop(&p.run, &opts.name);
+    let flag = stop.clone();
+    let _stop_sub = session
+        .declare_subscriber(stop_key.clone())
+        .callback(move |_| flag.store(true, Ordering::SeqCst))
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare subscriber",
+            key: stop_key,
+            detail: e.to_string(),
+        })?;
+    let supervisor_key = keys::supervisor(&p.run);
+    // the token goes with the supervisor, but also with the link to it: only a token
+    // gone for longer than the orphan timeout stops the run (a cut link may come back)
+    let lost: Arc<std::sync::Mutex<Option<Instant>>> = Default::default();
+    let flag = lost.clone();
+    let _supervisor = session
+        .liveliness()
+        .declare_subscriber(supervisor_key.clone())
+        .history(true)
+        .callback(move |s| {
+            if let Ok(mut lost) = flag.lock() {
+                match s.kind() {
+                    zenoh::sample::SampleKind::Delete => {
+                        lost.get_or_insert_with(Instant::now);
+                    }
+                    zenoh::sample::SampleKind::Put => *lost = None,
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare liveliness subscriber",
+            key: supervisor_key,
+            detail: e.to_string(),
+        })?;
+    net::put_json(session, &status_key, &AgentStatus::Started)?;
+
+    let mut bridge_restarts = 0;
+    let mut interrupted = false;
+    loop {
+        // one run at a time: another supervisor's request is refused while this one runs
+        if let Ok(Some(q)) = queryable.recv_timeout(TICK) {
+            refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
+        }
+        let exited: Vec<(u32, std::process::ExitStatus)> = local
+            .robots
+            .iter_mut()
+            .filter_map(|(id, proc)| proc.poll().map(|s| (*id, s)))
+            .collect();
+        for (id, status) in exited {
+            local.robots.remove(&id);
+            // 0: ran to the end; 3: stopped when asked
+            let success = status.success() || status.code() == Some(3);
+            if !success {
+                eprintln!(
+                    "group_proc host {}: robot_proc {id} died ({status})",
+                    opts.name
+                );
+            }
+            let _ = net::put_json(
+                session,
+                &status_key,
+                &AgentStatus::RobotExited {
+                    robot: id,
+                    success,
+                    status: status.to_string(),
+                },
+            );
+        }
+        if local.robots.is_empty() {
+            break;
+        }
+        if let Some(status) = local.bridge.as_mut().and_then(Proc::poll) {
+            if bridge_restarts < BRIDGE_RESTARTS {
+                bridge_restarts += 1;
+                eprintln!(
+                    "group_proc host {}: the bridge died ({status}); starting it again",
+                    opts.name
+                );
+                local.bridge = Some(spawn_bridge(&local)?);
+            }
+        }
+        if opts.interrupt.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        if stop.load(Ordering::SeqCst) {
+            eprintln!(
+                "group_proc host {}: the supervisor stopped run {}",
+                opts.name, p.run
+            );
+            break;
+        }
+        let orphaned = lost
+            .lock()
+            .ok()
+            .and_then(|l| *l)
+            .is_some_and(|at| at.elapsed() > opts.orphan_timeout);
+        if orphaned {
+            eprintln!(
+                "group_proc host {}: the supervisor of run {} has not been heard for {:?}; stopping its processes",
+                opts.name, p.run, opts.orphan_timeout
+            );
+            break;
+        }
+    }
+    drop(local);
+    let _ = net::put_json(session, &status_key, &AgentStatus::Done);
+    eprintln!("group_proc host {}: run {} ended", opts.name, p.run);
+    Ok(interrupted)
+}

@@ -1,0 +1,137 @@
+//! The Zenoh side of runs across hosts: one configuration for every session the
+//! runtime opens (bridges, host agents, the supervisor), and the messages between the
+//! supervisor and the agents.
+//!
+//! Sessions are Zenoh peers joined by explicit TCP endpoints: no multicast and no
+//! gossip scouting, so a run meets exactly the hosts its scenario names. A peer silent
+//! for the placement's lease (default 1 s) is taken for gone and its session closed;
+//! sessions to `connect` endpoints are retried every 0.2–1 s until they come back.
+
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+
+/// A Zenoh session could not be opened or used.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// A configuration value was refused.
+    #[error("zenoh configuration {key}: {detail}")]
+    Config {
+        /// The configuration key.
+        key: &'static str,
+        /// Zenoh's reason.
+        detail: String,
+    },
+    /// The session did not open (an endpoint that cannot be listened on, say).
+    #[error("cannot open a zenoh session (listen {listen:?}, connect {connect:?}): {detail}")]
+    Open {
+        /// Listen endpoints.
+        listen: Vec<String>,
+        /// Connect endpoints.
+        connect: Vec<String>,
+        /// Zenoh's reason.
+        detail: String,
+    },
+    /// Declaring or using a key failed.
+    #[error("zenoh {what} {key}: {detail}")]
+    Key {
+        /// What was done.
+        what: &'static str,
+        /// The key.
+        key: String,
+        /// Zenoh's reason.
+        detail: String,
+    },
+}
+
+/// Opens a peer session listening on `listen` and connecting to `connect`.
+pub fn open(
+    listen: &[String],
+    connect: &[String],
+    lease_ms: u64,
+) -> Result<zenoh::Session, NetError> {
+    // RUST_LOG=zenoh=debug shows Zenoh's own view (connections, retries); silent otherwise
+    zenoh::try_init_log_from_env();
+    let mut c = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    let settings: [(&'static str, String); 10] = [
+        ("mode", "\"peer\"".into()),
+        ("listen/endpoints", json(listen)),
+        ("connect/endpoints", json(connect)),
+        ("scouting/multicast/enabled", "false".into()),
+        ("scouting/gossip/enabled", "false".into()),
+        ("transport/link/tx/lease", lease_ms.to_string()),
+        ("transport/link/tx/keep_alive", "4".into()),
+        // keep trying to reach the other hosts, whenever a link drops
+        ("connect/timeout_ms", "-1".into()),
+        ("connect/exit_on_failure", "false".into()),
+        (
+            "connect/retry",
+            "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2.0 }".into(),
+        ),
+    ];
+    for (key, value) in settings {
+        c.insert_json5(key, &value).map_err(|e| NetError::Config {
+            key,
+            detail: e.to_string(),
+        })?;
+    }
+    zenoh::open(c).wait().map_err(|e| NetError::Open {
+        listen: listen.to_vec(),
+        connect: connect.to_vec(),
+        detail: e.to_string(),
+    })
+}
+
+/// Supervisor → agent: start this host's part of a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LaunchRequest {
+    /// The run's prefix (each host adds its own suffix).
+    pub run: String,
+    /// The host the agent is asked to be.
+    pub host: String,
+    /// The resolved scenario, TOML.
+    pub scenario: String,
+    /// `--wait` of every process.
+    pub wait: String,
+    /// `--spin-us`.
+    pub spin_us: u64,
+    /// Real-time mode.
+    pub realtime: bool,
+}
+
+/// Agent → supervisor: what became of the run's processes on its host.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum AgentStatus {
+    /// The host's bridge and robots are started.
+    Started,
+    /// A robot process ended.
+    RobotExited {
+        /// Which robot.
+        robot: u32,
+        /// Whether it ended well (ran to the end, or was stopped).
+        success: bool,
+        /// How it ended, as the OS says.
+        status: String,
+    },
+    /// Every process of the run on this host has ended and its shared memory is gone.
+    Done,
+}
+
+/// Puts `value` as JSON on `key`.
+pub fn put_json<T: Serialize>(
+    session: &zenoh::Session,
+    key: &str,
+    value: &T,
+) -> Result<(), NetError> {
+    let bytes = serde_json::to_vec(value).map_err(|e| NetError::Key {
+        what: "encode for",
+        key: key.to_owned(),
+        detail: e.to_string(),
+    })?;
+    session.put(key, bytes).wait().map_err(|e| NetError::Key {
+        what: "put",
+        key: key.to_owned(),
+        detail: e.to_string(),
+    })
+}

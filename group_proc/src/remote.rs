@@ -1,0 +1,201 @@
+//! The supervisor's side of a run across hosts: asking each host's agent to start its
+//! part, hearing what becomes of it, and stopping it.
+//!
+//! The supervisor opens a Zenoh session to every agent endpoint of the placement and
+//! holds a liveliness token for as long as it runs — an agent that loses it stops its
+//! processes, so no robot outlives its supervisor on any host.
+
+use crate::net::{self, AgentStatus, LaunchRequest, NetError};
+use shared_types::placement::Placement;
+use shared_types::services::{keys, RunPrefix};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// How long the supervisor tries to reach an agent before it gives up.
+pub const LAUNCH_LIMIT: Duration = Duration::from_secs(15);
+
+/// A remote host could not be started.
+#[derive(Debug, thiserror::Error)]
+pub enum RemoteError {
+    /// Zenoh failed.
+    #[error(transparent)]
+    Net(#[from] NetError),
+    /// No agent answered, or it refused.
+    #[error("host {host}: {detail}")]
+    Launch {
+        /// The host.
+        host: String,
+        /// What happened.
+        detail: String,
+    },
+}
+
+struct RemoteHost {
+    name: String,
+    done: bool,
+}
+
+/// The other hosts of a run, as the supervisor sees them.
+pub struct Remote {
+    session: zenoh::Session,
+    _token: zenoh::liveliness::LivelinessToken,
+    _status: Vec<zenoh::pubsub::Subscriber<()>>,
+    rx: mpsc::Receiver<(usize, Vec<u8>)>,
+    run: RunPrefix,
+    hosts: Vec<RemoteHost>,
+}
+
+impl Remote {
+    /// Asks every host but the first to start its part of run `run`.
+    pub fn launch(
+        placement: &Placement,
+        run: &RunPrefix,
+        scenario_toml: &str,
+        wait: &str,
+        spin_us: u64,
+        realtime: bool,
+    ) -> Result<Remote, RemoteError> {
+        let agents: Vec<String> = placement.hosts[1..]
+            .iter()
+            .filter_map(|h| h.agent.clone())
+            .collect();
+        let session = net::open(&[], &agents, placement.lease_ms)?;
+        let token_key = keys::supervisor(run);
+        let token = session
+            .liveliness()
+            .declare_token(token_key.clone())
+            .wait()
+            .map_err(|e| NetError::Key {
+                what: "declare liveliness token",
+                key: token_key,
+                detail: e.to_string(),
+            })?;
+        let (tx, rx) = mpsc::channel();
+        let mut status = Vec::new();
+        let mut hosts = Vec::new();
+        for (k, h) in placement.hosts.iter().enumerate().skip(1) {
+            let tx = tx.clone();
+            let key = keys::agent_status(run, &h.name);
+            let sub = session
+                .declare_subscriber(key.clone())
+                .callback(move |s| {
+                    let _ = tx.send((k - 1, s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(|e| NetError::Key {
+                    what: "declare subscriber",
+                    key,
+                    detail: e.to_string(),
+                })?;
+            status.push(sub);
+            hosts.push(RemoteHost {
+                name: h.name.clone(),
+                done: false,
+            });
+        }
+        for h in &placement.hosts[1..] {
+            let request = LaunchRequest {
+                run: run.to_string(),
+                host: h.name.clone(),
+                scenario: scenario_toml.to_owned(),
+                wait: wait.to_owned(),
+                spin_us,
+                realtime,
+            };
+            ask(&session, h, &request)?;
+        }
+        Ok(Remote {
+            session,
+            _token: token,
+            _status: status,
+            rx,
+            run: run.clone(),
+            hosts,
+        })
+    }
+
+    /// What the agents said since the last call: (host, status).
+    pub fn poll(&mut self) -> Vec<(String, AgentStatus)> {
+        let mut out = Vec::new();
+        while let Ok((k, bytes)) = self.rx.try_recv() {
+            let Ok(status) = serde_json::from_slice::<AgentStatus>(&bytes) else {
+                continue;
+            };
+            if status == AgentStatus::Done {
+                self.hosts[k].done = true;
+            }
+            out.push((self.hosts[k].name.clone(), status));
+        }
+        out
+    }
+
+    /// Whether every agent has reported its part of the run over.
+    pub fn all_done(&self) -> bool {
+        self.hosts.iter().all(|h| h.done)
+    }
+
+    /// Asks every agent to stop the run's processes.
+    pub fn stop(&self) {
+        for h in &self.hosts {
+            let _ = self
+                .session
+                .put(keys::agent_stop(&self.run, &h.name), "stop")
+                .wait();
+        }
+    }
+}
+
+impl Drop for Remote {
+    fn drop(&mut self) {
+        if !self.all_done() {
+            self.stop();
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+/// Sends `request` to host `h`'s agent, again and again until it answers (the session
+/// may still be connecting) or [`LAUNCH_LIMIT`] passes.
+fn ask(
+    session: &zenoh::Session,
+    h: &shared_types::placement::Host,
+    request: &LaunchRequest,
+) -> Result<(), RemoteError> {
+    let fail = |detail: String| RemoteError::Launch {
+        host: h.name.clone(),
+        detail,
+    };
+    let payload = serde_json::to_vec(request).map_err(|e| fail(e.to_string()))?;
+    let started = Instant::now();
+    let key = keys::agent(&h.name);
+    while started.elapsed() < LAUNCH_LIMIT {
+        let replies = session
+            .get(key.clone())
+            .payload(payload.clone())
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(|e| fail(e.to_string()))?;
+        // the first reply decides; none within the timeout: not connected yet, or no
+        // agent there yet — ask again
+        match replies.recv() {
+            Ok(reply) => match reply.result() {
+                Ok(_) => return Ok(()),
+                Err(e) => {
+                    let why = e.payload().try_to_string().map(|s| s.into_owned());
+                    return Err(fail(format!(
+                        "its agent refused the run: {}",
+                        why.unwrap_or_else(|_| "(no reason given)".into())
+                    )));
+                }
+            },
+            Err(_) => std::thread::sleep(Duration::from_millis(200)),
+        }
+    }
+    Err(fail(format!(
+        "no agent answered at {} within {LAUNCH_LIMIT:?}; start `group_proc host --name {} --listen {}` there",
+        h.agent.as_deref().unwrap_or("?"),
+        h.name,
+        h.agent.as_deref().unwrap_or("<endpoint>")
+    )))
+}
