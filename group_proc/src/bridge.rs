@@ -6,12 +6,13 @@
 //! state and command when the plant is elsewhere, its peer messages when a neighbour
 //! is, its telemetry when the supervisor is, the supervisor's control messages to every
 //! other host, and the ready calls of robots starting far from the plant. Nothing is
-//! polled. Three threads, each with its own iceoryx2 node, block with a timeout:
+//! polled. Two threads, each with its own iceoryx2 node, block with a timeout:
 //!
-//! * `tick` waits on the plant's tick event and sends the states of remote robots,
 //! * the main thread waits on the cmd event — robots notify it after publishing (in
 //!   real time too, in a run with a placement), the supervisor after a control
-//!   message — and sends commands, peer messages, telemetry, control and ready calls,
+//!   message — and on the plant's host on the tick event too, and sends states,
+//!   commands, peer messages, telemetry, control and ready calls, in an order that
+//!   keeps a lockstep run across hosts exactly the run on one host,
 //! * `in` waits on the channel Zenoh's subscriber callbacks fill, checks every frame
 //!   ([`shared_types::wire`]: a bad one is dropped and counted, a stale one — a tick
 //!   already forwarded — dropped), publishes it into iceoryx2 and wakes who waits for
@@ -121,13 +122,14 @@ impl Plan {
         for id in scenario.robot_ids() {
             let neighbours = scenario.neighbours(id);
             if here(id) {
-                if !plant_here {
-                    outbound.extend([Route::Ready(id), Route::Cmd(id)]);
-                    inbound.push(Route::State(id));
-                    outbound.push(Route::Telemetry(id));
-                }
+                // a peer message goes out before the command of its tick (a lockstep
+                // plant waits for the command, and then the peer message is there)
                 if neighbours.iter().any(|&j| !here(j)) {
                     outbound.push(Route::Peer(id));
+                }
+                if !plant_here {
+                    outbound.extend([Route::Ready(id), Route::Cmd(id), Route::Telemetry(id)]);
+                    inbound.push(Route::State(id));
                 }
             } else {
                 if plant_here {
@@ -201,8 +203,8 @@ fn publisher(
     use zenoh::qos::CongestionControl;
     session
         .declare_publisher(key.clone())
-        // a stale state or peer message is worth less than the next: drop when a link is
-        // congested; control messages wait (bounded by the link's lease)
+        // lossless: wait while the link is congested (bounded by the link's lease, after
+        // which the session closes); else drop
         .congestion_control(if reliable_block {
             CongestionControl::Block
         } else {
@@ -351,31 +353,12 @@ pub fn run(
                 r
             })
         };
-        let states: Vec<u32> = plan
-            .outbound
-            .iter()
-            .filter_map(|r| match r {
-                Route::State(i) => Some(*i),
-                _ => None,
-            })
-            .collect();
-        let ticks = (!states.is_empty()).then(|| {
-            let (session, counters, stop, sent, prefix) =
-                (&session, &counters, &stop, &sent, &ctx.prefix);
-            let states = states.clone();
-            scope.spawn(move || {
-                let r = tick_loop(&states, run, prefix, session, counters, sent, stop);
-                if r.is_err() {
-                    stop.store(true, Ordering::SeqCst);
-                }
-                r
-            })
-        });
-        let out = outbound_loop(&plan, scenario, run, ctx, &t, &session, &counters, &stop);
+        let out = outbound_loop(
+            &plan, scenario, run, ctx, &t, &session, &counters, &sent, &stop,
+        );
         stop.store(true, Ordering::SeqCst);
         let inbound = inbound.join().unwrap_or(Ok(()));
-        let ticks = ticks.map_or(Ok(()), |h| h.join().unwrap_or(Ok(())));
-        out.and(inbound).and(ticks)
+        out.and(inbound)
     });
     drop(token);
     drop(liveliness);
@@ -385,7 +368,15 @@ pub fn run(
     result.map(|_| shared_types::child::Outcome::Stopped)
 }
 
-/// The main thread: the cmd event's publishers (robots, supervisor) → Zenoh.
+/// The main thread: everything published here that another host needs → Zenoh.
+///
+/// It blocks on a WaitSet over the cmd event (robots after publishing, the supervisor
+/// after a control message) and, on the plant's host, the tick event. Order is kept
+/// where it matters for a lockstep run: robot j publishes its peer message of tick k
+/// before its command, and the plant publishes state k + 1 only after every command
+/// of tick k, so states are taken first and sent last — every peer message a state
+/// was published after is then taken and sent before it, and a remote robot has its
+/// neighbours' messages of tick k before its state of tick k + 1, as on one host.
 #[allow(clippy::too_many_arguments)]
 fn outbound_loop(
     plan: &Plan,
@@ -395,11 +386,14 @@ fn outbound_loop(
     t: &Transport,
     session: &zenoh::Session,
     counters: &Counters,
+    sent: &SentStates,
     stop: &AtomicBool,
 ) -> Result<(), BridgeError> {
+    use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
     let prefix = &ctx.prefix;
     let qos_peer = Qos::peer(scenario.max_neighbours());
     enum Out {
+        State(Sub<PlantState>),
         Cmd(Sub<VelocityCommand>),
         Peer(Sub<PeerMessage>),
         Telemetry(Sub<RobotTelemetry>),
@@ -409,6 +403,11 @@ fn outbound_loop(
     let mut routes = Vec::new();
     for route in &plan.outbound {
         let (name, port) = match *route {
+            Route::State(i) => {
+                let n = services::state(prefix, i);
+                let s = t.subscriber(&n, Qos::STATE)?;
+                (n, Out::State(s))
+            }
             Route::Cmd(i) => {
                 let n = services::cmd(prefix, i);
                 let s = t.subscriber(&n, Qos::CMD)?;
@@ -430,20 +429,61 @@ fn outbound_loop(
                 (n, Out::Control(s))
             }
             Route::Ready(_) => (String::new(), Out::Ready),
-            Route::State(_) => continue,
         };
-        let z = publisher(session, route.key(run), matches!(route, Route::Control))?;
+        // lockstep: nothing may be lost (the plant waits for every command); real time:
+        // a stale state or peer message is worth less than the next one
+        let lossless = !ctx.realtime || matches!(route, Route::Control);
+        let z = publisher(session, route.key(run), lossless)?;
         routes.push((*route, name, port, z));
     }
-    let event_name = services::cmd_event(prefix);
-    let listener = t.listener(&event_name)?;
+    let cmd_name = services::cmd_event(prefix);
+    let cmd_listener = t.listener(&cmd_name)?;
+    let tick_name = services::tick_event(prefix);
+    let tick_listener = if plan.outbound.iter().any(|r| matches!(r, Route::State(_))) {
+        Some(t.listener(&tick_name)?)
+    } else {
+        None
+    };
+    let waitset_error = |e: String| IpcError::Port {
+        what: "wait",
+        service: cmd_name.clone(),
+        detail: e,
+    };
+    let waitset = WaitSetBuilder::new()
+        .create::<transport::Ipc>()
+        .map_err(|e| waitset_error(format!("{e:?}")))?;
+    let _cmd_guard = waitset
+        .attach_notification(&cmd_listener)
+        .map_err(|e| waitset_error(format!("{e:?}")))?;
+    let _tick_guard = match &tick_listener {
+        Some(l) => Some(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| waitset_error(format!("{e:?}")))?,
+        ),
+        None => None,
+    };
     let mut last_check = Instant::now();
-    while !stop.load(Ordering::SeqCst) {
-        if t.termination_requested() {
-            break;
-        }
+    let mut states = Vec::new();
+    while !stop.load(Ordering::SeqCst) && !t.termination_requested() {
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)
+            .map_err(|e| waitset_error(format!("{e:?}")))?;
+        // take every pending notification: what they announce is taken below
         let mut ids = Vec::new();
-        transport::wait_ids(&listener, WAIT_SLICE, &event_name, |id| ids.push(id))?;
+        cmd_listener
+            .try_wait(|ev| ids.push(ev.id.as_value()))
+            .map_err(|e| waitset_error(format!("{e:?}")))?;
+        if let Some(l) = &tick_listener {
+            transport::clear(l, &tick_name)?;
+        }
+        // states first in, last out (see above)
+        states.clear();
+        for (route, name, port, _) in &routes {
+            if let Out::State(s) = port {
+                transport::drain(s, name, |p| states.push((route.robot(), p)))?;
+            }
+        }
         let now = transport::monotonic_ns();
         for (route, name, port, z) in &routes {
             let id = route.robot();
@@ -453,16 +493,28 @@ fn outbound_loop(
                         put(z, wire::encode_empty(wire::Kind::Ready, id, now), counters);
                     }
                 }
-                Out::Cmd(s) => forward(s, name, z, id, now, counters)?,
                 Out::Peer(s) => forward(s, name, z, id, now, counters)?,
+                Out::Cmd(s) => forward(s, name, z, id, now, counters)?,
                 Out::Telemetry(s) => forward(s, name, z, id, now, counters)?,
                 Out::Control(s) => forward(s, name, z, 0, now, counters)?,
+                Out::State(_) => {}
+            }
+        }
+        for (id, state) in &states {
+            if let Some((_, _, _, z)) = routes.iter().find(|r| r.0 == Route::State(*id)) {
+                let now = transport::monotonic_ns();
+                if let Ok(mut sent) = sent.lock() {
+                    sent[*id as usize] = (state.tick, now);
+                }
+                put(z, wire::encode(state, *id, now), counters);
             }
         }
         if last_check.elapsed() >= WAIT_TIMEOUT {
             last_check = Instant::now();
             if !ctx.supervisor_alive() {
-                return Err(BridgeError::ParentGone(plan.host.to_string()));
+                return Err(BridgeError::ParentGone(
+                    plan.host.to_string(),
+                ));
             }
         }
     }
@@ -481,45 +533,6 @@ fn forward<P: Payload + std::fmt::Debug + Copy + transport::ZeroCopySend + 'stat
         put(z, wire::encode(&p, sender, now), counters)
     })?;
     Ok(())
-}
-
-/// The `tick` thread: the plant's states of remote robots → Zenoh.
-fn tick_loop(
-    robots: &[u32],
-    run: &RunPrefix,
-    prefix: &RunPrefix,
-    session: &zenoh::Session,
-    counters: &Counters,
-    sent: &SentStates,
-    stop: &AtomicBool,
-) -> Result<(), BridgeError> {
-    let t = Transport::join(prefix, "bridge-tick", false)?;
-    let mut routes = Vec::new();
-    for &i in robots {
-        let name = services::state(prefix, i);
-        let sub = t.subscriber::<PlantState>(&name, Qos::STATE)?;
-        let z = publisher(session, keys::state(run, i), false)?;
-        routes.push((i, name, sub, z));
-    }
-    let event_name = services::tick_event(prefix);
-    let listener = t.listener(&event_name)?;
-    let result = (|| {
-        while !stop.load(Ordering::SeqCst) {
-            transport::wait(&listener, WAIT_SLICE, &event_name)?;
-            for (i, name, sub, z) in &routes {
-                transport::drain(sub, name, |s| {
-                    let now = transport::monotonic_ns();
-                    if let Ok(mut sent) = sent.lock() {
-                        sent[*i as usize] = (s.tick, now);
-                    }
-                    put(z, wire::encode(&s, *i, now), counters);
-                })?;
-            }
-        }
-        Ok(())
-    })();
-    transport::leave(t, prefix, None);
-    result
 }
 
 /// Latency percentiles, µs.
