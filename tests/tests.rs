@@ -7,4 +7,5 @@ mod experiments;
 mod faults;
 mod fidelity;
 mod hostile;
+mod hosts;
 mod processes;

@@ -430,8 +430,11 @@ fn outbound_loop(
             }
             Route::Ready(_) => (String::new(), Out::Ready),
         };
-        // lockstep: nothing may be lost (the plant waits for every command); real time:
-        // a stale state or peer message is worth less than the next one
+        // Lockstep: lossless (the plant waits for every command). Real time: a frame
+        // that cannot be queued within half a tick is dropped — a stale state or peer
+        // message is worth less than the next, and a put that blocked on a cut link
+        // would hold up everything else (Zenoh even delays the lease's verdict then).
+        // Control messages are never dropped.
         let lossless = !ctx.realtime || matches!(route, Route::Control);
         let z = publisher(session, route.key(run), lossless)?;
         routes.push((*route, name, port, z));
@@ -512,9 +515,7 @@ fn outbound_loop(
         if last_check.elapsed() >= WAIT_TIMEOUT {
             last_check = Instant::now();
             if !ctx.supervisor_alive() {
-                return Err(BridgeError::ParentGone(
-                    plan.host.to_string(),
-                ));
+                return Err(BridgeError::ParentGone(plan.host.to_string()));
             }
         }
     }
@@ -618,7 +619,7 @@ fn inbound_loop(
     let mut next_status = Instant::now();
 
     let result = (|| -> Result<(), BridgeError> {
-        while !stop.load(Ordering::SeqCst) {
+        loop {
             let wait = next_status
                 .saturating_duration_since(Instant::now())
                 .min(WAIT_SLICE);
@@ -666,6 +667,7 @@ fn inbound_loop(
                             downs: hosts[k].downs,
                             ..s
                         };
+                        changed = true;
                     } else {
                         counters.rejected.fetch_add(1, Ordering::Relaxed);
                     }
@@ -682,7 +684,9 @@ fn inbound_loop(
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             }
-            if changed || Instant::now() >= next_status {
+            // a last report on the way out, so the run's end has the final counts
+            let last = stop.load(Ordering::SeqCst);
+            if changed || last || Instant::now() >= next_status {
                 next_status = Instant::now() + STATUS_PERIOD;
                 let own = BridgeHostStatus {
                     up: 1,
@@ -708,6 +712,9 @@ fn inbound_loop(
                 if let Some(z) = &stats_pub {
                     let _ = z.put(wire::encode(&own, 0, 0)).wait();
                 }
+            }
+            if last {
+                break;
             }
         }
         Ok(())

@@ -137,6 +137,14 @@ pub struct BenchArgs {
     /// The spin budget of spin-then-block, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
+    /// Only the cross-host figures: paper-lab in real time across two hosts (network
+    /// namespaces when run as root, else loopback) through the Zenoh bridges, beside
+    /// the same run on one host, and the bridges' CPU.
+    #[arg(long)]
+    pub cross_host: bool,
+    /// Seconds of each cross-host real-time run.
+    #[arg(long, default_value_t = 20.0)]
+    pub cross_host_s: f64,
 }
 
 /// `--control`: which layers run.
@@ -475,6 +483,23 @@ pub fn main(cli: Cli) -> u8 {
                     Ending::Interrupted => 130,
                     Ending::PlantDied(_) => 1,
                 }
+            })
+        }
+        Command::Bench(b) if b.cross_host => {
+            let quiet = b.json;
+            crate::bench::cross::run(b.cross_host_s.max(5.0), |what| {
+                if !quiet {
+                    eprintln!("measuring {what} …");
+                }
+            })
+            .map_err(|e| CliError::Bench(e.to_string()))
+            .map(|r| {
+                if b.json {
+                    println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                } else {
+                    print!("{}", crate::bench::cross::table(&r));
+                }
+                0
             })
         }
         Command::Bench(b) => {

@@ -14,6 +14,7 @@
 //! * [`bridge`] — `group_proc bridge`: a host's iceoryx2 domain ↔ Zenoh
 //! * [`host`] — `group_proc host`: the agent that starts a host's part of a run
 //! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
+//! * [`netns`] — two hosts on one machine, for tests and benchmarks
 //! * [`remote`] — the supervisor's side of the other hosts
 
 pub mod bench;
@@ -23,6 +24,7 @@ pub mod engine;
 pub mod host;
 pub mod metrics;
 pub mod net;
+pub mod netns;
 pub mod node;
 pub mod paper;
 pub mod plot;

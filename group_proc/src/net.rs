@@ -53,7 +53,7 @@ pub fn open(
     zenoh::try_init_log_from_env();
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-    let settings: [(&'static str, String); 10] = [
+    let settings: [(&'static str, String); 12] = [
         ("mode", "\"peer\"".into()),
         ("listen/endpoints", json(listen)),
         ("connect/endpoints", json(connect)),
@@ -64,6 +64,14 @@ pub fn open(
         // keep trying to reach the other hosts, whenever a link drops
         ("connect/timeout_ms", "-1".into()),
         ("connect/exit_on_failure", "false".into()),
+        // a tick's burst (a state per remote robot, 3 KB peer messages) must not find
+        // the queue full: 16 batches (Zenoh's default 2 dropped about one frame in 500
+        // on an idle loopback link), and a droppable frame may wait half a 100 Hz tick
+        ("transport/link/tx/queue/size/data", "16".into()),
+        (
+            "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+            "5000".into(),
+        ),
         (
             "connect/retry",
             "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2.0 }".into(),

@@ -501,10 +501,15 @@ pub fn run_processes(
         }
         if run.all_exited() {
             let remote_done = remote.as_ref().is_none_or(|r| r.all_done());
-            let since = *local_done.get_or_insert_with(Instant::now);
             if remote_done {
                 break Ending::Completed;
             }
+            // the plant is done: a robot elsewhere still waiting for a last state (it
+            // missed it, cut off) is told to stop — control messages cross losslessly
+            if local_done.is_none() {
+                let _ = node.stop_all();
+            }
+            let since = *local_done.get_or_insert_with(Instant::now);
             // the plant is done: robots elsewhere that have not finished (cut off from
             // it, say) are stopped, and given a little longer to say so
             if since.elapsed() > REMOTE_FINISH {
@@ -579,7 +584,8 @@ pub fn run_processes(
     drop(run);
     Ok(Finished {
         ending,
-        prefix,
+        // across hosts, the run's prefix: every host's files start with it
+        prefix: run_prefix,
         deaths,
     })
 }

@@ -16,6 +16,7 @@ mod throughput;
 mod wire;
 
 pub use link::Kind;
+pub mod cross;
 use link::{now_ns, Driver, Peer};
 
 use crate::cli::{CliError, WaitArg};

@@ -1,0 +1,396 @@
+//! Runs across hosts: the Zenoh bridge between per-host iceoryx2 domains, the host
+//! agent, link cuts and garbage on the wire.
+//!
+//! The loopback test needs nothing: its two "hosts" are two iceoryx2 prefixes on one
+//! machine, joined by the bridges over 127.0.0.1. The namespace tests put the hosts in
+//! two network namespaces joined by a veth pair (root and iproute2); outside CI they
+//! skip with a message where namespaces cannot be made, with `CI=true` they must run.
+//! They run one at a time, and each removes its namespaces and shared memory.
+
+use integration::{arg_of, children_of, group_proc, leftover_files, summary, temp_dir, Progress};
+use shared_types::messages::{ControlMessage, PeerMessage, PlantState, VelocityCommand};
+use shared_types::wire::{self, Kind};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::Duration;
+use zenoh::Wait;
+
+/// One namespace test at a time.
+static NETNS: Mutex<()> = Mutex::new(());
+
+/// A free TCP port on 127.0.0.1 (the OS's choice, released for the bridge to take).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// The `[placement]` of paper-lab across hosts a (robots 1, 2) and b (robot 3).
+fn placement(a_bridge: &str, b_bridge: &str, b_agent: &str) -> String {
+    format!(
+        r#"
+[placement]
+[[placement.hosts]]
+name = "a"
+bridge = "{a_bridge}"
+robots = [1, 2]
+
+[[placement.hosts]]
+name = "b"
+bridge = "{b_bridge}"
+agent = "{b_agent}"
+robots = [3]
+"#
+    )
+}
+
+/// The namespaces, or None (with a message) where they cannot be made outside CI.
+fn netns() -> Option<group_proc::netns::Netns> {
+    match group_proc::netns::Netns::create() {
+        Ok(ns) => Some(ns),
+        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("CI=true: the cross-host tests need network namespaces (root, iproute2): {e}")
+        }
+        Err(e) => {
+            eprintln!("skipping: cannot make network namespaces here ({e}); run as root with iproute2, or with CI=true to insist");
+            None
+        }
+    }
+}
+
+/// A process that is killed and reaped when the test leaves, however it leaves.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn agent(mut cmd: Command, listen: &str) -> Reaped {
+    cmd.args(["host", "--name", "b", "--listen", listen, "--once"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    Reaped(cmd.spawn().expect("start group_proc host"))
+}
+
+/// Waits (bounded) for the agent, which serves one run, to exit by itself.
+fn assert_agent_exits(agent: &mut Reaped) {
+    let until = std::time::Instant::now() + Duration::from_secs(10);
+    while std::time::Instant::now() < until {
+        if let Some(status) = agent.0.try_wait().expect("agent status") {
+            assert!(status.success(), "agent: {status}");
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    panic!("the agent did not exit after its run");
+}
+
+/// What a run left: no file of its prefix.
+fn assert_clean(prefix: &str) {
+    let files = leftover_files(prefix);
+    assert!(files.is_empty(), "left behind: {files:?}");
+}
+
+fn event_ticks(s: &serde_json::Value, kind: &str) -> Vec<u64> {
+    s["events"]
+        .as_array()
+        .expect("events")
+        .iter()
+        .filter(|e| e["kind"] == kind)
+        .map(|e| e["tick"].as_u64().expect("tick"))
+        .collect()
+}
+
+fn max_distance_error_mm(s: &serde_json::Value) -> f64 {
+    s["pairs"]
+        .as_array()
+        .expect("pairs")
+        .iter()
+        .map(|p| p["distance_error_max_mm"].as_f64().expect("number").abs())
+        .fold(0.0, f64::max)
+}
+
+fn host<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    s["hosts"]
+        .as_array()
+        .expect("hosts in the summary")
+        .iter()
+        .find(|h| h["name"] == name)
+        .expect("host")
+}
+
+/// Garbage for the keys host a's bridge takes (robot 3's) and host b's (the plant's
+/// and robots 1-2's): (key suffix, frame). Each is refused for a different reason.
+fn garbage() -> (Vec<(String, Vec<u8>)>, Vec<(String, Vec<u8>)>) {
+    let mut wrong_sender = PeerMessage::empty(2);
+    wrong_sender.tick = 1;
+    let mut nan = PeerMessage::empty(3);
+    nan.xi[1] = f64::NAN;
+    let cmd = VelocityCommand {
+        tick: 1,
+        robot: 3,
+        reserved: 0,
+        u_v: f64::INFINITY,
+        u_w: 0.0,
+        sent_ns: 0,
+    };
+    let mut version = wire::encode_empty(Kind::Telemetry, 3, 0);
+    version[4] = 9;
+    let to_a = vec![
+        ("peer/3".to_owned(), (0..100u8).collect()),
+        ("peer/3".to_owned(), wire::encode_empty(Kind::Peer, 3, 0)),
+        ("peer/3".to_owned(), wire::encode(&wrong_sender, 3, 0)),
+        ("peer/3".to_owned(), wire::encode(&nan, 3, 0)),
+        ("cmd/3".to_owned(), wire::encode(&cmd, 3, 0)),
+        ("ready/3".to_owned(), wire::encode_empty(Kind::Ready, 9, 0)),
+        ("telemetry/3".to_owned(), version),
+    ];
+    let state = PlantState {
+        tick: 1,
+        t_s: 0.01,
+        robot: 99,
+        flags: 0,
+        x: 0.0,
+        y: 0.0,
+        theta: 0.0,
+        v: 0.0,
+        omega: 0.0,
+    };
+    let mut magic = wire::encode(&PlantState { robot: 3, ..state }, 3, 0);
+    magic[0] = b'X';
+    let control = ControlMessage {
+        kind: 77,
+        robot: 0,
+        tick: 0,
+    };
+    let to_b = vec![
+        ("state/3".to_owned(), magic),
+        ("state/3".to_owned(), wire::encode(&state, 99, 0)),
+        ("control".to_owned(), wire::encode(&control, 0, 0)),
+        ("peer/1".to_owned(), vec![0xff; 3000]),
+    ];
+    (to_a, to_b)
+}
+
+#[test]
+fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() {
+    let dir = temp_dir("hosts-garbage");
+    let (pa, pb, pg) = (free_port(), free_port(), free_port());
+    let [a, b, g] = [pa, pb, pg].map(|p| format!("tcp/127.0.0.1:{p}"));
+    let file = integration::scenario_file(&dir, "paper-lab", "lab-hosts", &placement(&a, &b, &g));
+    let reference = dir.join("in-process");
+    let out = group_proc()
+        .args(["run", "--in-process", "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&reference)
+        .output()
+        .expect("in-process run");
+    assert!(out.status.success());
+
+    let mut agent = agent(group_proc(), &g);
+    // the injector: a Zenoh peer of its own, connected to both bridges (it keeps trying
+    // until they listen)
+    let injector = group_proc::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
+    let across = dir.join("across");
+    let mut sup = group_proc()
+        .args(["run", "--json", "--progress", "lines", "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&across)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    progress.wait_for_tick(500, Duration::from_secs(60));
+    let bridge = children_of(sup.id())
+        .into_iter()
+        .find(|(pid, _)| arg_of(*pid, "--run").is_some())
+        .expect("the supervisor's bridge");
+    let run = arg_of(bridge.0, "--run").expect("--run");
+    let root = format!("formation/{}", run.trim_end_matches('_'));
+    let (to_a, to_b) = garbage();
+    for (key, frame) in to_a.iter().chain(&to_b) {
+        injector
+            .put(format!("{root}/{key}"), frame.clone())
+            .wait()
+            .expect("put");
+    }
+    let output = sup.wait_with_output().expect("supervisor");
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    let s = summary(&output.stdout);
+
+    // every garbage frame was dropped and counted where it landed …
+    assert_eq!(host(&s, "a")["rejected_frames"], to_a.len(), "{s:#}");
+    assert_eq!(host(&s, "b")["rejected_frames"], to_b.len(), "{s:#}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("dropped frame") && l.contains("peer/3")),
+        "{lines:?}"
+    );
+    // … and the run is exactly the in-process run, row for row, bit for bit
+    assert_eq!(s["rejected_messages"], 0);
+    let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
+    let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+    assert!(
+        ours == theirs,
+        "the run across hosts differs from the in-process run"
+    );
+    assert!(host(&s, "b")["frames_in"].as_u64().expect("count") > 9000);
+    assert_agent_exits(&mut agent);
+    assert_clean(&run);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Starts paper-lab in real time across the namespaces: robots 1-2 with the
+/// supervisor and the plant in a, robot 3 in b (agent started here, in b).
+fn realtime_across(
+    ns: &group_proc::netns::Netns,
+    dir: &Path,
+    until_s: &str,
+) -> (Reaped, Child, Progress) {
+    let [a, b] = ns.addrs;
+    let file = integration::scenario_file(
+        dir,
+        "paper-lab",
+        "lab-netns",
+        &placement(
+            &format!("tcp/{a}:7447"),
+            &format!("tcp/{b}:7447"),
+            &format!("tcp/{b}:7446"),
+        ),
+    );
+    let exe = integration::bin_dir().join("group_proc");
+    let agent = agent(ns.command(1, &exe), &format!("tcp/{b}:7446"));
+    let mut sup = ns
+        .command(0, &exe)
+        .args([
+            "run",
+            "--realtime",
+            "--json",
+            "--progress",
+            "lines",
+            "--until-s",
+            until_s,
+        ])
+        .arg("--scenario")
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let progress = Progress::new(sup.stderr.take().expect("stderr"));
+    (agent, sup, progress)
+}
+
+#[test]
+fn paper_lab_in_real_time_across_two_network_namespaces() {
+    let _one = NETNS.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = netns() else { return };
+    let dir = temp_dir("hosts-netns");
+    let (mut agent, sup, progress) = realtime_across(&ns, &dir, "20");
+    let output = sup.wait_with_output().expect("supervisor");
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    let s = summary(&output.stdout);
+    assert_eq!(s["ticks"], 2000);
+    let e_d = max_distance_error_mm(&s);
+    assert!(e_d <= 2.0, "max |e_d| = {e_d} mm");
+    assert!(s["start_skew_ticks"].as_u64().expect("skew") <= 1, "{s:#}");
+    let sync = s["sync_error_max_s"].as_f64().expect("sync");
+    assert!(sync <= 0.010, "sync error after the start {sync} s");
+    // robot 3's messages crossed both ways all along
+    assert!(
+        host(&s, "b")["frames_in"].as_u64().expect("count") > 5000,
+        "{s:#}"
+    );
+    assert!(
+        host(&s, "a")["frames_in"].as_u64().expect("count") > 5000,
+        "{s:#}"
+    );
+    assert!(event_ticks(&s, "host-down").is_empty(), "{s:#}");
+    assert_agent_exits(&mut agent);
+    assert_clean(s["service_prefix"].as_str().expect("prefix"));
+    drop(ns);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
+    let _one = NETNS.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = netns() else { return };
+    let dir = temp_dir("hosts-cut");
+    let (mut agent, sup, mut progress) = realtime_across(&ns, &dir, "30");
+    // cut at 9 s of the run, restore 3 s later (the run's own progress is the clock)
+    progress.wait_for_tick(900, Duration::from_secs(60));
+    ns.set_link(false).expect("cut the link");
+    progress.wait_for_tick(1200, Duration::from_secs(60));
+    ns.set_link(true).expect("restore the link");
+    let output = sup.wait_with_output().expect("supervisor");
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    let s = summary(&output.stdout);
+    assert_eq!(s["ticks"], 3000, "the run completes");
+
+    // the cut as the first host saw it, and as robots 1-2 saw robot 3's messages stop
+    let down = event_ticks(&s, "host-down");
+    let up = event_ticks(&s, "host-up");
+    assert_eq!((down.len(), up.len()), (1, 1), "{:#}", s["events"]);
+    assert!(
+        (900..1200).contains(&down[0]) && up[0] > down[0],
+        "{:#}",
+        s["events"]
+    );
+    let link_down = event_ticks(&s, "link-down");
+    let link_up = event_ticks(&s, "link-up");
+    assert!(
+        link_down.len() >= 2 && link_up.len() >= 2,
+        "{:#}",
+        s["events"]
+    );
+    // robot 3, cut off from the plant, was braked by the plant's watchdog
+    let braked = s["events"]
+        .as_array()
+        .expect("events")
+        .iter()
+        .any(|e| e["kind"] == "watchdog" && e["robot"] == 3);
+    assert!(braked, "{:#}", s["events"]);
+
+    // from the first frame that crossed again (robots 1-2 hearing robot 3 again), the
+    // formation error is back under 5 mm within 10 s
+    let back = *link_up.iter().min().expect("link-up") as f64 * 0.01;
+    let csv = std::fs::read_to_string(dir.join("out/timeseries.csv")).expect("csv");
+    let mut rows = csv.lines();
+    let header: Vec<&str> = rows.next().expect("header").split(',').collect();
+    let e_d: Vec<usize> = (0..header.len())
+        .filter(|&k| header[k].starts_with("e_d"))
+        .collect();
+    let last_over = rows
+        .map(|r| r.split(',').collect::<Vec<_>>())
+        .filter(|r| {
+            e_d.iter()
+                .any(|&k| r[k].parse::<f64>().map_or(true, |v| v.abs() >= 5.0))
+        })
+        .map(|r| r[0].parse::<f64>().expect("t"))
+        .fold(0.0, f64::max);
+    assert!(
+        last_over < back + 10.0,
+        "formation error ≥ 5 mm at {last_over} s, frames crossed again at {back} s"
+    );
+    assert!(host(&s, "b")["downs"] == 1, "{s:#}");
+    assert_agent_exits(&mut agent);
+    assert_clean(s["service_prefix"].as_str().expect("prefix"));
+    drop(ns);
+    let _ = std::fs::remove_dir_all(&dir);
+}
