@@ -125,9 +125,12 @@ fn host<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
         .expect("host")
 }
 
+/// Frames to put, as (key under the run's root, bytes).
+type Frames = Vec<(String, Vec<u8>)>;
+
 /// Garbage for the keys host a's bridge takes (robot 3's) and host b's (the plant's
 /// and robots 1-2's): (key suffix, frame). Each is refused for a different reason.
-fn garbage() -> (Vec<(String, Vec<u8>)>, Vec<(String, Vec<u8>)>) {
+fn garbage() -> (Frames, Frames) {
     let mut wrong_sender = PeerMessage::empty(2);
     wrong_sender.tick = 1;
     let mut nan = PeerMessage::empty(3);

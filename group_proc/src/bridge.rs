@@ -249,7 +249,7 @@ pub fn run(
         .iter()
         .map(|h| h.bridge.clone())
         .collect();
-    let session = crate::net::open(&[me.bridge.clone()], &connect, placement.lease_ms)?;
+    let session = crate::net::open(std::slice::from_ref(&me.bridge), &connect, placement.lease_ms)?;
 
     let t = Transport::join(&ctx.prefix, "bridge", true)?;
     // a bridge that was killed and started again finds its old ports here

@@ -74,7 +74,7 @@ pub struct HostSummary {
     pub robots: Vec<u32>,
     /// Whether the first host heard its bridge at the end.
     pub up_at_end: bool,
-    /// How often it went down.
+    /// How often it went down during the run (its `host-down` events).
     pub downs: u32,
     /// Frames its bridge took from Zenoh into iceoryx2.
     pub frames_in: u64,
@@ -464,7 +464,9 @@ impl Metrics {
             // a host counts from when it was first heard, and until the run's last row
             // (the hosts part when the run is over)
             let heard = &mut self.hosts_heard[k];
+            let mut downs = h.downs;
             if up != h.up_at_end && *heard && tick < self.ticks {
+                downs += u32::from(!up);
                 self.events.push(RunEvent {
                     tick,
                     t_s: tick as f64 * self.dt,
@@ -480,7 +482,7 @@ impl Metrics {
                 name: std::mem::take(&mut h.name),
                 robots: std::mem::take(&mut h.robots),
                 up_at_end: up,
-                downs: e.downs,
+                downs,
                 frames_in: e.frames_in,
                 frames_out: e.frames_out,
                 rejected_frames: e.rejected,
