@@ -54,7 +54,7 @@ pub enum BridgeError {
     #[error(transparent)]
     Net(#[from] crate::net::NetError),
     /// The process that started this bridge is gone.
-    #[error("bridge {0}: the process that started it is gone")]
+    #[error("bridge of host {0}: the process that started it is gone")]
     ParentGone(String),
 }
 
@@ -249,7 +249,11 @@ pub fn run(
         .iter()
         .map(|h| h.bridge.clone())
         .collect();
-    let session = crate::net::open(std::slice::from_ref(&me.bridge), &connect, placement.lease_ms)?;
+    let session = crate::net::open(
+        std::slice::from_ref(&me.bridge),
+        &connect,
+        placement.lease_ms,
+    )?;
 
     let t = Transport::join(&ctx.prefix, "bridge", true)?;
     // a bridge that was killed and started again finds its old ports here

@@ -234,14 +234,34 @@ pub fn table(s: &Summary) -> String {
             f.cycle_latency_us.max
         );
     }
+    for h in &f.hosts {
+        let _ = writeln!(
+            out,
+            "host {} (robots {:?}): {} frames in, {} out, {} refused, {} stale · went down {} times · one-way p50 {:.0} µs{}",
+            h.name,
+            h.robots,
+            h.frames_in,
+            h.frames_out,
+            h.rejected_frames,
+            h.stale_frames,
+            h.downs,
+            h.oneway_p50_us,
+            if h.cycle_p50_us > 0.0 {
+                format!(", cycle through the bridges p50 {:.0} µs", h.cycle_p50_us)
+            } else {
+                String::new()
+            }
+        );
+    }
     if !f.events.is_empty() {
         let shown: Vec<String> = f
             .events
             .iter()
             .take(12)
             .map(|e| {
-                let who = match (e.from, e.to) {
-                    (Some(a), Some(b)) => format!("{a}→{b}"),
+                let who = match (e.from, e.to, &e.host) {
+                    (Some(a), Some(b), _) => format!("{a}→{b}"),
+                    (_, _, Some(h)) => format!("host {h}"),
                     _ if e.robot == 0 => "plant".to_owned(),
                     _ => format!("robot {}", e.robot),
                 };
