@@ -397,3 +397,77 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     drop(ns);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
+    let dir = temp_dir("hosts-no-agent");
+    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
+    let file = integration::scenario_file(&dir, "paper-lab", "lab-alone", &placement(&a, &b, &g));
+    let out = group_proc()
+        .args(["run", "--until-s", "5", "--scenario"])
+        .arg(&file)
+        .output()
+        .expect("run group_proc");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("host b: no agent answered at {g}"))
+            && err.contains("group_proc host --name b --listen"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
+    let dir = temp_dir("hosts-bridge-killed");
+    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
+    let file = integration::scenario_file(&dir, "paper-lab", "lab-kill", &placement(&a, &b, &g));
+    let mut agent = agent(group_proc(), &g);
+    let mut sup = group_proc()
+        .args([
+            "run",
+            "--realtime",
+            "--json",
+            "--progress",
+            "lines",
+            "--until-s",
+            "12",
+        ])
+        .arg("--scenario")
+        .arg(&file)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    progress.wait_for_tick(400, Duration::from_secs(60));
+    let bridge = children_of(agent.0.id())
+        .into_iter()
+        .find(|(pid, _)| arg_of(*pid, "--run").is_some())
+        .expect("host b's bridge");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(bridge.0 as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill the bridge");
+    let output = sup.wait_with_output().expect("supervisor");
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    let s = summary(&output.stdout);
+    assert_eq!(s["ticks"], 1200, "the run completes");
+    let down = event_ticks(&s, "host-down");
+    let up = event_ticks(&s, "host-up");
+    assert_eq!((down.len(), up.len()), (1, 1), "{:#}", s["events"]);
+    assert!(down[0] >= 400 && up[0] >= down[0], "{:#}", s["events"]);
+    // robot 3 is back in the group by the end
+    let last = |pair: usize| {
+        s["pairs"][pair]["distance_error_final_mm"]
+            .as_f64()
+            .expect("mm")
+    };
+    assert!((0..3).all(|k| last(k).abs() < 5.0), "{:#}", s["pairs"]);
+    assert_agent_exits(&mut agent);
+    assert_clean(s["service_prefix"].as_str().expect("prefix"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
