@@ -481,7 +481,7 @@ pub fn main(cli: Cli) -> u8 {
                 match o.ending {
                     Ending::Completed => 0,
                     Ending::Interrupted => 130,
-                    Ending::PlantDied(_) => 1,
+                    Ending::PlantDied(_) | Ending::HostLost => 1,
                 }
             })
         }

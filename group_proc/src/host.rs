@@ -18,7 +18,7 @@ use shared_types::scenario::Scenario;
 use shared_types::services::{keys, RunPrefix};
 use shared_types::transport;
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -196,61 +196,74 @@ fn serve_run(
     p: Prepared,
     opts: &AgentOptions,
 ) -> Result<bool, AgentError> {
-    let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
-    let io = |source| SupervisorError::Io {
-        path: dir.display().to_string(),
-        source,
-    };
-    std::fs::create_dir_all(&dir).map_err(io)?;
-    let file = dir.join("scenario.toml");
-    std::fs::write(&file, &p.request.scenario).map_err(io)?;
-    let mut common: Vec<String> = [
-        "--scenario",
-        &file.display().to_string(),
-        "--prefix",
-        p.prefix.as_str(),
-        "--supervisor-pid",
-        &std::process::id().to_string(),
-        "--wait",
-        &p.request.wait,
-        "--spin-us",
-        &p.request.spin_us.to_string(),
-        "--host",
-        &opts.name,
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    if p.request.realtime {
-        common.push("--realtime".into());
-    }
-    let mut local = Local {
-        dir: dir.clone(),
-        prefix: p.prefix.clone(),
-        common,
-        bridge: None,
-        robots: BTreeMap::new(),
-    };
     let group_proc = std::env::current_exe().map_err(|source| SupervisorError::Io {
         path: "current executable".into(),
         source,
-    })?;
-    let spawn_bridge = |local: &Local| {
+    });
+    let spawn_bridge = |local: &Local, exe: &Path| {
         let mut args = vec!["bridge".to_owned()];
         args.extend(local.common.iter().cloned());
         args.extend(["--run".to_owned(), p.run.to_string()]);
-        Proc::spawn(&group_proc, "bridge".into(), &args)
+        Proc::spawn(exe, "bridge".into(), &args)
     };
-    let robot_bin = sibling("robot_proc")?;
-    local.bridge = Some(spawn_bridge(&local)?);
-    for &id in &p.robots {
-        let mut args = local.common.clone();
-        args.extend(["--robot".to_owned(), id.to_string()]);
-        local.robots.insert(
-            id,
-            Proc::spawn(&robot_bin, format!("robot_proc {id}"), &args)?,
-        );
-    }
+    // everything that can fail before the processes run is told to the supervisor
+    let started = (|| -> Result<(Local, PathBuf), SupervisorError> {
+        let exe = group_proc?;
+        let robot_bin = sibling("robot_proc")?;
+        let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
+        let io = |source| SupervisorError::Io {
+            path: dir.display().to_string(),
+            source,
+        };
+        std::fs::create_dir_all(&dir).map_err(io)?;
+        let file = dir.join("scenario.toml");
+        std::fs::write(&file, &p.request.scenario).map_err(io)?;
+        let mut common: Vec<String> = [
+            "--scenario",
+            &file.display().to_string(),
+            "--prefix",
+            p.prefix.as_str(),
+            "--supervisor-pid",
+            &std::process::id().to_string(),
+            "--wait",
+            &p.request.wait,
+            "--spin-us",
+            &p.request.spin_us.to_string(),
+            "--host",
+            &opts.name,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        if p.request.realtime {
+            common.push("--realtime".into());
+        }
+        let mut local = Local {
+            dir: dir.clone(),
+            prefix: p.prefix.clone(),
+            common,
+            bridge: None,
+            robots: BTreeMap::new(),
+        };
+        local.bridge = Some(spawn_bridge(&local, &exe)?);
+        for &id in &p.robots {
+            let mut args = local.common.clone();
+            args.extend(["--robot".to_owned(), id.to_string()]);
+            let proc = Proc::spawn(&robot_bin, format!("robot_proc {id}"), &args)?;
+            local.robots.insert(id, proc);
+        }
+        Ok((local, exe))
+    })();
+    let (mut local, group_proc) = match started {
+        Ok(s) => s,
+        Err(e) => {
+            refuse(
+                &query,
+                format!("host {} cannot start its part: {e}", opts.name),
+            );
+            return Ok(false);
+        }
+    };
     let _ = query.reply(query.key_expr().clone(), "started").wait();
     drop(query);
     eprintln!(
@@ -341,7 +354,7 @@ fn serve_run(
                     "group_proc host {}: the bridge died ({status}); starting it again",
                     opts.name
                 );
-                local.bridge = Some(spawn_bridge(&local)?);
+                local.bridge = Some(spawn_bridge(&local, &group_proc)?);
             }
         }
         if opts.interrupt.load(Ordering::SeqCst) {

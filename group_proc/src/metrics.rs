@@ -455,6 +455,16 @@ impl Metrics {
         });
     }
 
+    /// Across hosts: the hosts that were up and are down now.
+    pub fn hosts_down(&self) -> Vec<String> {
+        self.hosts
+            .iter()
+            .zip(&self.hosts_heard)
+            .filter(|(h, heard)| **heard && !h.up_at_end)
+            .map(|(h, _)| h.name.clone())
+            .collect()
+    }
+
     /// Across hosts: the bridges' report at row `tick`; a host that went down or came
     /// back is an event.
     pub fn hosts(&mut self, tick: u64, s: &shared_types::messages::BridgeStatus) {

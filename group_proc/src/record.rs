@@ -130,6 +130,11 @@ impl Recorder {
         self.next_tick
     }
 
+    /// Across hosts: the hosts that were up and are down now.
+    pub fn hosts_down(&self) -> Vec<String> {
+        self.metrics.hosts_down()
+    }
+
     /// Deadline misses so far (real time).
     pub fn deadline_misses(&self) -> u64 {
         self.metrics.deadline_misses()

@@ -102,6 +102,7 @@ impl Summary {
                 Ending::Completed => "completed",
                 Ending::Interrupted => "interrupted",
                 Ending::PlantDied(_) => "plant-died",
+                Ending::HostLost => "host-lost",
             },
             service_prefix,
             figures,

@@ -35,6 +35,9 @@ const STOP_GRACE: Duration = Duration::from_secs(2);
 /// Across hosts: how long after the plant's end the other hosts have to report their
 /// part over before they are told to stop.
 const REMOTE_FINISH: Duration = Duration::from_secs(5);
+/// Lockstep across hosts: how long a host may stay unreachable before the run ends
+/// (real time goes on without its robots, braked by the watchdog).
+pub const HOST_LOST_LIMIT: Duration = Duration::from_secs(10);
 /// How often the supervisor wakes to drain telemetry when nobody notifies it (the
 /// buffers hold 2048 ticks: 20 s at 100 Hz, 2 s at 1 kHz).
 const DRAIN_PERIOD: Duration = Duration::from_millis(50);
@@ -97,6 +100,9 @@ pub enum Ending {
     Interrupted,
     /// The plant process died at this tick; the run ended there.
     PlantDied(u64),
+    /// Lockstep across hosts: a host stayed unreachable for [`HOST_LOST_LIMIT`]; the
+    /// plant cannot go on without its robots' commands, so the run ended.
+    HostLost,
 }
 
 /// A finished multi-process run.
@@ -409,6 +415,7 @@ pub fn run_processes(
         run.spawn_robot(id)?;
     }
     let mut local_done: Option<Instant> = None;
+    let mut host_down_since: Option<Instant> = None;
 
     let mut barriers = barriers(scenario);
     let mut restarts: std::collections::BTreeMap<u32, u32> = Default::default();
@@ -520,6 +527,25 @@ pub fn run_processes(
             if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
                 eprintln!("group_proc: some host did not report its part of the run over");
                 break Ending::Completed;
+            }
+        }
+        if placement.is_some() && !opts.realtime {
+            let down = recorder.hosts_down();
+            if down.is_empty() {
+                host_down_since = None;
+            } else if host_down_since.get_or_insert_with(Instant::now).elapsed() > HOST_LOST_LIMIT {
+                eprintln!(
+                    "group_proc: host {} unreachable for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
+                    down.join(", "),
+                    recorder.rows()
+                );
+                if let Some(r) = remote.as_ref() {
+                    r.stop();
+                }
+                let _ = node.stop_all();
+                run.signal_all(nix::sys::signal::Signal::SIGTERM);
+                run.stop(STOP_GRACE);
+                break Ending::HostLost;
             }
         }
         if opts.interrupt.load(Ordering::SeqCst) {
