@@ -46,6 +46,14 @@ robots = [3]
     )
 }
 
+/// paper-lab across two hosts on 127.0.0.1, as scenario `name` in `dir`: the file and
+/// the endpoints of bridge a, bridge b and b's agent.
+fn on_loopback(dir: &Path, name: &str) -> (std::path::PathBuf, [String; 3]) {
+    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
+    let file = integration::scenario_file(dir, "paper-lab", name, &placement(&a, &b, &g));
+    (file, [a, b, g])
+}
+
 /// The namespaces, or None (with a message) where they cannot be made outside CI.
 fn netns() -> Option<group_proc::netns::Netns> {
     match group_proc::netns::Netns::create() {
@@ -184,9 +192,7 @@ fn garbage() -> (Frames, Frames) {
 #[test]
 fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() {
     let dir = temp_dir("hosts-garbage");
-    let (pa, pb, pg) = (free_port(), free_port(), free_port());
-    let [a, b, g] = [pa, pb, pg].map(|p| format!("tcp/127.0.0.1:{p}"));
-    let file = integration::scenario_file(&dir, "paper-lab", "lab-hosts", &placement(&a, &b, &g));
+    let (file, [a, b, g]) = on_loopback(&dir, "lab-hosts");
     let reference = dir.join("in-process");
     let out = group_proc()
         .args(["run", "--in-process", "--scenario"])
@@ -401,8 +407,7 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
 #[test]
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");
-    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
-    let file = integration::scenario_file(&dir, "paper-lab", "lab-alone", &placement(&a, &b, &g));
+    let (file, [_, _, g]) = on_loopback(&dir, "lab-alone");
     let out = group_proc()
         .args(["run", "--until-s", "5", "--scenario"])
         .arg(&file)
@@ -421,8 +426,7 @@ fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
 #[test]
 fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     let dir = temp_dir("hosts-bridge-killed");
-    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
-    let file = integration::scenario_file(&dir, "paper-lab", "lab-kill", &placement(&a, &b, &g));
+    let (file, [_, _, g]) = on_loopback(&dir, "lab-kill");
     let mut agent = agent(group_proc(), &g);
     let mut sup = group_proc()
         .args([

@@ -267,81 +267,43 @@ pub fn run(
 
     // Zenoh → the `in` thread
     let (tx, rx) = mpsc::sync_channel::<Inbound>(INBOUND_QUEUE);
+    let session_ref = &session;
     let mut subscribers = Vec::new();
     for (k, route) in plan.inbound.iter().enumerate() {
         let tx = tx.clone();
         let c = counters.clone();
-        let key = route.key(run);
-        let sub = session
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                if tx
-                    .try_send(Inbound::Frame(k, s.payload().to_bytes().into_owned()))
-                    .is_err()
-                {
+        subscribers.push(crate::net::subscribe(
+            session_ref,
+            route.key(run),
+            move |b| {
+                if tx.try_send(Inbound::Frame(k, b)).is_err() {
                     c.stale.fetch_add(1, Ordering::Relaxed);
                 }
-            })
-            .wait()
-            .map_err(|e| crate::net::NetError::Key {
-                what: "declare subscriber",
-                key,
-                detail: e.to_string(),
-            })?;
-        subscribers.push(sub);
+            },
+        )?);
     }
     if host == 0 {
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
             let tx = tx.clone();
             let key = keys::stats(run, &h.name);
-            let sub = session
-                .declare_subscriber(key.clone())
-                .callback(move |s| {
-                    let _ = tx.try_send(Inbound::Stats(k, s.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(|e| crate::net::NetError::Key {
-                    what: "declare subscriber",
-                    key,
-                    detail: e.to_string(),
-                })?;
-            subscribers.push(sub);
+            subscribers.push(crate::net::subscribe(session_ref, key, move |b| {
+                let _ = tx.try_send(Inbound::Stats(k, b));
+            })?);
         }
     }
     let names: Vec<String> = placement.hosts.iter().map(|h| h.name.clone()).collect();
     let alive_key = format!("{}/alive/*", keys::run(run));
     let liveliness = {
         let tx = tx.clone();
-        let names = names.clone();
-        session
-            .liveliness()
-            .declare_subscriber(alive_key.clone())
-            .history(true)
-            .callback(move |s| {
-                let name = s.key_expr().as_str().rsplit('/').next().unwrap_or("");
-                if let Some(k) = names.iter().position(|n| n == name) {
-                    let up = s.kind() == zenoh::sample::SampleKind::Put;
-                    let _ = tx.try_send(Inbound::Host(k, up));
-                }
-            })
-            .wait()
-            .map_err(|e| crate::net::NetError::Key {
-                what: "declare liveliness subscriber",
-                key: alive_key,
-                detail: e.to_string(),
-            })?
+        crate::net::watch(session_ref, alive_key, move |key, up| {
+            let name = key.rsplit('/').next().unwrap_or("");
+            if let Some(k) = names.iter().position(|n| n == name) {
+                let _ = tx.try_send(Inbound::Host(k, up));
+            }
+        })?
     };
     drop(tx);
-    let token_key = keys::alive(run, &me.name);
-    let token = session
-        .liveliness()
-        .declare_token(token_key.clone())
-        .wait()
-        .map_err(|e| crate::net::NetError::Key {
-            what: "declare liveliness token",
-            key: token_key,
-            detail: e.to_string(),
-        })?;
+    let token = crate::net::token(session_ref, keys::alive(run, &me.name))?;
 
     let result = std::thread::scope(|scope| -> Result<(), BridgeError> {
         let inbound = {

@@ -276,40 +276,23 @@ fn serve_run(
     let status_key = keys::agent_status(&p.run, &opts.name);
     let stop_key = keys::agent_stop(&p.run, &opts.name);
     let flag = stop.clone();
-    let _stop_sub = session
-        .declare_subscriber(stop_key.clone())
-        .callback(move |_| flag.store(true, Ordering::SeqCst))
-        .wait()
-        .map_err(|e| NetError::Key {
-            what: "declare subscriber",
-            key: stop_key,
-            detail: e.to_string(),
-        })?;
+    let _stop_sub = net::subscribe(session, stop_key, move |_| {
+        flag.store(true, Ordering::SeqCst)
+    })?;
     let supervisor_key = keys::supervisor(&p.run);
     // the token goes with the supervisor, but also with the link to it: only a token
     // gone for longer than the orphan timeout stops the run (a cut link may come back)
     let lost: Arc<std::sync::Mutex<Option<Instant>>> = Default::default();
     let flag = lost.clone();
-    let _supervisor = session
-        .liveliness()
-        .declare_subscriber(supervisor_key.clone())
-        .history(true)
-        .callback(move |s| {
-            if let Ok(mut lost) = flag.lock() {
-                match s.kind() {
-                    zenoh::sample::SampleKind::Delete => {
-                        lost.get_or_insert_with(Instant::now);
-                    }
-                    zenoh::sample::SampleKind::Put => *lost = None,
-                }
+    let _supervisor = net::watch(session, supervisor_key, move |_, alive| {
+        if let Ok(mut lost) = flag.lock() {
+            if alive {
+                *lost = None;
+            } else {
+                lost.get_or_insert_with(Instant::now);
             }
-        })
-        .wait()
-        .map_err(|e| NetError::Key {
-            what: "declare liveliness subscriber",
-            key: supervisor_key,
-            detail: e.to_string(),
-        })?;
+        }
+    })?;
     net::put_json(session, &status_key, &AgentStatus::Started)?;
 
     let mut bridge_restarts = 0;

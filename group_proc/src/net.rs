@@ -143,3 +143,61 @@ pub fn put_json<T: Serialize>(
         detail: e.to_string(),
     })
 }
+
+/// Calls `on_payload` with every payload put on `key` (until the subscriber is dropped).
+pub fn subscribe(
+    session: &zenoh::Session,
+    key: String,
+    on_payload: impl Fn(Vec<u8>) + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>, NetError> {
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |s| on_payload(s.payload().to_bytes().into_owned()))
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare subscriber",
+            key,
+            detail: e.to_string(),
+        })
+}
+
+/// Calls `on_change(key, alive)` whenever a liveliness token matching `key` appears or
+/// goes (the ones present now included).
+pub fn watch(
+    session: &zenoh::Session,
+    key: String,
+    on_change: impl Fn(&str, bool) + Send + Sync + 'static,
+) -> Result<zenoh::pubsub::Subscriber<()>, NetError> {
+    session
+        .liveliness()
+        .declare_subscriber(key.clone())
+        .history(true)
+        .callback(move |s| {
+            on_change(
+                s.key_expr().as_str(),
+                s.kind() == zenoh::sample::SampleKind::Put,
+            )
+        })
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare liveliness subscriber",
+            key,
+            detail: e.to_string(),
+        })
+}
+
+/// A liveliness token on `key`: present while it is held and the session is heard.
+pub fn token(
+    session: &zenoh::Session,
+    key: String,
+) -> Result<zenoh::liveliness::LivelinessToken, NetError> {
+    session
+        .liveliness()
+        .declare_token(key.clone())
+        .wait()
+        .map_err(|e| NetError::Key {
+            what: "declare liveliness token",
+            key,
+            detail: e.to_string(),
+        })
+}

@@ -61,34 +61,16 @@ impl Remote {
             .filter_map(|h| h.agent.clone())
             .collect();
         let session = net::open(&[], &agents, placement.lease_ms)?;
-        let token_key = keys::supervisor(run);
-        let token = session
-            .liveliness()
-            .declare_token(token_key.clone())
-            .wait()
-            .map_err(|e| NetError::Key {
-                what: "declare liveliness token",
-                key: token_key,
-                detail: e.to_string(),
-            })?;
+        let token = net::token(&session, keys::supervisor(run))?;
         let (tx, rx) = mpsc::channel();
         let mut status = Vec::new();
         let mut hosts = Vec::new();
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
             let tx = tx.clone();
             let key = keys::agent_status(run, &h.name);
-            let sub = session
-                .declare_subscriber(key.clone())
-                .callback(move |s| {
-                    let _ = tx.send((k - 1, s.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(|e| NetError::Key {
-                    what: "declare subscriber",
-                    key,
-                    detail: e.to_string(),
-                })?;
-            status.push(sub);
+            status.push(net::subscribe(&session, key, move |b| {
+                let _ = tx.send((k - 1, b));
+            })?);
             hosts.push(RemoteHost {
                 name: h.name.clone(),
                 done: false,

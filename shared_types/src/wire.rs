@@ -11,8 +11,8 @@
 //! float finite. A frame that fails any check is dropped and counted by the bridge.
 
 use crate::messages::{
-    BridgeHostStatus, ControlMessage, Echo, ErrorEntry, LinkStats, PeerMessage, PlantState,
-    RobotTelemetry, VelocityCommand,
+    BenchCmd, BenchState, BridgeHostStatus, ControlMessage, Echo, ErrorEntry, LinkStats,
+    PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
 };
 use crate::MAX_ROBOTS;
 
@@ -81,14 +81,32 @@ pub enum Reject {
     Field(&'static str),
 }
 
-/// A payload that can travel in a frame.
-pub trait Payload: Sized {
-    /// Its message type.
-    const KIND: Kind;
-    /// Appends the fields, little-endian, in order.
+/// A payload's fields, little-endian, in declaration order: exactly as many bytes as
+/// the `#[repr(C)]` struct (it has no padding).
+pub trait Fields: Sized {
+    /// Appends the fields.
     fn put(&self, w: &mut Writer);
     /// Reads the fields back (the length was checked before).
     fn get(r: &mut Reader<'_>) -> Self;
+}
+
+/// The fields of `value` alone, without a frame header (the benchmark's sockets carry
+/// exactly the payload, as iceoryx2 does).
+pub fn to_bytes<F: Fields>(value: &F) -> Vec<u8> {
+    let mut w = Writer(Vec::with_capacity(std::mem::size_of::<F>()));
+    value.put(&mut w);
+    w.0
+}
+
+/// Reads what [`to_bytes`] wrote; `None` unless exactly the payload's size.
+pub fn from_bytes<F: Fields>(bytes: &[u8]) -> Option<F> {
+    (bytes.len() == std::mem::size_of::<F>()).then(|| F::get(&mut Reader { bytes, at: 0 }))
+}
+
+/// A payload that can travel in a frame.
+pub trait Payload: Fields {
+    /// Its message type.
+    const KIND: Kind;
     /// The robot the payload says it is about (0: none).
     fn robot(&self) -> u32;
     /// Checks the values: finite floats, fields in range.
@@ -240,8 +258,7 @@ pub fn decode<P: Payload>(bytes: &[u8], robot: u32) -> Result<(Header, P), Rejec
     Ok((h, p))
 }
 
-impl Payload for PlantState {
-    const KIND: Kind = Kind::State;
+impl Fields for PlantState {
     fn put(&self, w: &mut Writer) {
         w.u64(self.tick);
         w.f64(self.t_s);
@@ -262,6 +279,10 @@ impl Payload for PlantState {
             omega: r.f64(),
         }
     }
+}
+
+impl Payload for PlantState {
+    const KIND: Kind = Kind::State;
     fn robot(&self) -> u32 {
         self.robot
     }
@@ -273,8 +294,7 @@ impl Payload for PlantState {
     }
 }
 
-impl Payload for VelocityCommand {
-    const KIND: Kind = Kind::Cmd;
+impl Fields for VelocityCommand {
     fn put(&self, w: &mut Writer) {
         w.u64(self.tick);
         w.u32(self.robot);
@@ -292,6 +312,10 @@ impl Payload for VelocityCommand {
             sent_ns: r.u64(),
         }
     }
+}
+
+impl Payload for VelocityCommand {
+    const KIND: Kind = Kind::Cmd;
     fn robot(&self) -> u32 {
         self.robot
     }
@@ -300,8 +324,7 @@ impl Payload for VelocityCommand {
     }
 }
 
-impl Payload for PeerMessage {
-    const KIND: Kind = Kind::Peer;
+impl Fields for PeerMessage {
     fn put(&self, w: &mut Writer) {
         w.u64(self.tick);
         w.u32(self.from);
@@ -349,6 +372,10 @@ impl Payload for PeerMessage {
             }),
         }
     }
+}
+
+impl Payload for PeerMessage {
+    const KIND: Kind = Kind::Peer;
     fn robot(&self) -> u32 {
         self.from
     }
@@ -378,8 +405,7 @@ impl Payload for PeerMessage {
     }
 }
 
-impl Payload for RobotTelemetry {
-    const KIND: Kind = Kind::Telemetry;
+impl Fields for RobotTelemetry {
     fn put(&self, w: &mut Writer) {
         w.u64(self.tick);
         w.u32(self.robot);
@@ -432,6 +458,10 @@ impl Payload for RobotTelemetry {
             }),
         }
     }
+}
+
+impl Payload for RobotTelemetry {
+    const KIND: Kind = Kind::Telemetry;
     fn robot(&self) -> u32 {
         self.robot
     }
@@ -461,8 +491,7 @@ impl Payload for RobotTelemetry {
     }
 }
 
-impl Payload for ControlMessage {
-    const KIND: Kind = Kind::Control;
+impl Fields for ControlMessage {
     fn put(&self, w: &mut Writer) {
         w.u32(self.kind);
         w.u32(self.robot);
@@ -475,6 +504,10 @@ impl Payload for ControlMessage {
             tick: r.u64(),
         }
     }
+}
+
+impl Payload for ControlMessage {
+    const KIND: Kind = Kind::Control;
     /// Control messages come from the supervisor, not from a robot.
     fn robot(&self) -> u32 {
         0
@@ -488,8 +521,7 @@ impl Payload for ControlMessage {
     }
 }
 
-impl Payload for BridgeHostStatus {
-    const KIND: Kind = Kind::Stats;
+impl Fields for BridgeHostStatus {
     fn put(&self, w: &mut Writer) {
         w.u32(self.up);
         w.u32(self.downs);
@@ -518,6 +550,10 @@ impl Payload for BridgeHostStatus {
             cycle_p99_us: r.f64(),
         }
     }
+}
+
+impl Payload for BridgeHostStatus {
+    const KIND: Kind = Kind::Stats;
     fn robot(&self) -> u32 {
         0
     }
@@ -531,6 +567,36 @@ impl Payload for BridgeHostStatus {
                 self.cycle_p99_us,
             ],
         )
+    }
+}
+
+impl Fields for BenchState {
+    fn put(&self, w: &mut Writer) {
+        w.u64(self.seq);
+        w.u64(self.sent_ns);
+        self.state.put(w);
+    }
+    fn get(r: &mut Reader<'_>) -> Self {
+        Self {
+            seq: r.u64(),
+            sent_ns: r.u64(),
+            state: PlantState::get(r),
+        }
+    }
+}
+
+impl Fields for BenchCmd {
+    fn put(&self, w: &mut Writer) {
+        w.u64(self.seq);
+        w.u64(self.received_ns);
+        self.cmd.put(w);
+    }
+    fn get(r: &mut Reader<'_>) -> Self {
+        Self {
+            seq: r.u64(),
+            received_ns: r.u64(),
+            cmd: VelocityCommand::get(r),
+        }
     }
 }
 

@@ -1,7 +1,9 @@
 //! The bench messages on a socket: the same bytes, field by field, as the iceoryx2
-//! payloads (80 bytes a state, 48 a command), so every transport carries the same size.
+//! payloads (80 bytes a state, 56 a command; the bridge's field encoding, without its
+//! frame header), so every transport carries the same size.
 
-use shared_types::messages::{BenchCmd, BenchState, PlantState, VelocityCommand};
+use shared_types::messages::{BenchCmd, BenchState};
+use shared_types::wire;
 
 /// Bytes of an encoded [`BenchState`].
 pub const STATE_BYTES: usize = 80;
@@ -10,120 +12,30 @@ pub const CMD_BYTES: usize = 56;
 /// The `seq` of a hello (peer → driver) and of a stop (driver → peer).
 pub const CONTROL_SEQ: u64 = u64::MAX;
 
-struct Writer<'a>(&'a mut [u8], usize);
-
-impl Writer<'_> {
-    fn u64(&mut self, v: u64) {
-        self.0[self.1..self.1 + 8].copy_from_slice(&v.to_le_bytes());
-        self.1 += 8;
-    }
-    fn u32(&mut self, v: u32) {
-        self.0[self.1..self.1 + 4].copy_from_slice(&v.to_le_bytes());
-        self.1 += 4;
-    }
-    fn f64(&mut self, v: f64) {
-        self.u64(v.to_bits());
-    }
-}
-
-struct Reader<'a>(&'a [u8], usize);
-
-impl Reader<'_> {
-    fn u64(&mut self) -> u64 {
-        let mut b = [0u8; 8];
-        b.copy_from_slice(&self.0[self.1..self.1 + 8]);
-        self.1 += 8;
-        u64::from_le_bytes(b)
-    }
-    fn u32(&mut self) -> u32 {
-        let mut b = [0u8; 4];
-        b.copy_from_slice(&self.0[self.1..self.1 + 4]);
-        self.1 += 4;
-        u32::from_le_bytes(b)
-    }
-    fn f64(&mut self) -> f64 {
-        f64::from_bits(self.u64())
-    }
-}
-
 /// Encodes a state.
-pub fn encode_state(m: &BenchState) -> [u8; STATE_BYTES] {
-    let mut buf = [0u8; STATE_BYTES];
-    let mut w = Writer(&mut buf, 0);
-    w.u64(m.seq);
-    w.u64(m.sent_ns);
-    let s = &m.state;
-    w.u64(s.tick);
-    w.f64(s.t_s);
-    w.u32(s.robot);
-    w.u32(s.flags);
-    for v in [s.x, s.y, s.theta, s.v, s.omega] {
-        w.f64(v);
-    }
-    buf
+pub fn encode_state(m: &BenchState) -> Vec<u8> {
+    wire::to_bytes(m)
 }
 
 /// Decodes a state; `None` unless exactly [`STATE_BYTES`].
 pub fn decode_state(b: &[u8]) -> Option<BenchState> {
-    if b.len() != STATE_BYTES {
-        return None;
-    }
-    let mut r = Reader(b, 0);
-    Some(BenchState {
-        seq: r.u64(),
-        sent_ns: r.u64(),
-        state: PlantState {
-            tick: r.u64(),
-            t_s: r.f64(),
-            robot: r.u32(),
-            flags: r.u32(),
-            x: r.f64(),
-            y: r.f64(),
-            theta: r.f64(),
-            v: r.f64(),
-            omega: r.f64(),
-        },
-    })
+    wire::from_bytes(b)
 }
 
 /// Encodes a command.
-pub fn encode_cmd(m: &BenchCmd) -> [u8; CMD_BYTES] {
-    let mut buf = [0u8; CMD_BYTES];
-    let mut w = Writer(&mut buf, 0);
-    w.u64(m.seq);
-    w.u64(m.received_ns);
-    w.u64(m.cmd.tick);
-    w.u32(m.cmd.robot);
-    w.u32(m.cmd.reserved);
-    w.f64(m.cmd.u_v);
-    w.f64(m.cmd.u_w);
-    w.u64(m.cmd.sent_ns);
-    buf
+pub fn encode_cmd(m: &BenchCmd) -> Vec<u8> {
+    wire::to_bytes(m)
 }
 
 /// Decodes a command; `None` unless exactly [`CMD_BYTES`].
 pub fn decode_cmd(b: &[u8]) -> Option<BenchCmd> {
-    if b.len() != CMD_BYTES {
-        return None;
-    }
-    let mut r = Reader(b, 0);
-    Some(BenchCmd {
-        seq: r.u64(),
-        received_ns: r.u64(),
-        cmd: VelocityCommand {
-            tick: r.u64(),
-            robot: r.u32(),
-            reserved: r.u32(),
-            u_v: r.f64(),
-            u_w: r.f64(),
-            sent_ns: r.u64(),
-        },
-    })
+    wire::from_bytes(b)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared_types::messages::{PlantState, VelocityCommand};
 
     #[test]
     fn messages_survive_the_wire_and_keep_the_payload_sizes() {
