@@ -86,6 +86,26 @@ fn agent(mut cmd: Command, listen: &str) -> Reaped {
     Reaped(cmd.spawn().expect("start group_proc host"))
 }
 
+/// The supervisor's output, waiting at most `limit` (then it is killed — its children
+/// follow it by their death signal — and the test fails).
+fn finish(child: Child, limit: Duration) -> std::process::Output {
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(child.wait_with_output());
+    });
+    match rx.recv_timeout(limit) {
+        Ok(out) => out.expect("supervisor output"),
+        Err(_) => {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(pid as i32),
+                nix::sys::signal::Signal::SIGKILL,
+            );
+            panic!("the supervisor did not finish within {limit:?}");
+        }
+    }
+}
+
 /// Waits (bounded) for the agent, which serves one run, to exit by itself.
 fn assert_agent_exits(agent: &mut Reaped) {
     let until = std::time::Instant::now() + Duration::from_secs(10);
@@ -153,7 +173,10 @@ fn garbage() -> (Frames, Frames) {
     };
     let mut version = wire::encode_empty(Kind::Telemetry, 3, 0);
     version[4] = 9;
+    let mut future = PeerMessage::empty(3);
+    future.tick = u64::MAX - 1;
     let to_a = vec![
+        ("peer/3".to_owned(), wire::encode(&future, 3, 0)),
         ("peer/3".to_owned(), (0..100u8).collect()),
         ("peer/3".to_owned(), wire::encode_empty(Kind::Peer, 3, 0)),
         ("peer/3".to_owned(), wire::encode(&wrong_sender, 3, 0)),
@@ -226,19 +249,25 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     let run = arg_of(bridge.0, "--run").expect("--run");
     let root = format!("formation/{}", run.trim_end_matches('_'));
     let (to_a, to_b) = garbage();
-    for (key, frame) in to_a.iter().chain(&to_b) {
+    let mut replay = PeerMessage::empty(3);
+    replay.tick = 1;
+    let replayed = ("peer/3".to_owned(), wire::encode(&replay, 3, 0));
+    for (key, frame) in to_a.iter().chain(&to_b).chain([&replayed]) {
         injector
             .put(format!("{root}/{key}"), frame.clone())
             .wait()
             .expect("put");
     }
-    let output = sup.wait_with_output().expect("supervisor");
+    let output = finish(sup, Duration::from_secs(120));
     let lines = progress.rest();
     assert!(output.status.success(), "{:?}: {lines:?}", output.status);
     let s = summary(&output.stdout);
 
-    // every garbage frame was dropped and counted where it landed …
+    // every garbage frame was dropped and counted where it landed (a far-future tick
+    // too, which would have made every genuine frame look stale) …
     assert_eq!(host(&s, "a")["rejected_frames"], to_a.len(), "{s:#}");
+    // … a genuine-looking replay of tick 1 only as stale …
+    assert_eq!(host(&s, "a")["stale_frames"], 1, "{s:#}");
     assert_eq!(host(&s, "b")["rejected_frames"], to_b.len(), "{s:#}");
     assert!(
         lines
@@ -309,7 +338,7 @@ fn paper_lab_in_real_time_across_two_network_namespaces() {
     let Some(ns) = netns() else { return };
     let dir = temp_dir("hosts-netns");
     let (mut agent, sup, progress) = realtime_across(&ns, &dir, "20");
-    let output = sup.wait_with_output().expect("supervisor");
+    let output = finish(sup, Duration::from_secs(120));
     let lines = progress.rest();
     assert!(output.status.success(), "{:?}: {lines:?}", output.status);
     let s = summary(&output.stdout);
@@ -346,7 +375,7 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     ns.set_link(false).expect("cut the link");
     progress.wait_for_tick(1200, Duration::from_secs(60));
     ns.set_link(true).expect("restore the link");
-    let output = sup.wait_with_output().expect("supervisor");
+    let output = finish(sup, Duration::from_secs(120));
     let lines = progress.rest();
     assert!(output.status.success(), "{:?}: {lines:?}", output.status);
     let s = summary(&output.stdout);
@@ -455,7 +484,7 @@ fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
         nix::sys::signal::Signal::SIGKILL,
     )
     .expect("kill the bridge");
-    let output = sup.wait_with_output().expect("supervisor");
+    let output = finish(sup, Duration::from_secs(120));
     let lines = progress.rest();
     assert!(output.status.success(), "{:?}: {lines:?}", output.status);
     let s = summary(&output.stdout);

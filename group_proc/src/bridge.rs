@@ -34,7 +34,7 @@ use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
     self, IpcError, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
 };
-use shared_types::wire::{self, Payload};
+use shared_types::wire;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -260,6 +260,7 @@ pub fn run(
     t.cleanup_dead_nodes();
     let counters = Arc::new(Counters::default());
     let stop = Arc::new(AtomicBool::new(false));
+    let resend = AtomicBool::new(false);
     let sent: SentStates = Arc::new(Mutex::new(vec![
         (u64::MAX, 0);
         shared_types::MAX_ROBOTS + 1
@@ -267,6 +268,8 @@ pub fn run(
 
     // Zenoh → the `in` thread
     let (tx, rx) = mpsc::sync_channel::<Inbound>(INBOUND_QUEUE);
+    // hosts coming and going, and other hosts' counters: rare, and never dropped
+    let (events_tx, events_rx) = mpsc::channel::<Inbound>();
     let session_ref = &session;
     let mut subscribers = Vec::new();
     for (k, route) in plan.inbound.iter().enumerate() {
@@ -284,21 +287,25 @@ pub fn run(
     }
     if host == 0 {
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
-            let tx = tx.clone();
+            let tx = std::sync::Mutex::new(events_tx.clone());
             let key = keys::stats(run, &h.name);
             subscribers.push(crate::net::subscribe(session_ref, key, move |b| {
-                let _ = tx.try_send(Inbound::Stats(k, b));
+                if let Ok(tx) = tx.lock() {
+                    let _ = tx.send(Inbound::Stats(k, b));
+                }
             })?);
         }
     }
     let names: Vec<String> = placement.hosts.iter().map(|h| h.name.clone()).collect();
     let alive_key = format!("{}/alive/*", keys::run(run));
     let liveliness = {
-        let tx = tx.clone();
+        let tx = std::sync::Mutex::new(events_tx);
         crate::net::watch(session_ref, alive_key, move |key, up| {
             let name = key.rsplit('/').next().unwrap_or("");
             if let Some(k) = names.iter().position(|n| n == name) {
-                let _ = tx.try_send(Inbound::Host(k, up));
+                if let Ok(tx) = tx.lock() {
+                    let _ = tx.send(Inbound::Host(k, up));
+                }
             }
         })?
     };
@@ -308,10 +315,12 @@ pub fn run(
     let result = std::thread::scope(|scope| -> Result<(), BridgeError> {
         let inbound = {
             let (plan, session, counters, stop, sent) = (&plan, &session, &counters, &stop, &sent);
+            let resend = &resend;
             let (placement, prefix) = (&placement, &ctx.prefix);
             scope.spawn(move || {
                 let r = inbound_loop(
-                    plan, placement, scenario, run, prefix, session, rx, counters, sent, stop,
+                    plan, placement, scenario, run, prefix, session, rx, events_rx, counters, sent,
+                    stop, resend,
                 );
                 if r.is_err() {
                     stop.store(true, Ordering::SeqCst);
@@ -320,10 +329,14 @@ pub fn run(
             })
         };
         let out = outbound_loop(
-            &plan, scenario, run, ctx, &t, &session, &counters, &sent, &stop,
+            &plan, scenario, run, ctx, &t, &session, &counters, &sent, &stop, &resend,
         );
         stop.store(true, Ordering::SeqCst);
-        let inbound = inbound.join().unwrap_or(Ok(()));
+        let inbound = inbound.join().unwrap_or_else(|_| {
+            Err(BridgeError::Placement(
+                "the bridge's inbound thread panicked".into(),
+            ))
+        });
         out.and(inbound)
     });
     drop(token);
@@ -354,6 +367,7 @@ fn outbound_loop(
     counters: &Counters,
     sent: &SentStates,
     stop: &AtomicBool,
+    resend: &AtomicBool,
 ) -> Result<(), BridgeError> {
     use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
     let prefix = &ctx.prefix;
@@ -433,11 +447,17 @@ fn outbound_loop(
         None => None,
     };
     let mut last_check = Instant::now();
-    let mut states = Vec::new();
-    while !stop.load(Ordering::SeqCst) && !t.termination_requested() {
-        waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)
-            .map_err(|e| waitset_error(format!("{e:?}")))?;
+    // per route, the last frame sent: sent again when a host comes back, so a frame lost
+    // with a closed session cannot stall a lockstep run (receivers drop duplicates)
+    let mut last_sent: Vec<Option<Vec<u8>>> = vec![None; routes.len()];
+    loop {
+        // one more pass after a stop, so what was published before it still goes out
+        let stopping = stop.load(Ordering::SeqCst) || t.termination_requested();
+        if !stopping {
+            waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)
+                .map_err(|e| waitset_error(format!("{e:?}")))?;
+        }
         // take every pending notification: what they announce is taken below
         let mut ids = Vec::new();
         cmd_listener
@@ -446,37 +466,60 @@ fn outbound_loop(
         if let Some(l) = &tick_listener {
             transport::clear(l, &tick_name)?;
         }
-        // states first in, last out (see above)
-        states.clear();
-        for (route, name, port, _) in &routes {
-            if let Out::State(s) = port {
-                transport::drain(s, name, |p| states.push((route.robot(), p)))?;
-            }
-        }
+        // States and commands are taken first and sent last: every peer message
+        // published before them is then taken and sent before them (see above).
         let now = transport::monotonic_ns();
-        for (route, name, port, z) in &routes {
+        let mut frames: Vec<(usize, Vec<u8>)> = Vec::new();
+        let mut late: Vec<(usize, Vec<u8>)> = Vec::new();
+        for (k, (route, name, port, _)) in routes.iter().enumerate() {
             let id = route.robot();
+            match port {
+                Out::State(s) => transport::drain(s, name, |p| {
+                    if let Ok(mut sent) = sent.lock() {
+                        sent[id as usize] = (p.tick, now);
+                    }
+                    late.push((k, wire::encode(&p, id, now)));
+                })?,
+                Out::Cmd(s) => transport::drain(s, name, |p| {
+                    late.push((k, wire::encode(&p, id, now)));
+                })?,
+                _ => 0,
+            };
+        }
+        for (k, (route, name, port, _)) in routes.iter().enumerate() {
+            let id = route.robot();
+            let mut take = |bytes: Vec<u8>| frames.push((k, bytes));
             match port {
                 Out::Ready => {
                     if ids.contains(&event_ids::ready(id)) {
-                        put(z, wire::encode_empty(wire::Kind::Ready, id, now), counters);
+                        take(wire::encode_empty(wire::Kind::Ready, id, now));
                     }
                 }
-                Out::Peer(s) => forward(s, name, z, id, now, counters)?,
-                Out::Cmd(s) => forward(s, name, z, id, now, counters)?,
-                Out::Telemetry(s) => forward(s, name, z, id, now, counters)?,
-                Out::Control(s) => forward(s, name, z, 0, now, counters)?,
-                Out::State(_) => {}
+                Out::Peer(s) => {
+                    transport::drain(s, name, |p| take(wire::encode(&p, id, now)))?;
+                }
+                Out::Telemetry(s) => {
+                    transport::drain(s, name, |p| take(wire::encode(&p, id, now)))?;
+                }
+                Out::Control(s) => {
+                    transport::drain(s, name, |p| take(wire::encode(&p, 0, now)))?;
+                }
+                Out::State(_) | Out::Cmd(_) => {}
             }
         }
-        for (id, state) in &states {
-            if let Some((_, _, _, z)) = routes.iter().find(|r| r.0 == Route::State(*id)) {
-                let now = transport::monotonic_ns();
-                if let Ok(mut sent) = sent.lock() {
-                    sent[*id as usize] = (state.tick, now);
+        if resend.swap(false, Ordering::SeqCst) {
+            for (k, bytes) in last_sent.iter().enumerate() {
+                if let Some(b) = bytes.as_ref().filter(|_| routes[k].0 != Route::Control) {
+                    put(&routes[k].3, b.clone(), counters);
                 }
-                put(z, wire::encode(state, *id, now), counters);
             }
+        }
+        for (k, bytes) in frames.into_iter().chain(late) {
+            put(&routes[k].3, bytes.clone(), counters);
+            last_sent[k] = Some(bytes);
+        }
+        if stopping {
+            return Ok(());
         }
         if last_check.elapsed() >= WAIT_TIMEOUT {
             last_check = Instant::now();
@@ -485,21 +528,6 @@ fn outbound_loop(
             }
         }
     }
-    Ok(())
-}
-
-fn forward<P: Payload + std::fmt::Debug + Copy + transport::ZeroCopySend + 'static>(
-    sub: &Sub<P>,
-    name: &str,
-    z: &zenoh::pubsub::Publisher<'static>,
-    sender: u32,
-    now: u64,
-    counters: &Counters,
-) -> Result<(), IpcError> {
-    transport::drain(sub, name, |p| {
-        put(z, wire::encode(&p, sender, now), counters)
-    })?;
-    Ok(())
 }
 
 /// Latency percentiles, µs.
@@ -541,9 +569,11 @@ fn inbound_loop(
     prefix: &RunPrefix,
     session: &zenoh::Session,
     rx: mpsc::Receiver<Inbound>,
+    events: mpsc::Receiver<Inbound>,
     counters: &Counters,
     sent: &SentStates,
     stop: &AtomicBool,
+    resend: &AtomicBool,
 ) -> Result<(), BridgeError> {
     let t = Transport::join(prefix, "bridge-in", false)?;
     let qos_peer = Qos::peer(scenario.max_neighbours());
@@ -584,74 +614,97 @@ fn inbound_loop(
     let mut cycle = Percentiles::new();
     let mut next_status = Instant::now();
 
+    let ticks = scenario.ticks();
+    let name = &placement.hosts[plan.host].name;
     let result = (|| -> Result<(), BridgeError> {
         loop {
-            let wait = next_status
-                .saturating_duration_since(Instant::now())
-                .min(WAIT_SLICE);
-            let mut changed = false;
-            match rx.recv_timeout(wait) {
-                Ok(Inbound::Frame(k, bytes)) => {
-                    let (route, port, last) = &mut ports[k];
-                    let now = transport::monotonic_ns();
-                    let r = deliver(
-                        *route,
-                        port,
-                        last,
-                        &bytes,
-                        prefix,
-                        &tick,
-                        &cmd_event,
-                        now,
-                        &mut oneway,
-                        &mut cycle,
-                        sent,
-                    );
-                    match r {
-                        Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
-                        Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
-                        Err(Delivery::Rejected(why)) => {
-                            let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
-                            // the first few, then one in a thousand: a flood stays readable
-                            if n < 5 || n % 1000 == 0 {
-                                eprintln!(
-                                    "bridge {}: dropped frame {} on {}: {why}",
-                                    placement.hosts[plan.host].name,
-                                    n + 1,
-                                    route.key(run)
-                                );
-                            }
-                            n
-                        }
-                        Err(Delivery::Ipc(e)) => return Err(e.into()),
-                    };
-                }
-                Ok(Inbound::Stats(k, bytes)) => {
-                    if let Ok((_, s)) = wire::decode::<BridgeHostStatus>(&bytes, 0) {
-                        hosts[k] = BridgeHostStatus {
-                            up: hosts[k].up,
-                            downs: hosts[k].downs,
-                            ..s
-                        };
-                        changed = true;
-                    } else {
-                        counters.rejected.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-                Ok(Inbound::Host(k, up)) => {
-                    if k != plan.host && (hosts[k].up == 1) != up {
-                        hosts[k].up = u32::from(up);
-                        if !up {
-                            hosts[k].downs += 1;
-                        }
-                        changed = true;
-                    }
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-            // a last report on the way out, so the run's end has the final counts
+            // on the way out: what is queued still goes in, and a last report follows
             let last = stop.load(Ordering::SeqCst);
+            let mut changed = false;
+            // hosts coming and going, and their counters
+            while let Ok(event) = events.try_recv() {
+                match event {
+                    Inbound::Stats(k, bytes) => match wire::decode::<BridgeHostStatus>(&bytes, 0) {
+                        Ok((_, s)) if k != plan.host => {
+                            hosts[k] = BridgeHostStatus {
+                                up: hosts[k].up,
+                                downs: hosts[k].downs,
+                                ..s
+                            };
+                            changed = true;
+                        }
+                        _ => {
+                            counters.rejected.fetch_add(1, Ordering::Relaxed);
+                        }
+                    },
+                    Inbound::Host(k, up) => {
+                        if k != plan.host && (hosts[k].up == 1) != up {
+                            hosts[k].up = u32::from(up);
+                            if up && hosts[k].downs > 0 {
+                                // back: what was in flight when its session closed is lost
+                                resend.store(true, Ordering::SeqCst);
+                            } else if !up {
+                                hosts[k].downs += 1;
+                            }
+                            changed = true;
+                            // one change per report: a quick down-and-up is two reports
+                            break;
+                        }
+                    }
+                    Inbound::Frame(..) => {}
+                }
+            }
+            let wait = if last {
+                Duration::ZERO
+            } else {
+                next_status
+                    .saturating_duration_since(Instant::now())
+                    .min(WAIT_SLICE)
+            };
+            let frame = match rx.recv_timeout(wait) {
+                Ok(Inbound::Frame(k, bytes)) => Some((k, bytes)),
+                Ok(_) | Err(mpsc::RecvTimeoutError::Timeout) => None,
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            };
+            if let Some((k, bytes)) = &frame {
+                let (route, port, last_tick) = &mut ports[*k];
+                let now = transport::monotonic_ns();
+                let r = deliver(
+                    *route,
+                    port,
+                    last_tick,
+                    bytes,
+                    prefix,
+                    &tick,
+                    &cmd_event,
+                    now,
+                    &mut oneway,
+                    &mut cycle,
+                    sent,
+                    ticks,
+                );
+                match r {
+                    Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
+                    Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
+                    Err(Delivery::Rejected(why)) => {
+                        let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
+                        // the first few, then one in a thousand: a flood stays readable
+                        if n < 5 || n % 1000 == 0 {
+                            eprintln!(
+                                "bridge {name}: dropped frame {} on {}: {why}",
+                                n + 1,
+                                route.key(run)
+                            );
+                        }
+                        n
+                    }
+                    Err(Delivery::Ipc(e)) => return Err(e.into()),
+                };
+                if last {
+                    // drain the queue before the last report
+                    continue;
+                }
+            }
             if changed || last || Instant::now() >= next_status {
                 next_status = Instant::now() + STATUS_PERIOD;
                 let own = BridgeHostStatus {
@@ -720,21 +773,27 @@ fn deliver(
     oneway: &mut Percentiles,
     cycle: &mut Percentiles,
     sent: &SentStates,
+    ticks: u64,
 ) -> Result<bool, Delivery> {
     let id = route.robot();
-    // a tick this route already forwarded (a duplicate, or overtaken): dropped
-    let mut fresh = |k: u64| {
-        if last.is_some_and(|l| k <= l) {
+    // a tick outside the run is refused (one forged frame with a huge tick would
+    // otherwise make every genuine one look stale); a tick this route already forwarded
+    // (a duplicate, or overtaken) is dropped
+    let mut fresh = |k: u64| -> Result<bool, Delivery> {
+        if k >= ticks {
+            return Err(Delivery::Rejected(wire::Reject::Field("tick")));
+        }
+        Ok(if last.is_some_and(|l| k <= l) {
             false
         } else {
             *last = Some(k);
             true
-        }
+        })
     };
     match port {
         In::State(p) => {
             let (_, s) = wire::decode::<PlantState>(bytes, id)?;
-            if !fresh(s.tick) {
+            if !fresh(s.tick)? {
                 return Ok(false);
             }
             transport::send(p, s, &services::state(prefix, id))?;
@@ -742,7 +801,7 @@ fn deliver(
         }
         In::Cmd(p) => {
             let (_, c) = wire::decode::<VelocityCommand>(bytes, id)?;
-            if !fresh(c.tick) {
+            if !fresh(c.tick)? {
                 return Ok(false);
             }
             if let Ok(sent) = sent.lock() {
@@ -756,7 +815,7 @@ fn deliver(
         }
         In::Peer(p) => {
             let (h, m) = wire::decode::<PeerMessage>(bytes, id)?;
-            if !fresh(m.tick) {
+            if !fresh(m.tick)? {
                 return Ok(false);
             }
             if h.sent_ns > 0 && now > h.sent_ns {
@@ -766,7 +825,7 @@ fn deliver(
         }
         In::Telemetry(p) => {
             let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;
-            if !fresh(m.tick) {
+            if !fresh(m.tick)? {
                 return Ok(false);
             }
             transport::send(p, m, &services::robot_telemetry(prefix, id))?;

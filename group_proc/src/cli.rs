@@ -407,6 +407,9 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     if args.out.is_some() {
         recorder = recorder.with_trace();
     }
+    if args.realtime && !args.in_process {
+        recorder = recorder.closing_late_rows();
+    }
     let started = Instant::now();
     let (ending, prefix) = if args.in_process {
         engine::run(&s, None, &mut recorder)?;

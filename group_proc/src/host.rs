@@ -145,6 +145,9 @@ fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
         format!("the scenario's [placement] has no host {name:?} after the first")
     })?;
     let run = RunPrefix::new(&request.run).map_err(|e| e.to_string())?;
+    if shared_types::transport::WaitStrategy::parse(&request.wait).is_none() {
+        return Err(format!("unknown wait strategy {:?}", request.wait));
+    }
     Ok(Prepared {
         prefix: host_prefix(&run, index),
         robots: placement.hosts[index].robots.clone(),
@@ -282,7 +285,10 @@ fn serve_run(
     let supervisor_key = keys::supervisor(&p.run);
     // the token goes with the supervisor, but also with the link to it: only a token
     // gone for longer than the orphan timeout stops the run (a cut link may come back)
-    let lost: Arc<std::sync::Mutex<Option<Instant>>> = Default::default();
+    // (counted from now until the token is first seen: a supervisor that died before
+    // it was looked for is an orphaning too)
+    let lost: Arc<std::sync::Mutex<Option<Instant>>> =
+        Arc::new(std::sync::Mutex::new(Some(Instant::now())));
     let flag = lost.clone();
     let _supervisor = net::watch(session, supervisor_key, move |_, alive| {
         if let Ok(mut lost) = flag.lock() {
@@ -300,7 +306,16 @@ fn serve_run(
     loop {
         // one run at a time: another supervisor's request is refused while this one runs
         if let Ok(Some(q)) = queryable.recv_timeout(TICK) {
-            refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
+            // the same supervisor asking again (its first answer was slow) is told again
+            let same = q
+                .payload()
+                .and_then(|b| serde_json::from_slice::<LaunchRequest>(&b.to_bytes()).ok())
+                .is_some_and(|r| r.run == p.request.run && r.host == p.request.host);
+            if same {
+                let _ = q.reply(q.key_expr().clone(), "started").wait();
+            } else {
+                refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
+            }
         }
         let exited: Vec<(u32, std::process::ExitStatus)> = local
             .robots
@@ -323,6 +338,7 @@ fn serve_run(
                 &AgentStatus::RobotExited {
                     robot: id,
                     success,
+                    finished: status.success(),
                     status: status.to_string(),
                 },
             );

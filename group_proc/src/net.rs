@@ -119,6 +119,8 @@ pub enum AgentStatus {
         robot: u32,
         /// Whether it ended well (ran to the end, or was stopped).
         success: bool,
+        /// Whether it ran its last tick (exit 0).
+        finished: bool,
         /// How it ended, as the OS says.
         status: String,
     },

@@ -88,5 +88,7 @@ impl Drop for Netns {
         for ns in &self.names {
             let _ = ip(&["netns", "del", ns]);
         }
+        // a pair that was made but not yet moved (a set-up that failed half-way)
+        let _ = ip(&["link", "del", &self.veth[0]]);
     }
 }

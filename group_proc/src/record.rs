@@ -72,6 +72,9 @@ pub struct Recorder {
     trace: Option<Trace>,
     pending: BTreeMap<u64, Pending>,
     next_tick: u64,
+    /// Real time: a row still missing a robot's record this many ticks after the
+    /// newest plant record is written without it (a frame lost across hosts).
+    late_rows: Option<u64>,
 }
 
 impl Recorder {
@@ -106,6 +109,7 @@ impl Recorder {
             trace: None,
             pending: BTreeMap::new(),
             next_tick: 0,
+            late_rows: None,
         })
     }
 
@@ -122,6 +126,14 @@ impl Recorder {
             v: vec![Vec::new(); n],
             ..Trace::default()
         });
+        self
+    }
+
+    /// Real time: writes a row without a robot's record once the plant is a second
+    /// (at least 100 ticks) further, rather than holding every later row back — in
+    /// real time a record can be lost (a frame dropped on a congested link).
+    pub fn closing_late_rows(mut self) -> Self {
+        self.late_rows = Some(((1.0 / self.dt).ceil() as u64).max(100));
         self
     }
 
@@ -166,11 +178,16 @@ impl Recorder {
     }
 
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
+        let newest = self.pending.last_key_value().map(|(k, _)| *k);
         while let Some(entry) = self.pending.first_entry() {
             if *entry.key() != self.next_tick && !force {
                 break;
             }
-            if !force && !Self::complete(&self.ids, entry.get()) {
+            let overdue = self.late_rows.is_some_and(|late| {
+                entry.get().plant.is_some()
+                    && newest.is_some_and(|newest| newest >= *entry.key() + late)
+            });
+            if !force && !overdue && !Self::complete(&self.ids, entry.get()) {
                 break;
             }
             let (tick, row) = entry.remove_entry();

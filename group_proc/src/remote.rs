@@ -85,7 +85,16 @@ impl Remote {
                 spin_us,
                 realtime,
             };
-            ask(&session, h, &request)?;
+            if let Err(e) = ask(&session, h, &request) {
+                // the hosts already started stop at once rather than after their orphan
+                // timeout
+                for started in placement.hosts[1..].iter().take_while(|x| x.name != h.name) {
+                    let _ = session
+                        .put(keys::agent_stop(run, &started.name), "stop")
+                        .wait();
+                }
+                return Err(e);
+            }
         }
         Ok(Remote {
             session,

@@ -35,6 +35,8 @@ const STOP_GRACE: Duration = Duration::from_secs(2);
 /// Across hosts: how long after the plant's end the other hosts have to report their
 /// part over before they are told to stop.
 const REMOTE_FINISH: Duration = Duration::from_secs(5);
+/// Times this host's bridge is started again after dying within one run.
+const BRIDGE_RESTARTS: u32 = 10;
 /// Lockstep across hosts: how long a host may stay unreachable before the run ends
 /// (real time goes on without its robots, braked by the watchdog).
 pub const HOST_LOST_LIMIT: Duration = Duration::from_secs(10);
@@ -387,15 +389,16 @@ pub fn run_processes(
     // Across hosts: this host's bridge first (the others connect to it), then the other
     // hosts' parts through their agents; the plant waits for every robot to be ready.
     let mut remote = None;
+    let exe_path = std::env::current_exe().map_err(|source| SupervisorError::Io {
+        path: "current executable".into(),
+        source,
+    })?;
+    let mut bridge_args = vec!["bridge".to_owned()];
+    bridge_args.extend(run.common.iter().cloned());
+    bridge_args.extend(["--run".to_owned(), run_prefix.to_string()]);
+    let mut bridge_restarts = 0;
     if let Some(p) = placement {
-        let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
-            path: "current executable".into(),
-            source,
-        })?;
-        let mut args = vec!["bridge".to_owned()];
-        args.extend(run.common.iter().cloned());
-        args.extend(["--run".to_owned(), run_prefix.to_string()]);
-        run.bridge = Some(Proc::spawn(&exe, "bridge".to_owned(), &args)?);
+        run.bridge = Some(Proc::spawn(&exe_path, "bridge".to_owned(), &bridge_args)?);
         remote = Some(crate::remote::Remote::launch(
             p,
             &run_prefix,
@@ -416,6 +419,7 @@ pub fn run_processes(
     }
     let mut local_done: Option<Instant> = None;
     let mut host_down_since: Option<Instant> = None;
+    let mut last_rows = (0u64, Instant::now());
 
     let mut barriers = barriers(scenario);
     let mut restarts: std::collections::BTreeMap<u32, u32> = Default::default();
@@ -487,21 +491,47 @@ pub fn run_processes(
                 node.robot_back(id)?;
             }
         }
+        // this host's bridge: without it the other hosts are cut off; started again
+        if let Some(status) = run.bridge.as_mut().and_then(Proc::poll) {
+            if bridge_restarts >= BRIDGE_RESTARTS {
+                eprintln!(
+                    "group_proc: the bridge died ({status}) {bridge_restarts} times; the run ends"
+                );
+                let _ = node.stop_all();
+                if let Some(r) = remote.as_ref() {
+                    r.stop();
+                }
+                run.signal_all(nix::sys::signal::Signal::SIGTERM);
+                run.stop(STOP_GRACE);
+                break Ending::HostLost;
+            }
+            bridge_restarts += 1;
+            eprintln!("group_proc: the bridge died ({status}); starting it again");
+            run.bridge = Some(Proc::spawn(&exe_path, "bridge".to_owned(), &bridge_args)?);
+        }
         // the other hosts: their robots' fates, and whether their part is over
         if let Some(r) = remote.as_mut() {
             for (host, status) in r.poll() {
-                if let crate::net::AgentStatus::RobotExited {
+                let crate::net::AgentStatus::RobotExited {
                     robot,
-                    success: false,
+                    success,
+                    finished,
                     status,
                 } = status
-                {
+                else {
+                    continue;
+                };
+                if !success {
                     node.drain(recorder)?;
                     eprintln!(
                         "group_proc: robot_proc {robot} on host {host} died ({status}) near tick {}",
                         recorder.rows()
                     );
                     deaths.push((robot, status));
+                }
+                // a robot that ended before its last tick (died, or stopped) is not
+                // waited for any more
+                if !finished && plant_status.is_none() {
                     node.robot_gone(robot)?;
                 }
             }
@@ -525,18 +555,32 @@ pub fn run_processes(
                 }
             }
             if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
-                eprintln!("group_proc: some host did not report its part of the run over");
-                break Ending::Completed;
+                eprintln!(
+                    "group_proc: a host did not report its part of the run over (its processes may still run there)"
+                );
+                break Ending::HostLost;
             }
         }
         if placement.is_some() && !opts.realtime {
+            // lockstep across hosts cannot go on without a host's robots: a host down,
+            // or no new row (a frame lost with a closed session), for the limit ends it
             let down = recorder.hosts_down();
-            if down.is_empty() {
+            if recorder.rows() != last_rows.0 {
+                last_rows = (recorder.rows(), Instant::now());
+            }
+            let stalled = recorder.rows() > 0 && last_rows.1.elapsed() > HOST_LOST_LIMIT;
+            if down.is_empty() && !stalled {
                 host_down_since = None;
-            } else if host_down_since.get_or_insert_with(Instant::now).elapsed() > HOST_LOST_LIMIT {
+            } else if stalled
+                || host_down_since.get_or_insert_with(Instant::now).elapsed() > HOST_LOST_LIMIT
+            {
+                let what = if down.is_empty() {
+                    "no tick completed".to_owned()
+                } else {
+                    format!("host {} unreachable", down.join(", "))
+                };
                 eprintln!(
-                    "group_proc: host {} unreachable for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
-                    down.join(", "),
+                    "group_proc: {what} for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
                     recorder.rows()
                 );
                 if let Some(r) = remote.as_ref() {

@@ -1,14 +1,17 @@
 //! The bridge's frames: how a payload crosses from one host's iceoryx2 domain to
 //! another's over Zenoh.
 //!
-//! A frame is a 24-byte header — magic `FMZB`, format version, message type, payload
-//! length, sender robot id (0: the plant, the supervisor or a bridge), the sending
-//! bridge's CLOCK_MONOTONIC — and the payload, every field written little-endian in
-//! declaration order (the payload's `#[repr(C)]` layout on a little-endian machine,
-//! without padding, so a payload is as long as its struct). A received frame is decoded
-//! field by field, never copied in as raw memory, and then checked: size, version,
-//! type, the sender against the payload's own robot id and the scenario's robots, every
-//! float finite. A frame that fails any check is dropped and counted by the bridge.
+//! A frame is a 24-byte header — magic `FMZB`, format version, message type, two zero
+//! bytes, payload length, the robot the payload belongs to (the state's receiver, the
+//! command's, peer message's or telemetry's sender; 0 for control messages and bridge
+//! counters), the sending bridge's CLOCK_MONOTONIC — and the payload, every field
+//! written little-endian in declaration order (the payload's `#[repr(C)]` layout on a
+//! little-endian machine, without padding, so a payload is as long as its struct). A
+//! received frame is decoded field by field, never copied in as raw memory, and then
+//! checked: size, magic, version, type against the key, the robot against the key's
+//! (the bridge listens only on keys of the scenario's robots) and the payload's own,
+//! every float finite, flags and reserved fields in range; the bridge adds the tick's
+//! range. A frame that fails any check is dropped and counted by the bridge.
 
 use crate::messages::{
     BenchCmd, BenchState, BridgeHostStatus, ControlMessage, Echo, ErrorEntry, LinkStats,
@@ -233,6 +236,9 @@ pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Rej
     if Kind::from_byte(bytes[5]) != Some(kind) {
         return Err(Reject::Kind(bytes[5], kind));
     }
+    if bytes[6..8] != [0, 0] {
+        return Err(Reject::Field("header reserved bytes"));
+    }
     let mut r = Reader {
         bytes: &bytes[8..HEADER_LEN],
         at: 0,
@@ -290,7 +296,11 @@ impl Payload for PlantState {
         finite(
             "state",
             &[self.t_s, self.x, self.y, self.theta, self.v, self.omega],
-        )
+        )?;
+        if self.t_s < 0.0 || self.flags >= 1 << 5 {
+            return Err(Reject::Field("state time or flags"));
+        }
+        Ok(())
     }
 }
 
@@ -320,7 +330,11 @@ impl Payload for VelocityCommand {
         self.robot
     }
     fn check(&self) -> Result<(), Reject> {
-        finite("command", &[self.u_v, self.u_w])
+        finite("command", &[self.u_v, self.u_w])?;
+        if self.reserved != 0 {
+            return Err(Reject::Field("command reserved"));
+        }
+        Ok(())
     }
 }
 
@@ -393,12 +407,21 @@ impl Payload for PeerMessage {
         finite("peer message xi", &self.xi)?;
         finite("peer message xi_dot", &self.xi_dot)?;
         finite("peer message e", &self.e)?;
+        if self.flags >= 1 << 2 {
+            return Err(Reject::Field("peer message flags"));
+        }
         for e in &self.echoes {
             flag("echo valid", e.valid)?;
+            if e.reserved != 0 {
+                return Err(Reject::Field("echo reserved"));
+            }
             finite("echo", &[e.sent_clock_s, e.received_clock_s])?;
         }
         for e in &self.errors {
             flag("error entry valid", e.valid)?;
+            if e.reserved != 0 {
+                return Err(Reject::Field("error entry reserved"));
+            }
             finite("error entry", &[e.stamp_s, e.error_m])?;
         }
         Ok(())
@@ -558,6 +581,7 @@ impl Payload for BridgeHostStatus {
         0
     }
     fn check(&self) -> Result<(), Reject> {
+        flag("bridge stats up", self.up)?;
         finite(
             "bridge stats",
             &[
@@ -722,5 +746,23 @@ mod tests {
             assert!(decode::<PeerMessage>(&bytes, 3).is_err());
             assert!(decode::<PlantState>(&bytes, 3).is_err());
         }
+        // behind a valid header, random fields: whatever decodes is within its ranges
+        let good = encode(&peer(), 3, 0);
+        let mut decoded = 0;
+        for _ in 0..2000 {
+            let mut bytes = good.clone();
+            for _ in 0..(next() % 8 + 1) {
+                let at = HEADER_LEN + (next() as usize) % (bytes.len() - HEADER_LEN);
+                bytes[at] = next() as u8;
+            }
+            if let Ok((_, m)) = decode::<PeerMessage>(&bytes, 3) {
+                decoded += 1;
+                assert_eq!(m.from, 3);
+                assert!(m.xi.iter().chain(&m.e).all(|v| v.is_finite()));
+                assert!(m.echoes.iter().all(|e| e.valid <= 1 && e.reserved == 0));
+            }
+        }
+        // most single-byte damage lands in a float's mantissa: still a valid message
+        assert!(decoded > 0);
     }
 }

@@ -93,6 +93,9 @@ struct Killed(Child);
 
 impl Drop for Killed {
     fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(Some(_))) {
+            return;
+        }
         let _ = nix::sys::signal::kill(
             nix::unistd::Pid::from_raw(self.0.id() as i32),
             nix::sys::signal::Signal::SIGINT,
@@ -216,18 +219,20 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
             .spawn()
             .map_err(|e| err(e.to_string()))?,
     );
-    let sup = in_ns(0)
-        .args(run_args(&across_file))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| err(e.to_string()))?;
+    let mut sup = Killed(
+        in_ns(0)
+            .args(run_args(&across_file))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .map_err(|e| err(e.to_string()))?,
+    );
     // the bridges, once both are up; then the steady part of the run, to a second
     // before its end
     let started = Instant::now();
     let mut pids = None;
     while started.elapsed() < Duration::from_secs(10) {
-        if let (Some(x), Some(y)) = (bridge_of(sup.id()), bridge_of(agent.0.id())) {
+        if let (Some(x), Some(y)) = (bridge_of(sup.0.id()), bridge_of(agent.0.id())) {
             pids = Some([x, y]);
             break;
         }
@@ -237,7 +242,20 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
     std::thread::sleep(Duration::from_secs(2).saturating_sub(started.elapsed()));
     let window = Duration::from_secs_f64((run_s - 3.0).max(1.0));
     let busy = cpu_over(pids, window);
-    let s = summary(sup.wait_with_output().map_err(|e| err(e.to_string()))?)?;
+    let out = {
+        use std::io::Read;
+        let mut stdout = Vec::new();
+        if let Some(mut o) = sup.0.stdout.take() {
+            let _ = o.read_to_end(&mut stdout);
+        }
+        let status = sup.0.wait().map_err(|e| err(e.to_string()))?;
+        std::process::Output {
+            status,
+            stdout,
+            stderr: Vec::new(),
+        }
+    };
+    let s = summary(out)?;
     let hosts_v = s["hosts"].as_array().cloned().unwrap_or_default();
     let host = |name: &str| {
         hosts_v
