@@ -12,7 +12,9 @@
 //!   real time too, in a run with a placement), the supervisor after a control
 //!   message — and on the plant's host on the tick event too, and sends states,
 //!   commands, peer messages, telemetry, control and ready calls, in an order that
-//!   keeps a lockstep run across hosts exactly the run on one host,
+//!   keeps a lockstep run across two hosts exactly the run on one host (with three
+//!   or more, peer messages between two hosts without the plant take another path
+//!   than the states, and no order between them is promised),
 //! * `in` waits on the channel Zenoh's subscriber callbacks fill, checks every frame
 //!   ([`shared_types::wire`]: a bad one is dropped and counted, a stale one — a tick
 //!   already forwarded — dropped), publishes it into iceoryx2 and wakes who waits for

@@ -9,7 +9,8 @@
 //! when the supervisor asks, or when the supervisor's liveliness token has been gone
 //! for the orphan timeout (it died, or the link to it stayed down; a link that comes
 //! back within it resumes the run) — then the agent stops them, reaps them and removes
-//! the host's shared memory. A bridge that dies is started again.
+//! the host's shared memory. A bridge that dies is started again (up to 10 times a
+//! run).
 
 use crate::net::{self, AgentStatus, LaunchRequest, NetError};
 use crate::supervisor::{sibling, Proc, SupervisorError};

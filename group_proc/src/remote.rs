@@ -3,7 +3,8 @@
 //!
 //! The supervisor opens a Zenoh session to every agent endpoint of the placement and
 //! holds a liveliness token for as long as it runs — an agent that loses it stops its
-//! processes, so no robot outlives its supervisor on any host.
+//! processes once it has been gone for their orphan timeout (30 s by default), so no
+//! robot outlives its supervisor on any host by more than that.
 
 use crate::net::{self, AgentStatus, LaunchRequest, NetError};
 use shared_types::placement::Placement;
