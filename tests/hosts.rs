@@ -106,6 +106,14 @@ fn finish(child: Child, limit: Duration) -> std::process::Output {
     }
 }
 
+/// A supervisor's run that must end well: its summary and its stderr lines.
+fn completed(sup: Child, progress: Progress) -> (serde_json::Value, Vec<String>) {
+    let output = finish(sup, Duration::from_secs(120));
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    (summary(&output.stdout), lines)
+}
+
 /// Waits (bounded) for the agent, which serves one run, to exit by itself.
 fn assert_agent_exits(agent: &mut Reaped) {
     let until = std::time::Instant::now() + Duration::from_secs(10);
@@ -188,13 +196,7 @@ fn garbage() -> (Frames, Frames) {
     let state = PlantState {
         tick: 1,
         t_s: 0.01,
-        robot: 99,
-        flags: 0,
-        x: 0.0,
-        y: 0.0,
-        theta: 0.0,
-        v: 0.0,
-        omega: 0.0,
+        ..group_proc::bench::idle_state(99)
     };
     let mut magic = wire::encode(&PlantState { robot: 3, ..state }, 3, 0);
     magic[0] = b'X';
@@ -258,10 +260,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
             .wait()
             .expect("put");
     }
-    let output = finish(sup, Duration::from_secs(120));
-    let lines = progress.rest();
-    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
-    let s = summary(&output.stdout);
+    let (s, lines) = completed(sup, progress);
 
     // every garbage frame was dropped and counted where it landed (a far-future tick
     // too, which would have made every genuine frame look stale) …
@@ -338,10 +337,7 @@ fn paper_lab_in_real_time_across_two_network_namespaces() {
     let Some(ns) = netns() else { return };
     let dir = temp_dir("hosts-netns");
     let (mut agent, sup, progress) = realtime_across(&ns, &dir, "20");
-    let output = finish(sup, Duration::from_secs(120));
-    let lines = progress.rest();
-    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
-    let s = summary(&output.stdout);
+    let (s, _) = completed(sup, progress);
     assert_eq!(s["ticks"], 2000);
     let e_d = max_distance_error_mm(&s);
     assert!(e_d <= 2.0, "max |e_d| = {e_d} mm");
@@ -375,10 +371,7 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     ns.set_link(false).expect("cut the link");
     progress.wait_for_tick(1200, Duration::from_secs(60));
     ns.set_link(true).expect("restore the link");
-    let output = finish(sup, Duration::from_secs(120));
-    let lines = progress.rest();
-    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
-    let s = summary(&output.stdout);
+    let (s, _) = completed(sup, progress);
     assert_eq!(s["ticks"], 3000, "the run completes");
 
     // the cut as the first host saw it, and as robots 1-2 saw robot 3's messages stop
@@ -484,10 +477,7 @@ fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
         nix::sys::signal::Signal::SIGKILL,
     )
     .expect("kill the bridge");
-    let output = finish(sup, Duration::from_secs(120));
-    let lines = progress.rest();
-    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
-    let s = summary(&output.stdout);
+    let (s, _) = completed(sup, progress);
     assert_eq!(s["ticks"], 1200, "the run completes");
     let down = event_ticks(&s, "host-down");
     let up = event_ticks(&s, "host-up");

@@ -289,25 +289,21 @@ pub fn run(
     }
     if host == 0 {
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
-            let tx = std::sync::Mutex::new(events_tx.clone());
+            let tx = events_tx.clone();
             let key = keys::stats(run, &h.name);
             subscribers.push(crate::net::subscribe(session_ref, key, move |b| {
-                if let Ok(tx) = tx.lock() {
-                    let _ = tx.send(Inbound::Stats(k, b));
-                }
+                let _ = tx.send(Inbound::Stats(k, b));
             })?);
         }
     }
     let names: Vec<String> = placement.hosts.iter().map(|h| h.name.clone()).collect();
     let alive_key = format!("{}/alive/*", keys::run(run));
     let liveliness = {
-        let tx = std::sync::Mutex::new(events_tx);
+        let tx = events_tx;
         crate::net::watch(session_ref, alive_key, move |key, up| {
             let name = key.rsplit('/').next().unwrap_or("");
             if let Some(k) = names.iter().position(|n| n == name) {
-                if let Ok(tx) = tx.lock() {
-                    let _ = tx.send(Inbound::Host(k, up));
-                }
+                let _ = tx.send(Inbound::Host(k, up));
             }
         })?
     };

@@ -463,6 +463,31 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     Ok(RunOutcome { summary, ending })
 }
 
+/// Prints `report` as JSON, or as the table `table` makes of it.
+fn print_report<T: serde::Serialize + ?Sized>(
+    json: bool,
+    report: &T,
+    table: impl FnOnce(&T) -> String,
+) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(report).unwrap_or_default()
+        );
+    } else {
+        print!("{}", table(report));
+    }
+}
+
+/// The benchmarks' progress on stderr ("measuring …"), unless `quiet`.
+fn measuring(quiet: bool) -> impl FnMut(&str) {
+    move |what| {
+        if !quiet {
+            eprintln!("measuring {what} …");
+        }
+    }
+}
+
 /// Runs the command line; returns the exit code.
 pub fn main(cli: Cli) -> u8 {
     let command = cli.command.unwrap_or(Command::Run(RunArgs::default()));
@@ -473,14 +498,7 @@ pub fn main(cli: Cli) -> u8 {
             let _ =
                 ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
             run(&args, interrupt).map(|o| {
-                if args.json {
-                    println!(
-                        "{}",
-                        serde_json::to_string_pretty(&o.summary).unwrap_or_default()
-                    );
-                } else {
-                    print!("{}", summary::table(&o.summary));
-                }
+                print_report(args.json, &o.summary, summary::table);
                 match o.ending {
                     Ending::Completed => 0,
                     Ending::Interrupted => 130,
@@ -489,21 +507,12 @@ pub fn main(cli: Cli) -> u8 {
             })
         }
         Command::Bench(b) if b.cross_host => {
-            let quiet = b.json;
-            crate::bench::cross::run(b.cross_host_s.max(5.0), |what| {
-                if !quiet {
-                    eprintln!("measuring {what} …");
-                }
-            })
-            .map_err(|e| CliError::Bench(e.to_string()))
-            .map(|r| {
-                if b.json {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
-                } else {
-                    print!("{}", crate::bench::cross::table(&r));
-                }
-                0
-            })
+            crate::bench::cross::run(b.cross_host_s.max(5.0), measuring(b.json))
+                .map_err(|e| CliError::Bench(e.to_string()))
+                .map(|r| {
+                    print_report(b.json, &r, crate::bench::cross::table);
+                    0
+                })
         }
         Command::Bench(b) => {
             let mut opts = if b.quick {
@@ -528,21 +537,12 @@ pub fn main(cli: Cli) -> u8 {
                 opts.realtime.1 = 0.0;
             }
             opts.spin = std::time::Duration::from_micros(b.spin_us);
-            let quiet = b.json;
-            crate::bench::run(&opts, |what| {
-                if !quiet {
-                    eprintln!("measuring {what} …");
-                }
-            })
-            .map_err(|e| CliError::Bench(e.to_string()))
-            .map(|r| {
-                if b.json {
-                    println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
-                } else {
-                    print!("{}", crate::bench::table(&r));
-                }
-                0
-            })
+            crate::bench::run(&opts, measuring(b.json))
+                .map_err(|e| CliError::Bench(e.to_string()))
+                .map(|r| {
+                    print_report(b.json, &r, crate::bench::table);
+                    0
+                })
         }
         Command::BenchPeer {
             transport,
@@ -578,11 +578,7 @@ pub fn main(cli: Cli) -> u8 {
                 }
             })
             .map(|all| {
-                if json {
-                    println!("{}", serde_json::to_string_pretty(&all).unwrap_or_default());
-                } else {
-                    print!("{}", crate::paper::table(&all));
-                }
+                print_report(json, &all, |a| crate::paper::table(a));
                 0
             })
         }
