@@ -226,6 +226,20 @@ pub struct RunArgs {
     /// The spin budget of `--wait spin-then-block`, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
+    /// After this long without a new row, say what the run waits for (which process,
+    /// its pid and state), again every as long, and record a `stall` event, s.
+    #[arg(long, default_value_t = 5.0, value_parser = positive_seconds)]
+    pub stall_timeout_s: f64,
+}
+
+/// A duration in seconds: finite, > 0 and at most a day.
+fn positive_seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if s.is_finite() && s > 0.0 && s <= 86_400.0 {
+        Ok(s)
+    } else {
+        Err(format!("{text} s: give a number of seconds in (0, 86400]"))
+    }
 }
 
 /// `--wait`.
@@ -289,6 +303,7 @@ impl Default for RunArgs {
             dt_s: None,
             wait: WaitArg::Block,
             spin_us: 30,
+            stall_timeout_s: supervisor::DEFAULT_STALL_TIMEOUT.as_secs_f64(),
         }
     }
 }
@@ -433,6 +448,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
                 spin: std::time::Duration::from_micros(args.spin_us),
             },
             realtime: args.realtime,
+            stall_timeout: std::time::Duration::from_secs_f64(args.stall_timeout_s),
         };
         let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
         (done.ending, done.prefix.to_string())
@@ -446,6 +462,8 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         in_process: args.in_process,
         realtime: args.realtime,
         ticks: recorded.rows,
+        lost_rows: recorded.lost_rows,
+        incomplete_rows: recorded.incomplete_rows,
         wall_time_s: wall,
         ending,
         service_prefix: prefix,
@@ -499,7 +517,14 @@ pub fn main(cli: Cli) -> u8 {
                 ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
             run(&args, interrupt).map(|o| {
                 print_report(args.json, &o.summary, summary::table);
+                if o.summary.lost_rows > 0 {
+                    eprintln!(
+                        "group_proc: {} rows were lost (the recorder fell behind the real-time plant); the record is incomplete",
+                        o.summary.lost_rows
+                    );
+                }
                 match o.ending {
+                    Ending::Completed if o.summary.lost_rows > 0 => 1,
                     Ending::Completed => 0,
                     Ending::Interrupted => 130,
                     Ending::PlantDied(_) | Ending::HostLost => 1,

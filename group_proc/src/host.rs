@@ -41,6 +41,9 @@ pub enum AgentError {
     /// A process could not be started, or a file written.
     #[error(transparent)]
     Supervisor(#[from] SupervisorError),
+    /// A process could not be started.
+    #[error(transparent)]
+    Spawn(#[from] crate::procs::SpawnError),
 }
 
 /// Options of `group_proc host`.
@@ -208,7 +211,7 @@ fn serve_run(
         let mut args = vec!["bridge".to_owned()];
         args.extend(local.common.iter().cloned());
         args.extend(["--run".to_owned(), p.run.to_string()]);
-        Proc::spawn(exe, "bridge".into(), &args)
+        Proc::spawn(exe, "bridge", &args)
     };
     // everything that can fail before the processes run is told to the supervisor
     let started = (|| -> Result<(Local, PathBuf), SupervisorError> {
@@ -253,7 +256,7 @@ fn serve_run(
         for &id in &p.robots {
             let mut args = local.common.clone();
             args.extend(["--robot".to_owned(), id.to_string()]);
-            let proc = Proc::spawn(&robot_bin, format!("robot_proc {id}"), &args)?;
+            let proc = Proc::spawn(&robot_bin, &format!("robot_proc {id}"), &args)?;
             local.robots.insert(id, proc);
         }
         Ok((local, exe))

@@ -4,6 +4,7 @@
 //! * [`cli`] — the command line (`run`, `scenarios`, `validate`)
 //! * [`scenarios`] — embedded scenarios, loading and resolving
 //! * [`supervisor`] — spawning, watching, reaping and cleaning up the processes of a run
+//! * [`procs`] — the process table: spawn, reap, stop with a grace, restart
 //! * [`engine`] — the in-process lockstep engine
 //! * [`record`] — rows of `timeseries.csv`
 //! * [`metrics`] — SPEC §11
@@ -28,6 +29,7 @@ pub mod netns;
 pub mod node;
 pub mod paper;
 pub mod plot;
+pub mod procs;
 pub mod record;
 pub mod remote;
 pub mod scenarios;

@@ -41,6 +41,57 @@ impl Series {
     }
 }
 
+/// What kind of thing happened (its name in the summary is the kebab-case one).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum EventKind {
+    /// A scheduled kill of a robot's process.
+    Kill,
+    /// A process died unplanned (robot 0: the plant).
+    Death,
+    /// A fresh process took a robot over (scheduled, or after a death).
+    Restart,
+    /// The plant braked a robot whose commands stopped.
+    Watchdog,
+    /// A robot stopped hearing a neighbour.
+    LinkDown,
+    /// … and hears it again.
+    LinkUp,
+    /// Across hosts: the first host lost that host's bridge.
+    HostDown,
+    /// … and found it again.
+    HostUp,
+    /// Lockstep: no row for the stall timeout; `robot` is the first one the plant waits
+    /// for (0: the plant itself).
+    Stall,
+    /// Real time: the plant fell far behind its deadlines and re-anchored them.
+    PlantStall,
+}
+
+impl EventKind {
+    /// The name in the summary and the table.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            EventKind::Kill => "kill",
+            EventKind::Death => "death",
+            EventKind::Restart => "restart",
+            EventKind::Watchdog => "watchdog",
+            EventKind::LinkDown => "link-down",
+            EventKind::LinkUp => "link-up",
+            EventKind::HostDown => "host-down",
+            EventKind::HostUp => "host-up",
+            EventKind::Stall => "stall",
+            EventKind::PlantStall => "plant-stall",
+        }
+    }
+}
+
+impl std::fmt::Display for EventKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Something that happened during a run, at a tick (SPEC §14).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RunEvent {
@@ -48,9 +99,8 @@ pub struct RunEvent {
     pub tick: u64,
     /// Its simulated time, s.
     pub t_s: f64,
-    /// `kill` (scheduled), `death` (unplanned), `restart`, `watchdog` (the plant braked
-    /// a robot whose commands stopped), `link-down`, `link-up`.
-    pub kind: &'static str,
+    /// What happened.
+    pub kind: EventKind,
     /// The robot concerned (the receiver, for link events; 0: the plant).
     pub robot: u32,
     /// Link events: the sender.
@@ -233,6 +283,10 @@ pub struct Metrics {
     scheduled_kills: Vec<(u64, u32)>,
     events: Vec<RunEvent>,
     alive: Vec<bool>,
+    /// Per robot: the plant's incarnation count in the last row.
+    incarnation: Vec<u32>,
+    /// The plant's stall count in the last row.
+    plant_stalls: u32,
     watchdog: Vec<bool>,
     links_prev: Vec<Option<u64>>,
     links_down: Vec<u64>,
@@ -300,6 +354,8 @@ impl Metrics {
                 .collect(),
             events: Vec::new(),
             alive: vec![true; n],
+            incarnation: vec![1; n],
+            plant_stalls: 0,
             watchdog: vec![false; n],
             links_prev: vec![None; n],
             links_down: vec![0; n],
@@ -443,7 +499,12 @@ impl Metrics {
         }
     }
 
-    fn event(&mut self, tick: u64, kind: &'static str, robot: u32, link: Option<(u32, u32)>) {
+    /// Records an event seen outside the telemetry (the supervisor's: a stall).
+    pub fn note(&mut self, tick: u64, kind: EventKind, robot: u32) {
+        self.event(tick, kind, robot, None);
+    }
+
+    fn event(&mut self, tick: u64, kind: EventKind, robot: u32, link: Option<(u32, u32)>) {
         self.events.push(RunEvent {
             tick,
             t_s: tick as f64 * self.dt,
@@ -480,7 +541,11 @@ impl Metrics {
                 self.events.push(RunEvent {
                     tick,
                     t_s: tick as f64 * self.dt,
-                    kind: if up { "host-up" } else { "host-down" },
+                    kind: if up {
+                        EventKind::HostUp
+                    } else {
+                        EventKind::HostDown
+                    },
                     robot: 0,
                     from: None,
                     to: None,
@@ -505,31 +570,42 @@ impl Metrics {
         }
     }
 
-    /// Who took part in this tick (the plant's GONE flags), and the watchdog's brakes.
+    /// Who took part in this tick (the plant's GONE flags and incarnations), the
+    /// watchdog's brakes and the plant's stalls. A process that died and was replaced
+    /// between two rows (before the first, say) shows only in its incarnation: that is a
+    /// death and a restart.
     fn lifecycle(&mut self, plant: &PlantTelemetry) {
+        let tick = plant.tick;
         for i in 0..self.ids.len() {
             let id = self.ids[i];
-            let flags = plant.records[id as usize - 1].flags;
-            let alive = flags & GONE == 0;
-            if alive != self.alive[i] {
-                let kind = if alive {
-                    self.links_prev[i] = None;
-                    self.links_down[i] = 0;
-                    "restart"
-                } else if self.scheduled_kills.contains(&(plant.tick, id)) {
-                    "kill"
+            let record = &plant.records[id as usize - 1];
+            let alive = record.flags & GONE == 0;
+            let replaced = record.incarnation > self.incarnation[i];
+            self.incarnation[i] = record.incarnation;
+            if self.alive[i] && (!alive || replaced) {
+                let kind = if self.scheduled_kills.contains(&(tick, id)) {
+                    EventKind::Kill
                 } else {
-                    "death"
+                    EventKind::Death
                 };
-                self.event(plant.tick, kind, id, None);
-                self.alive[i] = alive;
+                self.event(tick, kind, id, None);
             }
-            let braking = flags & WATCHDOG != 0;
+            if alive && (!self.alive[i] || replaced) {
+                self.links_prev[i] = None;
+                self.links_down[i] = 0;
+                self.event(tick, EventKind::Restart, id, None);
+            }
+            self.alive[i] = alive;
+            let braking = record.flags & WATCHDOG != 0;
             if braking && !self.watchdog[i] {
-                self.event(plant.tick, "watchdog", id, None);
+                self.event(tick, EventKind::Watchdog, id, None);
             }
             self.watchdog[i] = braking;
         }
+        if plant.stalls > self.plant_stalls {
+            self.event(tick, EventKind::PlantStall, 0, None);
+        }
+        self.plant_stalls = plant.stalls;
     }
 
     /// Link-down and link-up as robot i sees its incoming links (a link's first coming
@@ -541,10 +617,15 @@ impl Metrics {
             let up = now & !prev & self.links_down[i];
             for bit in 0..64u32 {
                 if down & (1 << bit) != 0 {
-                    self.event(r.tick, "link-down", r.robot, Some((bit + 1, r.robot)));
+                    self.event(
+                        r.tick,
+                        EventKind::LinkDown,
+                        r.robot,
+                        Some((bit + 1, r.robot)),
+                    );
                 }
                 if up & (1 << bit) != 0 {
-                    self.event(r.tick, "link-up", r.robot, Some((bit + 1, r.robot)));
+                    self.event(r.tick, EventKind::LinkUp, r.robot, Some((bit + 1, r.robot)));
                 }
             }
             self.links_down[i] = (self.links_down[i] | down) & !up;
@@ -559,7 +640,7 @@ impl Metrics {
 
     /// Records that the plant process died at `tick` (the run ends there).
     pub fn plant_died(&mut self, tick: u64) {
-        self.event(tick, "death", 0, None);
+        self.event(tick, EventKind::Death, 0, None);
     }
 
     /// The figures so far.

@@ -7,7 +7,8 @@
 
 use crate::record::TelemetrySink;
 use shared_types::messages::{
-    control_kind, BridgeStatus, ControlMessage, PlantTelemetry, RobotTelemetry,
+    control_kind, BridgeStatus, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
+    RobotTelemetry, VelocityCommand,
 };
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport};
@@ -26,6 +27,12 @@ pub struct SupervisorNode {
     wake: Listen,
     wake_name: String,
     bridge: Option<(String, Sub<BridgeStatus>)>,
+    ack: Pub<RecordAck>,
+    ack_name: String,
+    tick_event: Notify,
+    tick_event_name: String,
+    /// Every other service of the run, created here before any child starts.
+    _services: Vec<transport::ServiceHandle>,
 }
 
 /// Telemetry could not be taken: the transport failed or the record could not be written.
@@ -40,14 +47,35 @@ pub enum DrainError {
 }
 
 impl SupervisorNode {
-    /// Joins run `prefix` and opens every port for the robots `ids` (and the bridge's
-    /// status across hosts).
-    pub fn open(prefix: &RunPrefix, ids: &[u32], bridge: bool) -> Result<Self, IpcError> {
+    /// Joins run `prefix`, creates every service of the run's robots `ids` (so no
+    /// child ever creates one: see [`Transport::hold_service`]) and opens the
+    /// supervisor's ports (and the bridge's status across hosts).
+    pub fn open(
+        prefix: &RunPrefix,
+        ids: &[u32],
+        max_neighbours: usize,
+        bridge: bool,
+    ) -> Result<Self, IpcError> {
         let transport = Transport::join(prefix, node_names::SUPERVISOR, false)?;
+        let mut held = Vec::new();
+        for &id in ids {
+            held.push(
+                transport.hold_service::<PlantState>(&services::state(prefix, id), Qos::STATE)?,
+            );
+            held.push(
+                transport.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?,
+            );
+            held.push(transport.hold_service::<PeerMessage>(
+                &services::peer(prefix, id),
+                Qos::peer(max_neighbours),
+            )?);
+        }
         let plant_name = services::plant_telemetry(prefix);
         let control_name = services::control(prefix);
         let wake_name = services::supervisor_event(prefix);
         let plant_event_name = services::cmd_event(prefix);
+        let ack_name = services::record_ack(prefix);
+        let tick_event_name = services::tick_event(prefix);
         let mut robots = Vec::new();
         for &id in ids {
             let name = services::robot_telemetry(prefix, id);
@@ -63,6 +91,11 @@ impl SupervisorNode {
         };
         Ok(Self {
             bridge,
+            ack: transport.publisher(&ack_name, Qos::ACK)?,
+            ack_name,
+            tick_event: transport.notifier(&tick_event_name)?,
+            tick_event_name,
+            _services: held,
             plant: transport.subscriber(&plant_name, Qos::TELEMETRY)?,
             control: transport.publisher(&control_name, Qos::CONTROL)?,
             plant_event: transport.notifier(&plant_event_name)?,
@@ -77,13 +110,12 @@ impl SupervisorNode {
     }
 
     /// Hands every waiting telemetry sample to `sink`; returns how many there were.
+    /// The robots' first: a robot sends its record of tick k before its command k, and
+    /// the plant its record after, so a record that is late in real time is still
+    /// there when the plant's record closes the row.
     pub fn drain(&self, sink: &mut impl TelemetrySink) -> Result<usize, DrainError> {
         let mut io: std::io::Result<()> = Ok(());
-        let mut n = transport::drain(&self.plant, &self.plant_name, |t| {
-            if io.is_ok() {
-                io = sink.plant(&t);
-            }
-        })?;
+        let mut n = 0;
         for (name, sub) in &self.robots {
             n += transport::drain(sub, name, |t| {
                 if io.is_ok() {
@@ -91,6 +123,11 @@ impl SupervisorNode {
                 }
             })?;
         }
+        n += transport::drain(&self.plant, &self.plant_name, |t| {
+            if io.is_ok() {
+                io = sink.plant(&t);
+            }
+        })?;
         if let Some((name, sub)) = &self.bridge {
             n += transport::drain(sub, name, |s| {
                 if io.is_ok() {
@@ -118,6 +155,24 @@ impl SupervisorNode {
             event_ids::CONTROL,
             &self.plant_event_name,
         )
+    }
+
+    /// Tells the plant (and, with `last`, the robots waiting to leave) that `rows` rows
+    /// are recorded.
+    pub fn acknowledge(&self, rows: u64, last: bool) -> Result<(), IpcError> {
+        transport::send(&self.ack, RecordAck { rows }, &self.ack_name)?;
+        transport::notify(&self.plant_event, event_ids::ACK, &self.plant_event_name)?;
+        if last {
+            transport::notify(&self.tick_event, event_ids::ACK, &self.tick_event_name)?;
+        }
+        Ok(())
+    }
+
+    /// Connects the control publisher to subscribers that joined since (a plant that
+    /// opened its ports after a death was reported gets it from the history now).
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.control.update_connections();
     }
 
     /// Tells every process to stop after its current tick.

@@ -31,9 +31,17 @@ struct Pending {
     robots: Vec<Option<RobotTelemetry>>,
 }
 
-/// The series the plots need, one entry per row.
+/// Points per series a [`Trace`] keeps at most: past it every other point goes and the
+/// stride doubles, so a run of any length is plotted from bounded memory.
+pub const TRACE_POINTS: usize = 16_384;
+
+/// The series the plots need, one entry per `stride` rows.
 #[derive(Debug, Clone, Default)]
 pub struct Trace {
+    /// Rows per point (a power of two; 1 until the run outgrows [`TRACE_POINTS`]).
+    pub stride: u64,
+    /// Rows seen so far.
+    rows: u64,
     /// Robot ids, in column order.
     pub ids: Vec<u32>,
     /// The pairs (i, j), in column order.
@@ -61,6 +69,43 @@ pub struct Recorded {
     pub rows: u64,
     /// The series for the plots, if asked for.
     pub trace: Option<Trace>,
+    /// Ticks the plant ran whose row never reached the recorder (real time: the plant
+    /// does not wait for a recorder that lags; lockstep: none, ever).
+    pub lost_rows: u64,
+    /// Rows written without the record of a robot that took part (real time: its record
+    /// came too late or was dropped); its reference fields are empty there.
+    pub incomplete_rows: u64,
+}
+
+impl Trace {
+    /// Whether the next row is one to keep; thins the series when they are full.
+    fn keep_next(&mut self) -> bool {
+        let keep = self.rows % self.stride == 0;
+        self.rows += 1;
+        if keep && self.t.len() >= TRACE_POINTS {
+            self.stride *= 2;
+            let half = |v: &mut Vec<f64>| {
+                let mut i = 0;
+                v.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                })
+            };
+            half(&mut self.t);
+            half(&mut self.sync_error_ms);
+            for v in self
+                .x
+                .iter_mut()
+                .chain(&mut self.y)
+                .chain(&mut self.v)
+                .chain(&mut self.e_d_mm)
+            {
+                half(v);
+            }
+            return (self.rows - 1) % self.stride == 0;
+        }
+        keep
+    }
 }
 
 /// Assembles rows, writes the CSV, feeds the metrics.
@@ -75,6 +120,9 @@ pub struct Recorder {
     /// Real time: a row still missing a robot's record this many ticks after the
     /// newest plant record is written without it (a frame lost across hosts).
     late_rows: Option<u64>,
+    written: u64,
+    lost: u64,
+    incomplete: u64,
 }
 
 impl Recorder {
@@ -110,6 +158,9 @@ impl Recorder {
             pending: BTreeMap::new(),
             next_tick: 0,
             late_rows: None,
+            written: 0,
+            lost: 0,
+            incomplete: 0,
         })
     }
 
@@ -118,6 +169,7 @@ impl Recorder {
         let n = self.ids.len();
         let pairs: Vec<(u32, u32)> = self.metrics.pairs().collect();
         self.trace = Some(Trace {
+            stride: 1,
             ids: self.ids.clone(),
             e_d_mm: vec![Vec::new(); pairs.len()],
             pairs,
@@ -137,9 +189,48 @@ impl Recorder {
         self
     }
 
-    /// Rows completed so far (= the next tick to write).
+    /// The next tick to write: every row before it is written or known lost.
     pub fn rows(&self) -> u64 {
         self.next_tick
+    }
+
+    /// Rows written so far.
+    pub fn written(&self) -> u64 {
+        self.written
+    }
+
+    /// What the first unwritten row still waits for: `None` for the plant's record,
+    /// else the robots whose record of that tick has not come.
+    pub fn waiting_for(&self) -> Option<Vec<u32>> {
+        let row = self.pending.get(&self.next_tick)?;
+        row.plant.as_ref()?;
+        Some(
+            self.ids
+                .iter()
+                .zip(&row.robots)
+                .filter(|(_, r)| r.is_none())
+                .map(|(id, _)| *id)
+                .collect(),
+        )
+    }
+
+    /// The robots that sent a record of the first unwritten tick (the plant's record
+    /// of it has not come: it waits for the others' commands).
+    pub fn reported_next(&self) -> Vec<u32> {
+        self.pending.get(&self.next_tick).map_or(Vec::new(), |row| {
+            self.ids
+                .iter()
+                .zip(&row.robots)
+                .filter(|(_, r)| r.is_some())
+                .map(|(id, _)| *id)
+                .collect()
+        })
+    }
+
+    /// Records an event the supervisor saw (a stall, say) at the next row's tick.
+    pub fn event(&mut self, kind: crate::metrics::EventKind, robot: u32) {
+        let tick = self.next_tick;
+        self.metrics.note(tick, kind, robot);
     }
 
     /// Across hosts: the hosts that were up and are down now.
@@ -169,10 +260,14 @@ impl Recorder {
     /// A row is complete once the plant's record is in (it comes after the tick's
     /// commands) and every robot that took part in the tick has reported.
     fn complete(ids: &[u32], p: &Pending) -> bool {
-        let Some(plant) = &p.plant else {
-            return false;
-        };
-        ids.iter().zip(&p.robots).all(|(id, r)| {
+        p.plant
+            .as_ref()
+            .is_some_and(|plant| Self::reported(ids, plant, &p.robots))
+    }
+
+    /// Whether every robot that took part in `plant`'s tick has its record in `robots`.
+    fn reported(ids: &[u32], plant: &PlantTelemetry, robots: &[Option<RobotTelemetry>]) -> bool {
+        ids.iter().zip(robots).all(|(id, r)| {
             r.is_some() || plant.records[*id as usize - 1].flags & (GONE | NO_COMMAND) != 0
         })
     }
@@ -180,20 +275,32 @@ impl Recorder {
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
         let newest = self.pending.last_key_value().map(|(k, _)| *k);
         while let Some(entry) = self.pending.first_entry() {
-            if *entry.key() != self.next_tick && !force {
+            let tick = *entry.key();
+            // real time: a plant record further on means the ones before are not coming
+            let overdue = self
+                .late_rows
+                .is_some_and(|late| newest.is_some_and(|newest| newest >= tick + late));
+            if tick != self.next_tick && !force && !overdue {
                 break;
             }
-            let overdue = self.late_rows.is_some_and(|late| {
-                entry.get().plant.is_some()
-                    && newest.is_some_and(|newest| newest >= *entry.key() + late)
-            });
-            if !force && !overdue && !Self::complete(&self.ids, entry.get()) {
+            let has_plant = entry.get().plant.is_some();
+            if !force && !(overdue && has_plant) && !Self::complete(&self.ids, entry.get()) {
+                if overdue && !has_plant {
+                    // robots' records of a tick whose plant record was lost
+                    entry.remove();
+                    continue;
+                }
                 break;
             }
             let (tick, row) = entry.remove_entry();
-            // (forced at the end: a tick whose plant record never came was not run)
+            // (forced at the end: a tick whose plant record never came was not run, or
+            // its record was lost: counted when a later row is written)
             let Some(plant) = row.plant else { continue };
+            self.lost += tick - self.next_tick;
             self.next_tick = tick + 1;
+            if !Self::reported(&self.ids, &plant, &row.robots) {
+                self.incomplete += 1;
+            }
             self.write_row(&plant, &row.robots)?;
         }
         Ok(())
@@ -208,7 +315,9 @@ impl Recorder {
         let e_r = self.metrics.tracking_errors(t, plant);
         let e_d = self.metrics.distance_errors(plant);
         self.metrics.push(plant, robots, &e_r, &e_d);
-        if let Some(tr) = self.trace.as_mut() {
+        self.written += 1;
+        let keep = self.trace.as_mut().is_some_and(Trace::keep_next);
+        if let Some(tr) = self.trace.as_mut().filter(|_| keep) {
             tr.t.push(t);
             for (i, id) in self.ids.iter().enumerate() {
                 let p = &plant.records[*id as usize - 1];
@@ -251,8 +360,10 @@ impl Recorder {
         }
         Ok(Recorded {
             figures: self.metrics.figures(),
-            rows: self.next_tick,
+            rows: self.written,
             trace: self.trace,
+            lost_rows: self.lost,
+            incomplete_rows: self.incomplete,
         })
     }
 }

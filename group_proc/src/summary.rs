@@ -22,8 +22,14 @@ pub struct Summary {
     pub in_process: bool,
     /// Tick, s.
     pub dt_s: f64,
-    /// Ticks run.
+    /// Rows written: ticks run and recorded.
     pub ticks: u64,
+    /// Ticks the plant ran whose row never reached the record (real time only; a run
+    /// with lost rows exits with code 1).
+    pub lost_rows: u64,
+    /// Rows written without the record of a robot that took part in the tick (real time:
+    /// it came too late); their reference fields are empty.
+    pub incomplete_rows: u64,
     /// Simulated time, s.
     pub sim_time_s: f64,
     /// Wall time of the run itself (start-up to the last tick), s.
@@ -57,8 +63,12 @@ pub struct RunFacts {
     pub in_process: bool,
     /// On the wall clock.
     pub realtime: bool,
-    /// Ticks recorded.
+    /// Rows written.
     pub ticks: u64,
+    /// Ticks whose row never came.
+    pub lost_rows: u64,
+    /// Rows written without a robot's record.
+    pub incomplete_rows: u64,
     /// Wall time, s.
     pub wall_time_s: f64,
     /// How it ended.
@@ -74,6 +84,8 @@ impl Summary {
             in_process,
             realtime,
             ticks,
+            lost_rows,
+            incomplete_rows,
             wall_time_s,
             ending,
             service_prefix,
@@ -86,6 +98,8 @@ impl Summary {
             in_process,
             dt_s: scenario.dt_s,
             ticks,
+            lost_rows,
+            incomplete_rows,
             sim_time_s: ticks as f64 * scenario.dt_s,
             wall_time_s,
             robot_processes: if in_process {

@@ -2,47 +2,57 @@
 //!
 //! The supervisor opens its telemetry ports first, writes the resolved scenario into the
 //! run's folder, spawns `plant_proc` and one `robot_proc` per robot (found next to its
-//! own executable), each in its own process group (so a terminal's Ctrl-C reaches only
-//! the supervisor, which then stops the children in order) and with a death signal tied
-//! to the supervisor. It drains telemetry while the run goes, reaps every child, and
-//! removes every file of the run's prefix from `/dev/shm` and the iceoryx2 root folder.
+//! own executable) into its [`ProcessTable`], drains telemetry while the run goes,
+//! reaps every child, and removes every file of the run's prefix from `/dev/shm` and the
+//! iceoryx2 root folder.
+//!
+//! Nothing recorded is lost: the supervisor acknowledges the rows it has written, the
+//! plant runs at most a window of ticks ahead of them (lockstep waits, real time drops
+//! and the recorder counts the row lost), and no process leaves the run before its last
+//! row is recorded.
 //!
 //! Faults (SPEC §14, §16). Scheduled kills and restarts are part of the scenario, so the
 //! plant stops at a barrier after the tick concerned and the supervisor acts while
 //! every process waits: it kills and reaps an idle robot process (it takes no part in
 //! its kill tick), or starts a fresh one that the plant admits at the restart tick — so
-//! the run stays deterministic. An unplanned death (someone's `kill -9`) is noticed by
-//! `waitpid`; the supervisor takes the dead process's last telemetry, removes its stale
-//! iceoryx2 resources, tells the plant not to wait for it, and with
-//! `--restart-policy on-failure` starts a fresh process (a bounded number of times).
-//! A dead plant ends the run: what was recorded is kept, and the exit code says so.
+//! the run stays deterministic. An unplanned death (someone's `kill -9`, before the
+//! robot was ready or at any tick after) is noticed by `waitpid` within
+//! [`DRAIN_PERIOD`]; the supervisor takes the dead process's last telemetry, removes its
+//! stale iceoryx2 resources, tells the plant not to wait for it, and with
+//! `--restart-policy on-failure` starts a fresh process (a bounded number of times). A
+//! dead plant ends the run: what was recorded is kept, and the exit code says so. A run
+//! that makes no progress for the stall timeout says what the plant waits for.
 
+use crate::metrics::EventKind;
 use crate::node::{DrainError, SupervisorNode};
+pub(crate) use crate::procs::Proc;
+use crate::procs::{ProcessTable, Role, SpawnError, BRIDGE_RESTARTS, STOP_GRACE};
 use crate::record::Recorder;
 use shared_types::scenario::{Event, Scenario, ScenarioError};
 use shared_types::services::{event_ids, RunPrefix};
 use shared_types::transport::{self, IpcError};
+use std::collections::{BTreeMap, VecDeque};
 use std::io::IsTerminal;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::ExitStatus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// How long children get to stop after a STOP and SIGTERM before they are killed.
-const STOP_GRACE: Duration = Duration::from_secs(2);
 /// Across hosts: how long after the plant's end the other hosts have to report their
 /// part over before they are told to stop.
 const REMOTE_FINISH: Duration = Duration::from_secs(5);
-/// Times this host's bridge is started again after dying within one run.
-const BRIDGE_RESTARTS: u32 = 10;
 /// Lockstep across hosts: how long a host may stay unreachable before the run ends
 /// (real time goes on without its robots, braked by the watchdog).
 pub const HOST_LOST_LIMIT: Duration = Duration::from_secs(10);
-/// How often the supervisor wakes to drain telemetry when nobody notifies it (the
-/// buffers hold 2048 ticks: 20 s at 100 Hz, 2 s at 1 kHz).
+/// How often the supervisor wakes when nobody notifies it: to drain telemetry, and to
+/// notice a child's death (`waitpid`) within it.
 const DRAIN_PERIOD: Duration = Duration::from_millis(50);
+/// Rows between two acknowledgements (the plant asks for one sooner when it is half its
+/// record window ahead).
+const ACK_EVERY: u64 = 128;
+/// The default of `--stall-timeout-s`.
+pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// What can go wrong while running the processes of a run.
 #[derive(Debug, thiserror::Error)]
@@ -56,13 +66,8 @@ pub enum SupervisorError {
         dir: String,
     },
     /// A child could not be started.
-    #[error("cannot start {name}: {source}")]
-    Spawn {
-        /// Which child.
-        name: String,
-        /// The OS error.
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Spawn(#[from] SpawnError),
     /// A restarted robot never became ready, or a barrier could not be served.
     #[error("robot {robot}: {detail}")]
     Barrier {
@@ -98,7 +103,7 @@ pub enum SupervisorError {
 pub enum Ending {
     /// Every process ran to the end.
     Completed,
-    /// The user interrupted the run (Ctrl-C); what was recorded is kept.
+    /// The user interrupted the run (Ctrl-C, SIGTERM); what was recorded is kept.
     Interrupted,
     /// The plant process died at this tick; the run ended there.
     PlantDied(u64),
@@ -128,147 +133,9 @@ pub enum RestartPolicy {
     OnFailure,
 }
 
-/// A child process and, once reaped, how it ended.
-pub(crate) struct Proc {
-    pub(crate) name: String,
-    child: Child,
-    status: Option<ExitStatus>,
-}
-
-impl Proc {
-    /// Starts `bin` with `args` in its own process group (a terminal's Ctrl-C reaches
-    /// only its parent, which stops it in order), stdin and stdout closed.
-    pub(crate) fn spawn(
-        bin: &Path,
-        name: String,
-        args: &[String],
-    ) -> Result<Proc, SupervisorError> {
-        let child = Command::new(bin)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .process_group(0)
-            .spawn()
-            .map_err(|source| SupervisorError::Spawn {
-                name: name.clone(),
-                source,
-            })?;
-        Ok(Proc {
-            name,
-            child,
-            status: None,
-        })
-    }
-
-    /// How it ended, once it has (reaps it).
-    pub(crate) fn poll(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                self.status = Some(s);
-            }
-        }
-        self.status
-    }
-
-    /// Sends `signal` unless it has been reaped.
-    pub(crate) fn signal(&self, signal: nix::sys::signal::Signal) {
-        if self.status.is_none() {
-            let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
-            let _ = nix::sys::signal::kill(pid, signal);
-        }
-    }
-
-    /// SIGKILL, then reap (a killed child that is not reaped keeps its iceoryx2 node
-    /// looking alive).
-    pub(crate) fn kill(&mut self) {
-        self.signal(nix::sys::signal::Signal::SIGKILL);
-        if self.status.is_none() {
-            self.status = self.child.wait().ok();
-        }
-    }
-}
-
-/// The processes of a run and the run's files; dropping it kills what still runs, reaps
-/// it and removes the files, whatever path the supervisor leaves by.
-struct Run {
-    prefix: RunPrefix,
-    dir: PathBuf,
-    common: Vec<String>,
-    robot_bin: PathBuf,
-    plant: Option<Proc>,
-    robots: std::collections::BTreeMap<u32, Proc>,
-    /// Across hosts: this host's bridge (stopped last: the other hosts' robots need it
-    /// until they are done).
-    bridge: Option<Proc>,
-}
-
-impl Run {
-    fn spawn_robot(&mut self, id: u32) -> Result<(), SupervisorError> {
-        let mut args = self.common.clone();
-        args.extend(["--robot".to_owned(), id.to_string()]);
-        let p = Proc::spawn(&self.robot_bin, format!("robot_proc {id}"), &args)?;
-        self.robots.insert(id, p);
-        Ok(())
-    }
-
-    fn procs(&mut self) -> impl Iterator<Item = &mut Proc> {
-        self.plant.iter_mut().chain(self.robots.values_mut())
-    }
-
-    fn all_exited(&mut self) -> bool {
-        self.procs().all(|p| p.poll().is_some())
-    }
-
-    fn signal_all(&mut self, signal: nix::sys::signal::Signal) {
-        for p in self.procs() {
-            p.signal(signal);
-        }
-    }
-
-    /// Waits up to `grace` for every child to exit on its own, then kills the rest;
-    /// every child is reaped when this returns.
-    fn stop(&mut self, grace: Duration) {
-        let deadline = Instant::now() + grace;
-        while !self.all_exited() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        for p in self.procs() {
-            p.kill();
-        }
-    }
-}
-
-impl Run {
-    /// SIGTERM to the bridge, SIGKILL after the grace; reaped when this returns.
-    fn stop_bridge(&mut self) {
-        if let Some(b) = self.bridge.as_mut() {
-            b.signal(nix::sys::signal::Signal::SIGTERM);
-            let deadline = Instant::now() + STOP_GRACE;
-            while b.poll().is_none() && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            b.kill();
-        }
-    }
-}
-
-impl Drop for Run {
-    fn drop(&mut self) {
-        self.signal_all(nix::sys::signal::Signal::SIGTERM);
-        self.stop(STOP_GRACE);
-        self.stop_bridge();
-        transport::remove_run_files(&self.prefix);
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
 /// The directory group_proc's binary is in, where its siblings are.
 pub(crate) fn sibling(name: &'static str) -> Result<PathBuf, SupervisorError> {
-    let dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_default();
+    let dir = crate::procs::sibling_dir();
     let path = dir.join(name);
     if path.is_file() {
         Ok(path)
@@ -306,12 +173,15 @@ pub struct ProcessOptions {
     pub waiter: transport::Waiter,
     /// Real-time mode: the plant paced by the wall clock.
     pub realtime: bool,
+    /// How long the run may go without a new row before the supervisor says what the
+    /// plant waits for (and again every as long).
+    pub stall_timeout: Duration,
 }
 
 /// The barriers of a scenario: after tick k, kill these, start those (their restart
 /// is at k + 1).
-fn barriers(scenario: &Scenario) -> std::collections::VecDeque<(u64, Vec<u32>, Vec<u32>)> {
-    let mut at: std::collections::BTreeMap<u64, (Vec<u32>, Vec<u32>)> = Default::default();
+fn barriers(scenario: &Scenario) -> VecDeque<(u64, Vec<u32>, Vec<u32>)> {
+    let mut at: BTreeMap<u64, (Vec<u32>, Vec<u32>)> = Default::default();
     for e in &scenario.events {
         match e {
             Event::Kill { t_s, robot } => {
@@ -328,6 +198,27 @@ fn barriers(scenario: &Scenario) -> std::collections::VecDeque<(u64, Vec<u32>, V
     at.into_iter()
         .map(|(k, (kill, start))| (k, kill, start))
         .collect()
+}
+
+/// The run's files: its folder (the scenario file) and its iceoryx2 files, removed when
+/// this is dropped — after the processes, which are declared before it in [`Run`].
+struct RunFiles {
+    prefix: RunPrefix,
+    dir: PathBuf,
+}
+
+impl Drop for RunFiles {
+    fn drop(&mut self) {
+        transport::remove_run_files(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// This host's part of a run: its processes, then its files (fields drop in order, so
+/// every child is stopped and reaped before the files go, on every path out).
+struct Run {
+    table: ProcessTable,
+    _files: RunFiles,
 }
 
 /// Runs `scenario` as one plant process and one process per robot, recording into
@@ -353,52 +244,55 @@ pub fn run_processes(
         move |source| SupervisorError::Io { path, source }
     };
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let scenario_file = dir.join("scenario.toml");
     let mut run = Run {
-        prefix: prefix.clone(),
-        dir: dir.clone(),
-        common: vec![
-            "--scenario".to_owned(),
-            scenario_file.display().to_string(),
-            "--prefix".to_owned(),
-            prefix.to_string(),
-            "--supervisor-pid".to_owned(),
-            std::process::id().to_string(),
-            "--wait".to_owned(),
-            opts.waiter.strategy.as_str().to_owned(),
-            "--spin-us".to_owned(),
-            opts.waiter.spin.as_micros().to_string(),
-        ]
-        .into_iter()
-        .chain(opts.realtime.then(|| "--realtime".to_owned()))
-        .chain(
-            placement
-                .into_iter()
-                .flat_map(|p| ["--host".to_owned(), p.first().name.clone()]),
-        )
-        .collect(),
-        robot_bin,
-        plant: None,
-        robots: Default::default(),
-        bridge: None,
+        table: ProcessTable::new(),
+        _files: RunFiles {
+            prefix: prefix.clone(),
+            dir: dir.clone(),
+        },
     };
+    let scenario_file = dir.join("scenario.toml");
+    let common: Vec<String> = vec![
+        "--scenario".to_owned(),
+        scenario_file.display().to_string(),
+        "--prefix".to_owned(),
+        prefix.to_string(),
+        "--supervisor-pid".to_owned(),
+        std::process::id().to_string(),
+        "--wait".to_owned(),
+        opts.waiter.strategy.as_str().to_owned(),
+        "--spin-us".to_owned(),
+        opts.waiter.spin.as_micros().to_string(),
+    ]
+    .into_iter()
+    .chain(opts.realtime.then(|| "--realtime".to_owned()))
+    .chain(
+        placement
+            .into_iter()
+            .flat_map(|p| ["--host".to_owned(), p.first().name.clone()]),
+    )
+    .collect();
     std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
 
     let ids = scenario.robot_ids();
-    let node = SupervisorNode::open(&prefix, &ids, placement.is_some())?;
+    let node = SupervisorNode::open(
+        &prefix,
+        &ids,
+        scenario.max_neighbours(),
+        placement.is_some(),
+    )?;
     // Across hosts: this host's bridge first (the others connect to it), then the other
     // hosts' parts through their agents; the plant waits for every robot to be ready.
     let mut remote = None;
-    let exe_path = std::env::current_exe().map_err(|source| SupervisorError::Io {
-        path: "current executable".into(),
-        source,
-    })?;
-    let mut bridge_args = vec!["bridge".to_owned()];
-    bridge_args.extend(run.common.iter().cloned());
-    bridge_args.extend(["--run".to_owned(), run_prefix.to_string()]);
-    let mut bridge_restarts = 0;
     if let Some(p) = placement {
-        run.bridge = Some(Proc::spawn(&exe_path, "bridge".to_owned(), &bridge_args)?);
+        let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
+            path: "current executable".into(),
+            source,
+        })?;
+        let mut args = vec!["bridge".to_owned()];
+        args.extend(common.iter().cloned());
+        args.extend(["--run".to_owned(), run_prefix.to_string()]);
+        run.table.spawn(Role::Bridge, &exe, args)?;
         remote = Some(crate::remote::Remote::launch(
             p,
             &run_prefix,
@@ -408,247 +302,39 @@ pub fn run_processes(
             opts.realtime,
         )?);
     }
+    run.table.spawn(Role::Plant, &plant_bin, common.clone())?;
     let here = |id: &u32| placement.is_none_or(|p| p.host_of(*id) == Some(0));
-    run.plant = Some(Proc::spawn(
-        &plant_bin,
-        "plant_proc".to_owned(),
-        &run.common,
-    )?);
     for &id in ids.iter().filter(|id| here(id)) {
-        run.spawn_robot(id)?;
+        let mut args = common.clone();
+        args.extend(["--robot".to_owned(), id.to_string()]);
+        run.table.spawn(Role::Robot(id), &robot_bin, args)?;
     }
-    let mut local_done: Option<Instant> = None;
-    let mut host_down_since: Option<Instant> = None;
-    let mut last_rows = (0u64, Instant::now());
 
-    let mut barriers = barriers(scenario);
-    let mut restarts: std::collections::BTreeMap<u32, u32> = Default::default();
-    let mut deaths = Vec::new();
-    let total = scenario.ticks();
-    let show = match opts.progress {
-        Progress::Terminal => std::io::stderr().is_terminal(),
-        Progress::Lines => true,
-        Progress::Off => false,
+    let mut watch = Supervision {
+        scenario,
+        opts,
+        node: &node,
+        table: &mut run.table,
+        remote: remote.as_mut(),
+        barriers: barriers(scenario),
+        restarts: BTreeMap::new(),
+        bridge_restarts: 0,
+        deaths: Vec::new(),
+        local_done: None,
+        host_down_since: None,
+        acked: 0,
+        stall: StallWatch::new(opts.stall_timeout),
+        progress: ProgressView::new(opts.progress, scenario.ticks()),
     };
-    let mut last_progress = (Instant::now(), 0u64);
-    let bar = (opts.progress == Progress::Terminal && show).then(|| {
-        let bar = indicatif::ProgressBar::new(total);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "  {bar:32.cyan/blue} {msg} · {elapsed_precise} wall",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar
-    });
     let ending = loop {
-        node.drain(recorder)?;
-        // the plant first: without it the run cannot go on
-        let plant_status = run.plant.as_mut().and_then(Proc::poll);
-        if let Some(status) = plant_status {
-            if !status.success() {
-                node.drain(recorder)?;
-                let tick = recorder.rows();
-                recorder.plant_died();
-                eprintln!(
-                    "group_proc: plant_proc died at tick {tick} ({status}); the run ends there"
-                );
-                let _ = node.stop_all();
-                if let Some(r) = remote.as_ref() {
-                    r.stop();
-                }
-                run.signal_all(nix::sys::signal::Signal::SIGTERM);
-                run.stop(STOP_GRACE);
-                break Ending::PlantDied(tick);
-            }
-        }
-        // robots that died without being asked to
-        let dead: Vec<(u32, ExitStatus)> = run
-            .robots
-            .iter_mut()
-            .filter_map(|(id, p)| p.poll().filter(|s| !s.success()).map(|s| (*id, s)))
-            .collect();
-        for (id, status) in dead {
-            let Some(p) = run.robots.remove(&id) else {
-                continue;
-            };
-            node.drain(recorder)?;
-            eprintln!(
-                "group_proc: {} died ({status}) near tick {}",
-                p.name,
-                recorder.rows()
-            );
-            deaths.push((id, status.to_string()));
-            node.cleanup_dead_nodes();
-            node.robot_gone(id)?;
-            let n = restarts.entry(id).or_insert(0);
-            if opts.restart_policy == RestartPolicy::OnFailure
-                && *n < opts.max_restarts
-                && plant_status.is_none()
-            {
-                *n += 1;
-                run.spawn_robot(id)?;
-                node.robot_back(id)?;
-            }
-        }
-        // this host's bridge: without it the other hosts are cut off; started again
-        if let Some(status) = run.bridge.as_mut().and_then(Proc::poll) {
-            if bridge_restarts >= BRIDGE_RESTARTS {
-                eprintln!(
-                    "group_proc: the bridge died ({status}) {bridge_restarts} times; the run ends"
-                );
-                let _ = node.stop_all();
-                if let Some(r) = remote.as_ref() {
-                    r.stop();
-                }
-                run.signal_all(nix::sys::signal::Signal::SIGTERM);
-                run.stop(STOP_GRACE);
-                break Ending::HostLost;
-            }
-            bridge_restarts += 1;
-            eprintln!("group_proc: the bridge died ({status}); starting it again");
-            run.bridge = Some(Proc::spawn(&exe_path, "bridge".to_owned(), &bridge_args)?);
-        }
-        // the other hosts: their robots' fates, and whether their part is over
-        if let Some(r) = remote.as_mut() {
-            for (host, status) in r.poll() {
-                let crate::net::AgentStatus::RobotExited {
-                    robot,
-                    success,
-                    finished,
-                    status,
-                } = status
-                else {
-                    continue;
-                };
-                if !success {
-                    node.drain(recorder)?;
-                    eprintln!(
-                        "group_proc: robot_proc {robot} on host {host} died ({status}) near tick {}",
-                        recorder.rows()
-                    );
-                    deaths.push((robot, status));
-                }
-                // a robot that ended before its last tick (died, or stopped) is not
-                // waited for any more
-                if !finished && plant_status.is_none() {
-                    node.robot_gone(robot)?;
-                }
-            }
-        }
-        if run.all_exited() {
-            let remote_done = remote.as_ref().is_none_or(|r| r.all_done());
-            if remote_done {
-                break Ending::Completed;
-            }
-            // the plant is done: a robot elsewhere still waiting for a last state (it
-            // missed it, cut off) is told to stop — control messages cross losslessly
-            if local_done.is_none() {
-                let _ = node.stop_all();
-            }
-            let since = *local_done.get_or_insert_with(Instant::now);
-            // the plant is done: robots elsewhere that have not finished (cut off from
-            // it, say) are stopped, and given a little longer to say so
-            if since.elapsed() > REMOTE_FINISH {
-                if let Some(r) = remote.as_ref() {
-                    r.stop();
-                }
-            }
-            if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
-                eprintln!(
-                    "group_proc: a host did not report its part of the run over (its processes may still run there)"
-                );
-                break Ending::HostLost;
-            }
-        }
-        if placement.is_some() && !opts.realtime {
-            // lockstep across hosts cannot go on without a host's robots: a host down,
-            // or no new row (a frame lost with a closed session), for the limit ends it
-            let down = recorder.hosts_down();
-            if recorder.rows() != last_rows.0 {
-                last_rows = (recorder.rows(), Instant::now());
-            }
-            let stalled = recorder.rows() > 0 && last_rows.1.elapsed() > HOST_LOST_LIMIT;
-            if down.is_empty() && !stalled {
-                host_down_since = None;
-            } else if stalled
-                || host_down_since.get_or_insert_with(Instant::now).elapsed() > HOST_LOST_LIMIT
-            {
-                let what = if down.is_empty() {
-                    "no tick completed".to_owned()
-                } else {
-                    format!("host {} unreachable", down.join(", "))
-                };
-                eprintln!(
-                    "group_proc: {what} for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
-                    recorder.rows()
-                );
-                if let Some(r) = remote.as_ref() {
-                    r.stop();
-                }
-                let _ = node.stop_all();
-                run.signal_all(nix::sys::signal::Signal::SIGTERM);
-                run.stop(STOP_GRACE);
-                break Ending::HostLost;
-            }
-        }
-        if opts.interrupt.load(Ordering::SeqCst) {
-            if let Some(r) = remote.as_ref() {
-                r.stop();
-            }
-            let _ = node.stop_all();
-            run.signal_all(nix::sys::signal::Signal::SIGTERM);
-            run.stop(STOP_GRACE);
-            break Ending::Interrupted;
-        }
-        if show
-            && last_progress.0.elapsed() > Duration::from_millis(100)
-            && recorder.rows() > last_progress.1
-        {
-            let rows = recorder.rows();
-            match &bar {
-                Some(bar) => {
-                    bar.set_position(rows);
-                    let t = rows as f64 * scenario.dt_s;
-                    bar.set_message(if opts.realtime {
-                        format!(
-                            "{t:.1} s simulated · {} deadline misses",
-                            recorder.deadline_misses()
-                        )
-                    } else {
-                        format!("{t:.1} s simulated")
-                    });
-                }
-                None => eprintln!("tick {rows} of {total}"),
-            }
-            last_progress = (Instant::now(), rows);
-        }
-        let woke = node.wait(DRAIN_PERIOD)?;
-        if woke.contains(&event_ids::BARRIER) {
-            let Some((k, kill, start)) = barriers.pop_front() else {
-                continue;
-            };
-            // every process waits: take the telemetry of tick k, then act
-            node.drain(recorder)?;
-            for id in kill {
-                if let Some(mut p) = run.robots.remove(&id) {
-                    p.kill();
-                }
-            }
-            node.cleanup_dead_nodes();
-            for id in start {
-                run.spawn_robot(id)?;
-            }
-            node.release(k)?;
+        if let Some(ending) = watch.step(recorder)? {
+            break ending;
         }
     };
-    if let Some(bar) = bar {
-        bar.finish_and_clear();
-    }
-    node.drain(recorder)?;
-    run.stop_bridge();
+    watch.shutdown(ending, recorder)?;
+    let deaths = std::mem::take(&mut watch.deaths);
+    drop(watch);
     drop(remote);
-    node.drain(recorder)?;
     node.cleanup_dead_nodes();
     drop(node);
     drop(run);
@@ -658,4 +344,490 @@ pub fn run_processes(
         prefix: run_prefix,
         deaths,
     })
+}
+
+/// The supervisor's view of a run while it goes.
+struct Supervision<'a> {
+    scenario: &'a Scenario,
+    opts: &'a ProcessOptions,
+    node: &'a SupervisorNode,
+    table: &'a mut ProcessTable,
+    remote: Option<&'a mut crate::remote::Remote>,
+    barriers: VecDeque<(u64, Vec<u32>, Vec<u32>)>,
+    restarts: BTreeMap<u32, u32>,
+    bridge_restarts: u32,
+    deaths: Vec<(u32, String)>,
+    /// When every local process was done while other hosts were not.
+    local_done: Option<Instant>,
+    host_down_since: Option<Instant>,
+    /// The rows last acknowledged to the plant.
+    acked: u64,
+    stall: StallWatch,
+    progress: ProgressView,
+}
+
+impl Supervision<'_> {
+    /// One round: take telemetry, acknowledge it, look at every process, wait for the
+    /// next notification. Returns how the run ended, once it has.
+    fn step(&mut self, recorder: &mut Recorder) -> Result<Option<Ending>, SupervisorError> {
+        self.node.drain(recorder)?;
+        self.node.update_connections();
+        self.acknowledge(recorder, false)?;
+        // the plant first: without it the run cannot go on
+        let plant = self.table.poll(Role::Plant);
+        if plant.is_some_and(|s| !s.success()) {
+            self.node.drain(recorder)?;
+            let tick = recorder.rows();
+            recorder.plant_died();
+            eprintln!(
+                "group_proc: plant_proc died at tick {tick} ({}); the run ends there",
+                plant.map(describe).unwrap_or_default()
+            );
+            return Ok(Some(Ending::PlantDied(tick)));
+        }
+        self.watch_robots(recorder, plant.is_some())?;
+        if let Some(ending) = self.watch_bridge()? {
+            return Ok(Some(ending));
+        }
+        self.watch_remote(recorder, plant.is_some())?;
+        if let Some(ending) = self.watch_end() {
+            return Ok(Some(ending));
+        }
+        if let Some(ending) = self.watch_hosts(recorder) {
+            return Ok(Some(ending));
+        }
+        if self.opts.interrupt.load(Ordering::SeqCst) {
+            return Ok(Some(Ending::Interrupted));
+        }
+        self.watch_stall(recorder);
+        self.progress
+            .show(recorder, self.scenario.dt_s, self.opts.realtime);
+        let woke = self.node.wait(DRAIN_PERIOD)?;
+        if woke.contains(&event_ids::PROGRESS) {
+            self.node.drain(recorder)?;
+            self.acknowledge(recorder, true)?;
+        }
+        if woke.contains(&event_ids::BARRIER) {
+            self.serve_barrier(recorder)?;
+        }
+        Ok(None)
+    }
+
+    /// Tells the plant how far the record is: every [`ACK_EVERY`] rows, when it asks
+    /// (`now`), and at the last row (which the processes wait for before they leave).
+    fn acknowledge(&mut self, recorder: &Recorder, now: bool) -> Result<(), SupervisorError> {
+        let rows = recorder.rows();
+        let last = rows >= self.scenario.ticks();
+        if rows > self.acked && (now || last || rows >= self.acked + ACK_EVERY) {
+            self.node.acknowledge(rows, last)?;
+            self.acked = rows;
+        }
+        Ok(())
+    }
+
+    /// Robots whose process ended without running every tick: deaths.
+    fn watch_robots(
+        &mut self,
+        recorder: &mut Recorder,
+        plant_ended: bool,
+    ) -> Result<(), SupervisorError> {
+        let total = self.scenario.ticks();
+        for (id, status) in self.table.ended_robots() {
+            // a robot that ran every tick (it leaves once its rows are recorded)
+            if status.success() {
+                continue;
+            }
+            self.table.remove(Role::Robot(id));
+            self.node.drain(recorder)?;
+            let when = if recorder.rows() >= total {
+                "after the last tick".to_owned()
+            } else {
+                format!("near tick {}", recorder.rows())
+            };
+            eprintln!(
+                "group_proc: robot_proc {id} died ({}) {when}",
+                describe(status)
+            );
+            self.deaths.push((id, describe(status)));
+            self.node.cleanup_dead_nodes();
+            self.node.robot_gone(id)?;
+            let n = self.restarts.entry(id).or_insert(0);
+            if self.opts.restart_policy == RestartPolicy::OnFailure
+                && *n < self.opts.max_restarts
+                && !plant_ended
+                && recorder.rows() < total
+            {
+                *n += 1;
+                self.table.restart(Role::Robot(id))?;
+                self.node.robot_back(id)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// This host's bridge: without it the other hosts are cut off; started again.
+    fn watch_bridge(&mut self) -> Result<Option<Ending>, SupervisorError> {
+        let Some(status) = self.table.poll(Role::Bridge) else {
+            return Ok(None);
+        };
+        if self.bridge_restarts >= BRIDGE_RESTARTS {
+            eprintln!(
+                "group_proc: the bridge died ({}) {} times; the run ends",
+                describe(status),
+                self.bridge_restarts
+            );
+            return Ok(Some(Ending::HostLost));
+        }
+        self.bridge_restarts += 1;
+        eprintln!(
+            "group_proc: the bridge died ({}); starting it again",
+            describe(status)
+        );
+        self.table.restart(Role::Bridge)?;
+        Ok(None)
+    }
+
+    /// The other hosts: their robots' fates.
+    fn watch_remote(
+        &mut self,
+        recorder: &mut Recorder,
+        plant_ended: bool,
+    ) -> Result<(), SupervisorError> {
+        let Some(r) = self.remote.as_mut() else {
+            return Ok(());
+        };
+        for (host, status) in r.poll() {
+            let crate::net::AgentStatus::RobotExited {
+                robot,
+                success,
+                finished,
+                status,
+            } = status
+            else {
+                continue;
+            };
+            if !success {
+                self.node.drain(recorder)?;
+                eprintln!(
+                    "group_proc: robot_proc {robot} on host {host} died ({status}) near tick {}",
+                    recorder.rows()
+                );
+                self.deaths.push((robot, status));
+            }
+            // a robot that ended before its last tick (died, or stopped) is not
+            // waited for any more
+            if !finished && !plant_ended {
+                self.node.robot_gone(robot)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether every process is done (across hosts: every host's part too).
+    fn watch_end(&mut self) -> Option<Ending> {
+        if !self.table.all_exited() {
+            return None;
+        }
+        let Some(r) = self.remote.as_ref() else {
+            return Some(Ending::Completed);
+        };
+        if r.all_done() {
+            return Some(Ending::Completed);
+        }
+        // the plant is done: a robot elsewhere still waiting for a last state (it
+        // missed it, cut off) is told to stop — control messages cross losslessly —
+        // and given a little longer to say so
+        if self.local_done.is_none() {
+            let _ = self.node.stop_all();
+        }
+        let since = *self.local_done.get_or_insert_with(Instant::now);
+        if since.elapsed() > REMOTE_FINISH {
+            r.stop();
+        }
+        if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
+            eprintln!(
+                "group_proc: a host did not report its part of the run over (its processes may still run there)"
+            );
+            return Some(Ending::HostLost);
+        }
+        None
+    }
+
+    /// Lockstep across hosts cannot go on without a host's robots: a host down, or no
+    /// new row (a frame lost with a closed session), for [`HOST_LOST_LIMIT`] ends it.
+    fn watch_hosts(&mut self, recorder: &Recorder) -> Option<Ending> {
+        if self.scenario.placement.is_none() || self.opts.realtime {
+            return None;
+        }
+        let down = recorder.hosts_down();
+        let stalled = recorder.rows() > 0 && self.stall.quiet_for() > HOST_LOST_LIMIT;
+        if down.is_empty() && !stalled {
+            self.host_down_since = None;
+            return None;
+        }
+        let since = *self.host_down_since.get_or_insert_with(Instant::now);
+        if !stalled && since.elapsed() <= HOST_LOST_LIMIT {
+            return None;
+        }
+        let what = if down.is_empty() {
+            "no tick completed".to_owned()
+        } else {
+            format!("host {} unreachable", down.join(", "))
+        };
+        eprintln!(
+            "group_proc: {what} for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
+            recorder.rows()
+        );
+        Some(Ending::HostLost)
+    }
+
+    /// No new row for the stall timeout: one line saying what the run waits for, again
+    /// every stall timeout while it lasts, and one `stall` event per stall.
+    fn watch_stall(&mut self, recorder: &mut Recorder) {
+        let Some(first) = self.stall.due(recorder.rows()) else {
+            return;
+        };
+        let (robot, what) = self.waiting_for(recorder);
+        eprintln!(
+            "group_proc: no progress for {:.1} s at tick {}: {what}",
+            self.stall.quiet_for().as_secs_f64(),
+            recorder.rows()
+        );
+        if first {
+            recorder.event(EventKind::Stall, robot);
+        }
+    }
+
+    /// What the first unwritten row waits for, in words, and the robot to name in the
+    /// event (0: the plant).
+    fn waiting_for(&self, recorder: &Recorder) -> (u32, String) {
+        let who = |id: u32| match self.table.get(Role::Robot(id)) {
+            Some(p) => format!("robot {id} (pid {}, {})", p.pid(), p.state()),
+            None if self.scenario.placement.is_some() => format!("robot {id} (on another host)"),
+            None => format!("robot {id} (its process is gone)"),
+        };
+        let plant = match self.table.get(Role::Plant) {
+            Some(p) => format!("the plant (pid {}, {})", p.pid(), p.state()),
+            None => "the plant".to_owned(),
+        };
+        if let Some(robots) = recorder.waiting_for() {
+            let first = robots.first().copied().unwrap_or(0);
+            let names: Vec<String> = robots.into_iter().map(who).collect();
+            return (first, format!("the record waits for {}", names.join(", ")));
+        }
+        let reported = recorder.reported_next();
+        let waited: Vec<u32> = self
+            .scenario
+            .robot_ids()
+            .into_iter()
+            .filter(|id| !reported.contains(id))
+            .filter(|&id| {
+                self.table.get(Role::Robot(id)).is_some() || self.scenario.placement.is_some()
+            })
+            .collect();
+        match waited.first() {
+            Some(&first) => {
+                let names: Vec<String> = waited.into_iter().map(who).collect();
+                (first, format!("{plant} waits for {}", names.join(", ")))
+            }
+            None => (0, format!("{plant} has not finished the tick")),
+        }
+    }
+
+    /// The plant waits at a barrier after tick k: every process is idle; take the
+    /// telemetry of tick k, kill and start what the scenario says, release it.
+    fn serve_barrier(&mut self, recorder: &mut Recorder) -> Result<(), SupervisorError> {
+        let Some((k, kill, start)) = self.barriers.pop_front() else {
+            return Ok(());
+        };
+        self.node.drain(recorder)?;
+        for id in kill {
+            self.table.kill(Role::Robot(id));
+        }
+        self.node.cleanup_dead_nodes();
+        for id in start {
+            self.table.restart(Role::Robot(id))?;
+        }
+        self.node.release(k)?;
+        Ok(())
+    }
+
+    /// Ends the run as `ending` says: a run that did not complete tells every process
+    /// (and every other host) to stop; every process is stopped with a grace and reaped;
+    /// the last telemetry is taken.
+    fn shutdown(&mut self, ending: Ending, recorder: &mut Recorder) -> Result<(), SupervisorError> {
+        self.progress.finish();
+        if ending != Ending::Completed {
+            let _ = self.node.stop_all();
+            if let Some(r) = self.remote.as_ref() {
+                r.stop();
+            }
+        }
+        self.node.drain(recorder)?;
+        self.table.stop_all(STOP_GRACE);
+        self.node.drain(recorder)?;
+        Ok(())
+    }
+}
+
+/// How a child ended, in words.
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(3), _) => "exit status 3: stopped by a signal or a stop request".to_owned(),
+        (_, Some(sig)) => match nix::sys::signal::Signal::try_from(sig) {
+            Ok(s) => format!("killed by {s}"),
+            Err(_) => format!("killed by signal {sig}"),
+        },
+        _ => status.to_string(),
+    }
+}
+
+/// When the run last made progress, and when a stall was last reported.
+struct StallWatch {
+    timeout: Duration,
+    rows: u64,
+    since: Instant,
+    reported: Option<Instant>,
+}
+
+impl StallWatch {
+    fn new(timeout: Duration) -> Self {
+        Self {
+            timeout,
+            rows: 0,
+            since: Instant::now(),
+            reported: None,
+        }
+    }
+
+    /// How long no new row has come.
+    fn quiet_for(&self) -> Duration {
+        self.since.elapsed()
+    }
+
+    /// With the rows so far: `Some(first)` when a stall is to be reported now (`first`:
+    /// the first report of this stall), at most once a timeout.
+    fn due(&mut self, rows: u64) -> Option<bool> {
+        if rows != self.rows {
+            self.rows = rows;
+            self.since = Instant::now();
+            self.reported = None;
+            return None;
+        }
+        if self.since.elapsed() < self.timeout {
+            return None;
+        }
+        match self.reported {
+            Some(at) if at.elapsed() < self.timeout => None,
+            previous => {
+                self.reported = Some(Instant::now());
+                Some(previous.is_none())
+            }
+        }
+    }
+}
+
+/// The progress shown on stderr: a bar on a terminal, or `tick K of N` lines.
+struct ProgressView {
+    lines: bool,
+    bar: Option<indicatif::ProgressBar>,
+    total: u64,
+    last: (Instant, u64),
+}
+
+impl ProgressView {
+    fn new(progress: Progress, total: u64) -> Self {
+        let terminal = progress == Progress::Terminal && std::io::stderr().is_terminal();
+        let bar = terminal.then(|| {
+            let bar = indicatif::ProgressBar::new(total);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "  {bar:32.cyan/blue} {msg} · {elapsed_precise} wall",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar
+        });
+        Self {
+            lines: progress == Progress::Lines,
+            bar,
+            total,
+            last: (Instant::now(), 0),
+        }
+    }
+
+    fn show(&mut self, recorder: &Recorder, dt: f64, realtime: bool) {
+        let rows = recorder.rows();
+        if (!self.lines && self.bar.is_none())
+            || self.last.0.elapsed() < Duration::from_millis(100)
+            || rows <= self.last.1
+        {
+            return;
+        }
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(rows);
+                let t = rows as f64 * dt;
+                bar.set_message(if realtime {
+                    format!(
+                        "{t:.1} s simulated · {} deadline misses",
+                        recorder.deadline_misses()
+                    )
+                } else {
+                    format!("{t:.1} s simulated")
+                });
+            }
+            None => eprintln!("tick {rows} of {}", self.total),
+        }
+        self.last = (Instant::now(), rows);
+    }
+
+    fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stall_is_reported_once_a_timeout_and_first_only_once() {
+        let mut w = StallWatch::new(Duration::ZERO);
+        assert_eq!(w.due(0), Some(true));
+        // timeout zero: due again at once, but not the first any more
+        assert_eq!(w.due(0), Some(false));
+        // progress ends the stall
+        assert_eq!(w.due(5), None);
+        assert_eq!(w.due(5), Some(true));
+    }
+
+    #[test]
+    fn a_slow_run_within_the_timeout_is_no_stall() {
+        let mut w = StallWatch::new(Duration::from_secs(3600));
+        for rows in [0, 0, 1, 1, 1, 2] {
+            assert_eq!(w.due(rows), None);
+        }
+    }
+
+    #[test]
+    fn barriers_kill_after_the_tick_and_start_before_the_restart() {
+        let mut s = crate::scenarios::load("kill-restart").unwrap();
+        s.dt_s = 0.01;
+        let b = barriers(&s);
+        assert!(!b.is_empty());
+        for (k, kill, start) in &b {
+            for id in kill {
+                assert!(s.events.iter().any(|e| matches!(e,
+                    Event::Kill { t_s, robot } if robot == id && s.tick_of(*t_s) == *k)));
+            }
+            for id in start {
+                assert!(s.events.iter().any(|e| matches!(e,
+                    Event::Restart { t_s, robot } if robot == id && s.tick_of(*t_s) == k + 1)));
+            }
+        }
+    }
 }

@@ -12,7 +12,7 @@ use crate::plant::{Lifecycle, Plant, PlantError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    control_kind, ControlMessage, PlantState, PlantTelemetry, VelocityCommand,
+    control_kind, ControlMessage, PlantState, PlantTelemetry, RecordAck, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -24,6 +24,22 @@ use std::time::{Duration, Instant};
 
 /// How long the robots have to start up and say they are ready.
 pub const STARTUP_LIMIT: Duration = Duration::from_secs(60);
+
+/// The plant runs at most this many ticks ahead of the rows the supervisor has
+/// recorded: in lockstep it waits (the record is lossless: every telemetry buffer holds
+/// twice this, `Qos::TELEMETRY`); in real time it drops the record of a tick past the
+/// window rather than wait, and the recorder counts the row as lost.
+pub const RECORD_WINDOW: u64 = 1024;
+
+/// Real time: a plant this far behind its deadline (stopped, or starved of the CPU)
+/// re-anchors its deadlines to now instead of running the overdue ticks back to back on
+/// stale commands; the ticks it skipped count as deadline misses.
+pub fn stall_gap(dt: Duration) -> Duration {
+    (dt * 5).max(Duration::from_millis(50))
+}
+
+/// Real time: how long the plant waits at the end for the last rows to be recorded.
+const LAST_ROWS_LIMIT: Duration = Duration::from_secs(2);
 
 /// What ends the plant with an error.
 #[derive(Debug, thiserror::Error)]
@@ -62,10 +78,17 @@ struct Ports {
     supervisor_name: String,
     control: Sub<ControlMessage>,
     control_name: String,
+    ack: Sub<RecordAck>,
+    ack_name: String,
 }
 
 impl Ports {
-    fn open(t: &Transport, prefix: &RunPrefix, plant: &Plant) -> Result<Self, IpcError> {
+    fn open(
+        t: &Transport,
+        prefix: &RunPrefix,
+        plant: &Plant,
+        realtime: bool,
+    ) -> Result<Self, IpcError> {
         let mut robots = Vec::new();
         for id in plant.robot_ids() {
             let state_name = services::state(prefix, id);
@@ -83,9 +106,18 @@ impl Ports {
         let cmd_event_name = services::cmd_event(prefix);
         let supervisor_name = services::supervisor_event(prefix);
         let control_name = services::control(prefix);
+        let ack_name = services::record_ack(prefix);
         Ok(Self {
             robots,
-            telemetry: t.publisher(&telemetry_name, Qos::TELEMETRY)?,
+            ack: t.subscriber(&ack_name, Qos::ACK)?,
+            ack_name,
+            // lockstep waits for room (it never has to: see RECORD_WINDOW); real time
+            // never waits
+            telemetry: if realtime {
+                t.publisher_dropping(&telemetry_name, Qos::TELEMETRY)?
+            } else {
+                t.publisher(&telemetry_name, Qos::TELEMETRY)?
+            },
             tick: t.notifier(&tick_name)?,
             cmd_event: t.listener(&cmd_event_name)?,
             supervisor: t.notifier(&supervisor_name)?,
@@ -198,10 +230,19 @@ struct Heard {
     ready: BTreeSet<u32>,
     /// Robots the supervisor restarted after an unplanned death, to take back once ready.
     back: BTreeSet<u32>,
+    /// Robots whose process died (the supervisor said so) and was not restarted: not
+    /// waited for, at start-up or ever.
+    dead: BTreeSet<u32>,
     /// The last barrier the supervisor released.
     released: Option<u64>,
     /// The supervisor asked everyone to stop.
     stop: bool,
+    /// Rows the supervisor has recorded.
+    acked: u64,
+    /// The `acked` at which the supervisor was last asked to drain (asked once per ack).
+    hinted: Option<u64>,
+    /// Past start-up.
+    ticking: bool,
 }
 
 impl Heard {
@@ -228,8 +269,11 @@ impl Heard {
             },
             |id| ids.push(id),
         )?;
-        // the supervisor notifies after each control message; a timeout looks anyway
-        if woke && !ids.contains(&event_ids::CONTROL) {
+        self.take_acks(ports)?;
+        // the supervisor notifies after each control message; a timeout looks anyway,
+        // and so does every wake before the first tick (what the supervisor said before
+        // this listener existed comes with the control service's history, unnotified)
+        if woke && self.ticking && !ids.contains(&event_ids::CONTROL) {
             self.ready
                 .extend(ids.into_iter().filter_map(event_ids::ready_robot));
             return Ok(woke);
@@ -239,8 +283,11 @@ impl Heard {
             control_kind::ROBOT_GONE => {
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
+                self.back.remove(&m.robot);
+                self.dead.insert(m.robot);
             }
             control_kind::ROBOT_BACK => {
+                self.dead.remove(&m.robot);
                 self.back.insert(m.robot);
             }
             control_kind::RELEASE => self.released = Some(m.tick),
@@ -249,6 +296,27 @@ impl Heard {
         self.ready
             .extend(ids.into_iter().filter_map(event_ids::ready_robot));
         Ok(woke)
+    }
+
+    /// Takes the supervisor's newest acknowledgement of recorded rows (no waiting).
+    fn take_acks(&mut self, ports: &Ports) -> Result<(), IpcError> {
+        transport::drain(&ports.ack, &ports.ack_name, |a| {
+            self.acked = self.acked.max(a.rows)
+        })?;
+        Ok(())
+    }
+
+    /// Asks the supervisor to drain and acknowledge now, once per acknowledgement.
+    fn hint(&mut self, ports: &Ports) -> Result<(), IpcError> {
+        if self.hinted != Some(self.acked) {
+            self.hinted = Some(self.acked);
+            transport::notify(
+                &ports.supervisor,
+                event_ids::PROGRESS,
+                &ports.supervisor_name,
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -267,7 +335,7 @@ fn run_ticks(
     ctx: &RunContext,
     plant: &mut Plant,
 ) -> Result<Outcome, NodeError> {
-    let ports = Ports::open(t, &ctx.prefix, plant)?;
+    let ports = Ports::open(t, &ctx.prefix, plant, ctx.realtime)?;
     let supervisor_alive = || ctx.supervisor_alive();
     // Robots on other hosts live in other iceoryx2 domains: their liveness is not ours
     // to check (their host agents report deaths to the supervisor).
@@ -305,11 +373,15 @@ fn run_ticks(
     };
 
     // Start-up, and every restart: a robot says it is ready once all its ports exist.
+    // A robot whose process died before (the supervisor says so) is not waited for.
     let await_ready =
         |plant: &mut Plant, heard: &mut Heard, ids: &[u32]| -> Result<bool, NodeError> {
             let started = Instant::now();
             let mut watch = Watch(Instant::now());
-            while let Some(&missing) = ids.iter().find(|id| !heard.ready.contains(id)) {
+            while let Some(&missing) = ids
+                .iter()
+                .find(|id| !heard.ready.contains(id) && !heard.dead.contains(id))
+            {
                 heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
                 if check(plant, heard, &mut watch, &[])? {
                     return Ok(true);
@@ -324,6 +396,12 @@ fn run_ticks(
     if await_ready(plant, &mut heard, &all)? {
         return Ok(Outcome::Stopped);
     }
+    heard.ticking = true;
+    transport::notify(
+        &ports.supervisor,
+        event_ids::STARTED,
+        &ports.supervisor_name,
+    )?;
 
     // the clock: lockstep waits for every command; real time keeps the wall clock's
     // deadlines, start + k·dt, and applies what has come when a deadline passes
@@ -331,17 +409,17 @@ fn run_ticks(
         plant.accept_late_commands();
     }
     let dt = Duration::from_secs_f64(scenario.dt_s);
-    let epoch = Instant::now();
-    let deadline = |k: u64| epoch + dt.mul_f64(k as f64);
+    let mut clock = Deadlines::new(dt);
     let mut latency = Latency::new();
     let mut misses = 0u64;
     for _ in 0..scenario.ticks() {
         let k = plant.tick();
         if ctx.realtime {
+            misses += clock.resync(k);
             // every command of the last tick is in (or its deadline passed): sleep to this
             // tick's deadline — a plain timed sleep, which keeps to the microsecond where
             // an event wait with a timeout can overshoot by milliseconds
-            if let Some(left) = deadline(k).checked_duration_since(Instant::now()) {
+            if let Some(left) = clock.at(k).checked_duration_since(Instant::now()) {
                 std::thread::sleep(left);
             }
             heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
@@ -357,7 +435,7 @@ fn run_ticks(
         }
         for id in heard.back.clone() {
             if heard.ready.contains(&id) {
-                plant.set_gone(id, false);
+                plant.admit(id);
                 heard.back.remove(&id);
             }
         }
@@ -371,7 +449,7 @@ fn run_ticks(
         }
         transport::notify(&ports.tick, event_ids::TICK, &ports.tick_name)?;
         latency.published(k);
-        let late = ctx.realtime && Instant::now() > deadline(k) + dt / 2;
+        let late = ctx.realtime && Instant::now() > clock.at(k) + dt / 2;
 
         // lockstep: every live robot's command k; real time: what comes by the next deadline
         let mut watch = Watch(Instant::now());
@@ -381,7 +459,7 @@ fn run_ticks(
                 .robot_ids()
                 .filter(|&id| !plant.is_gone(id) && !plant.has_command(id))
                 .collect();
-            let left = deadline(k + 1).checked_duration_since(Instant::now());
+            let left = clock.at(k + 1).checked_duration_since(Instant::now());
             if missing.is_empty() || (ctx.realtime && left.is_none()) {
                 if ctx.realtime && (late || !missing.is_empty()) {
                     misses += 1;
@@ -409,12 +487,29 @@ fn run_ticks(
         }
         let mut record = plant.telemetry();
         record.deadline_misses = misses;
+        record.stalls = clock.stalls;
         // percentiles walk the histogram: refreshed now and then, and on the last tick
-        if k % 128 == 0 || k + 1 == scenario.ticks() {
+        let last = k + 1 == scenario.ticks();
+        if k % 128 == 0 || last {
             latency.refresh();
         }
         latency.fill(&mut record);
-        transport::send(&ports.telemetry, record, &ports.telemetry_name)?;
+        // the record's window: the last tick's record always goes (real time waits for
+        // room for it); in lockstep every record does
+        if make_room(
+            &ports,
+            plant,
+            &mut heard,
+            ctx,
+            k,
+            last || !ctx.realtime,
+            &check,
+        )? {
+            return Ok(Outcome::Stopped);
+        }
+        if k < heard.acked + RECORD_WINDOW {
+            transport::send(&ports.telemetry, record, &ports.telemetry_name)?;
+        }
 
         // the supervisor's barrier: kills at k, restarts at k + 1
         if plant.barrier_after(k) {
@@ -443,5 +538,102 @@ fn run_ticks(
         plant.advance();
     }
     transport::notify(&ports.supervisor, event_ids::DONE, &ports.supervisor_name)?;
+    // nobody leaves before the last row is recorded: a process gone before the
+    // supervisor took its samples would take them along
+    await_last_rows(&ports, plant, &mut heard, ctx, scenario.ticks(), &check)
+}
+
+/// The wall-clock deadlines of a real-time run: tick k is due at `epoch + k·dt`, and the
+/// epoch moves on after a stall.
+struct Deadlines {
+    epoch: Instant,
+    dt: Duration,
+    /// Times the deadlines were re-anchored.
+    stalls: u32,
+}
+
+impl Deadlines {
+    fn new(dt: Duration) -> Self {
+        Self {
+            epoch: Instant::now(),
+            dt,
+            stalls: 0,
+        }
+    }
+
+    fn at(&self, k: u64) -> Instant {
+        self.epoch + self.dt.mul_f64(k as f64)
+    }
+
+    /// Before tick k: if the plant is more than [`stall_gap`] behind, tick k is due now
+    /// (the ticks in between are not run back to back on stale commands: simulated time
+    /// waited with the plant). Returns the deadlines skipped, which count as misses.
+    fn resync(&mut self, k: u64) -> u64 {
+        let now = Instant::now();
+        let Some(behind) = now.checked_duration_since(self.at(k)) else {
+            return 0;
+        };
+        if behind <= stall_gap(self.dt) {
+            return 0;
+        }
+        self.epoch += behind;
+        self.stalls += 1;
+        (behind.as_secs_f64() / self.dt.as_secs_f64()) as u64
+    }
+}
+
+/// Room in the record's window for tick `k`'s record. Past half the window the
+/// supervisor is asked to drain now; past the whole window the plant waits for it if
+/// `wait` (lockstep), else the record is dropped. Returns whether a stop came meanwhile.
+fn make_room(
+    ports: &Ports,
+    plant: &mut Plant,
+    heard: &mut Heard,
+    ctx: &RunContext,
+    k: u64,
+    wait: bool,
+    check: &impl Fn(&mut Plant, &Heard, &mut Watch, &[u32]) -> Result<bool, NodeError>,
+) -> Result<bool, NodeError> {
+    if k < heard.acked + RECORD_WINDOW / 2 {
+        return Ok(false);
+    }
+    heard.take_acks(ports)?;
+    let mut watch = Watch(Instant::now());
+    while k >= heard.acked + RECORD_WINDOW / 2 {
+        heard.hint(ports)?;
+        if k < heard.acked + RECORD_WINDOW || !wait {
+            break;
+        }
+        heard.wake(ports, plant, &ctx.waiter, WAIT_SLICE)?;
+        if check(plant, heard, &mut watch, &[])? {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// After the last tick: waits until the supervisor has recorded every row (real time:
+/// for at most [`LAST_ROWS_LIMIT`]).
+fn await_last_rows(
+    ports: &Ports,
+    plant: &mut Plant,
+    heard: &mut Heard,
+    ctx: &RunContext,
+    ticks: u64,
+    check: &impl Fn(&mut Plant, &Heard, &mut Watch, &[u32]) -> Result<bool, NodeError>,
+) -> Result<Outcome, NodeError> {
+    let started = Instant::now();
+    let mut watch = Watch(Instant::now());
+    heard.take_acks(ports)?;
+    while heard.acked < ticks {
+        if ctx.realtime && started.elapsed() > LAST_ROWS_LIMIT {
+            break;
+        }
+        heard.hint(ports)?;
+        heard.wake(ports, plant, &ctx.waiter, WAIT_SLICE)?;
+        if check(plant, heard, &mut watch, &[])? {
+            return Ok(Outcome::Stopped);
+        }
+    }
     Ok(Outcome::Finished)
 }

@@ -58,6 +58,8 @@ struct Base {
     /// The newest command taken since the last integration: (its tick, u_v, u_ω).
     pending: Option<(u64, f64, f64)>,
     flags: u32,
+    /// Processes that have driven this base so far (see `PlantRobotRecord::incarnation`).
+    incarnation: u32,
 }
 
 /// A scheduled change of who takes part, at the start of a tick.
@@ -114,6 +116,7 @@ impl Plant {
                 last_cmd_tick: None,
                 pending: None,
                 flags: 0,
+                incarnation: 1,
             });
         }
         let mut events: Vec<(u64, Event)> = Vec::new();
@@ -163,7 +166,7 @@ impl Plant {
         for l in &now {
             match *l {
                 Lifecycle::Kill(id) => self.set_gone(id, true),
-                Lifecycle::Restart(id) => self.set_gone(id, false),
+                Lifecycle::Restart(id) => self.admit(id),
             }
         }
         now
@@ -221,7 +224,7 @@ impl Plant {
                     } else {
                         NO_COMMAND
                     },
-                reserved: 0,
+                incarnation: b.incarnation,
                 x: b.state.x,
                 y: b.state.y,
                 theta: b.state.theta,
@@ -233,7 +236,7 @@ impl Plant {
             tick: self.tick,
             t_s: self.t_s(),
             robots: self.bases.len() as u32,
-            reserved: 0,
+            stalls: 0,
             rejected_commands: self.rejected,
             deadline_misses: 0,
             cycle_p50_us: 0.0,
@@ -287,6 +290,15 @@ impl Plant {
             } else {
                 b.flags &= !GONE;
             }
+        }
+    }
+
+    /// A fresh process of robot `id` takes part from the current tick: no longer gone,
+    /// and one incarnation further.
+    pub fn admit(&mut self, id: u32) {
+        self.set_gone(id, false);
+        if let Some(b) = self.base_mut(id) {
+            b.incarnation += 1;
         }
     }
 

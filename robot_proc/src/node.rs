@@ -13,7 +13,8 @@ use crate::robot::{Robot, RobotError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    control_kind, ControlMessage, PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
+    control_kind, ControlMessage, PeerMessage, PlantState, RecordAck, RobotTelemetry,
+    VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -55,6 +56,8 @@ struct Ports {
     name_tick: String,
     cmd_event: Notify,
     name_cmd_event: String,
+    ack: Sub<RecordAck>,
+    name_ack: String,
 }
 
 impl Ports {
@@ -63,6 +66,7 @@ impl Ports {
         prefix: &RunPrefix,
         scenario: &Scenario,
         id: u32,
+        realtime: bool,
     ) -> Result<Self, IpcError> {
         let name_state = services::state(prefix, id);
         let name_peer = services::peer(prefix, id);
@@ -71,6 +75,7 @@ impl Ports {
         let name_control = services::control(prefix);
         let name_tick = services::tick_event(prefix);
         let name_cmd_event = services::cmd_event(prefix);
+        let name_ack = services::record_ack(prefix);
         let qos = Qos::peer(scenario.max_neighbours());
         let mut neighbours = Vec::new();
         for j in scenario.neighbours(id) {
@@ -81,7 +86,15 @@ impl Ports {
         Ok(Self {
             state: t.subscriber(&name_state, Qos::STATE)?,
             peer: t.publisher(&name_peer, qos)?,
-            telemetry: t.publisher(&name_telemetry, Qos::TELEMETRY)?,
+            // real time: a supervisor that lags never holds the robot up (the recorder
+            // counts what it missed); lockstep never fills the buffer (the plant's
+            // record window)
+            telemetry: if realtime {
+                t.publisher_dropping(&name_telemetry, Qos::TELEMETRY)?
+            } else {
+                t.publisher(&name_telemetry, Qos::TELEMETRY)?
+            },
+            ack: t.subscriber(&name_ack, Qos::ACK)?,
             control: t.subscriber(&name_control, Qos::CONTROL)?,
             tick: t.listener(&name_tick)?,
             cmd_event: t.notifier(&name_cmd_event)?,
@@ -95,6 +108,7 @@ impl Ports {
             name_control,
             name_tick,
             name_cmd_event,
+            name_ack,
         })
     }
 
@@ -124,7 +138,7 @@ fn run_ticks(
     robot: &mut Robot,
 ) -> Result<Outcome, NodeError> {
     let id = robot.id();
-    let ports = Ports::open(t, &ctx.prefix, scenario, id)?;
+    let ports = Ports::open(t, &ctx.prefix, scenario, id, ctx.realtime)?;
     let last_tick = scenario.ticks().saturating_sub(1);
     let supervisor_alive = || ctx.supervisor_alive();
     // On a host without the plant its node is in another iceoryx2 domain: the bridge and
@@ -204,7 +218,44 @@ fn run_ticks(
             transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
         }
         if k >= last_tick {
+            return await_last_rows(&ports, t, ctx, scenario.ticks(), plant_here, id);
+        }
+    }
+}
+
+/// After the last tick: stays until the supervisor has recorded every row (its samples
+/// would go with this process otherwise) — bounded by the supervisor's life, a stop, and
+/// in real time by two seconds. A robot on a host without the plant leaves at once (its
+/// telemetry crosses through the bridge, which the host agent keeps until the end).
+fn await_last_rows(
+    ports: &Ports,
+    t: &Transport,
+    ctx: &RunContext,
+    ticks: u64,
+    plant_here: bool,
+    id: u32,
+) -> Result<Outcome, NodeError> {
+    if !plant_here {
+        return Ok(Outcome::Finished);
+    }
+    let started = Instant::now();
+    let mut last_check = Instant::now();
+    let mut acked = 0;
+    loop {
+        transport::drain(&ports.ack, &ports.name_ack, |a| acked = acked.max(a.rows))?;
+        if acked >= ticks
+            || t.termination_requested()
+            || ports.stop_requested()?
+            || (ctx.realtime && started.elapsed() > Duration::from_secs(2))
+        {
             return Ok(Outcome::Finished);
+        }
+        transport::wait(&ports.tick, WAIT_SLICE, &ports.name_tick)?;
+        if last_check.elapsed() >= WAIT_TIMEOUT {
+            last_check = Instant::now();
+            if !ctx.supervisor_alive() {
+                return Err(NodeError::SupervisorGone(id));
+            }
         }
     }
 }

@@ -220,8 +220,10 @@ pub struct RobotTelemetry {
 pub struct PlantRobotRecord {
     /// Flags of the robot's [`PlantState`] at this tick.
     pub flags: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// How many processes have driven this robot so far: 1 for the first, one more
+    /// for every restart (scheduled, or after an unplanned death), so a death and a
+    /// restart between two records still shows.
+    pub incarnation: u32,
     /// True pose x, m.
     pub x: f64,
     /// True pose y, m.
@@ -247,8 +249,10 @@ pub struct PlantTelemetry {
     pub t_s: f64,
     /// Robots in the run; entries past it are unused.
     pub robots: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Real time: how often so far the plant found itself far behind its deadlines (it
+    /// was stopped or starved) and re-anchored them rather than run the overdue ticks
+    /// back to back.
+    pub stalls: u32,
     /// Commands the plant refused so far (malformed, unknown robot, wrong tick).
     pub rejected_commands: u64,
     /// Real time: ticks so far that missed their deadline (integrated without a fresh
@@ -274,6 +278,17 @@ pub mod control_kind {
     pub const ROBOT_BACK: u32 = 3;
     /// The supervisor releases the barrier of tick `tick`.
     pub const RELEASE: u32 = 4;
+}
+
+/// Supervisor → the plant and the robots (service `record/ack`): every row up to (not
+/// including) `rows` is recorded. The plant runs at most a window of ticks ahead of it,
+/// and nobody leaves the run before the last row is in, so telemetry is never lost.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("formation::RecordAck")]
+pub struct RecordAck {
+    /// Rows recorded so far.
+    pub rows: u64,
 }
 
 /// Supervisor → every process (service `control`).

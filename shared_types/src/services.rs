@@ -75,6 +75,11 @@ pub fn robot_telemetry(prefix: &RunPrefix, robot: u32) -> String {
     format!("{prefix}/telemetry/robot/{robot}")
 }
 
+/// Supervisor → plant and robots: [`RecordAck`](crate::messages::RecordAck).
+pub fn record_ack(prefix: &RunPrefix) -> String {
+    format!("{prefix}/record/ack")
+}
+
 /// Plant → supervisor: [`PlantTelemetry`](crate::messages::PlantTelemetry).
 pub fn plant_telemetry(prefix: &RunPrefix) -> String {
     format!("{prefix}/telemetry/plant")
@@ -120,11 +125,15 @@ pub mod event_ids {
     pub const DONE: usize = 1;
     /// Supervisor event: the plant waits at a barrier for the supervisor's release.
     pub const BARRIER: usize = 2;
-    /// Supervisor event: the plant published a tick's telemetry (sent now and then, so
-    /// the supervisor drains before buffers fill).
+    /// Supervisor event: the plant is half a window of ticks ahead of the rows recorded
+    /// (or waits at the window's end, or for the last row): drain and acknowledge now.
     pub const PROGRESS: usize = 3;
+    /// Supervisor event: every robot is ready and the plant starts ticking.
+    pub const STARTED: usize = 4;
     /// Cmd event: the supervisor published a control message for the plant.
     pub const CONTROL: usize = 200;
+    /// Cmd and tick events: the supervisor acknowledged recorded rows.
+    pub const ACK: usize = 201;
 }
 
 /// First host's bridge → supervisor: [`BridgeStatus`](crate::messages::BridgeStatus).

@@ -77,6 +77,8 @@ pub struct Qos {
     pub publishers: usize,
     /// Subscribers at once.
     pub subscribers: usize,
+    /// Samples a subscriber that joins late still gets (at most `buffer`).
+    pub history: usize,
 }
 
 /// Slots for processes that died and whose ports are not yet cleaned up.
@@ -89,6 +91,7 @@ impl Qos {
         overflow: true,
         publishers: 2,
         subscribers: 4,
+        history: 0,
     };
     /// Robot → plant, one sample a tick.
     pub const CMD: Qos = Qos {
@@ -96,6 +99,7 @@ impl Qos {
         overflow: true,
         publishers: 4,
         subscribers: 2,
+        history: 0,
     };
     /// Robot → its neighbours; the receiver drains it every tick. Per-publisher buffers,
     /// so a foreign publisher cannot push the real sender's samples out. Sized to the
@@ -107,6 +111,7 @@ impl Qos {
             overflow: true,
             publishers: 4,
             subscribers: max_neighbours + SPARE,
+            history: 0,
         }
     }
     /// Process → supervisor. Never dropped: when the supervisor lags by this many ticks
@@ -116,6 +121,15 @@ impl Qos {
         overflow: false,
         publishers: 4,
         subscribers: 2,
+        history: 0,
+    };
+    /// Supervisor → plant and robots: rows recorded; only the newest counts.
+    pub const ACK: Qos = Qos {
+        buffer: 2,
+        overflow: true,
+        publishers: 2,
+        subscribers: MAX_ROBOTS + SPARE + 4,
+        history: 0,
     };
     /// A bridge → the supervisor, once a second or on a change; the newest counts.
     pub const STATUS: Qos = Qos {
@@ -123,13 +137,17 @@ impl Qos {
         overflow: true,
         publishers: 2,
         subscribers: 2,
+        history: 0,
     };
-    /// Supervisor → everyone, rare.
+    /// Supervisor → everyone, rare. With a history: a death the supervisor reports
+    /// before the plant has opened its ports (a robot killed in its first
+    /// milliseconds) still reaches the plant.
     pub const CONTROL: Qos = Qos {
         buffer: 64,
         overflow: false,
         publishers: 2,
         subscribers: MAX_ROBOTS + SPARE + 4,
+        history: 32,
     };
 }
 
@@ -155,6 +173,15 @@ pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
         detail: format!("prefix {prefix:?} is not a valid file name: {e:?}"),
     })?;
     Ok(cfg)
+}
+
+/// A service kept open (see [`Transport::hold_service`]); dropping it lets it go.
+pub struct ServiceHandle(#[allow(dead_code)] Box<dyn std::any::Any>);
+
+impl Debug for ServiceHandle {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("ServiceHandle")
+    }
 }
 
 /// One process's connection to a run.
@@ -236,13 +263,30 @@ impl Transport {
             .max_subscribers(qos.subscribers)
             .max_nodes(MAX_ROBOTS + 2 * SPARE)
             .subscriber_max_buffer_size(qos.buffer)
-            .history_size(0)
+            .history_size(qos.history)
             .enable_safe_overflow(qos.overflow)
             .open_or_create()
             .map_err(|e| IpcError::Service {
                 service: name.to_owned(),
                 detail: format!("{e:?}"),
             })
+    }
+
+    /// Creates (or opens) publish/subscribe service `name` and keeps it for as long as
+    /// the returned handle lives. The supervisor creates every service of a run this way
+    /// before any child starts: a child killed while it created a service would leave
+    /// it half made, and everyone who opens it after would fail (`HangsInCreation`).
+    pub fn hold_service<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<ServiceHandle, IpcError> {
+        Ok(ServiceHandle(Box::new(self.pubsub::<T>(name, qos)?)))
+    }
+
+    /// Like [`Transport::hold_service`], for event service `name`.
+    pub fn hold_event(&self, name: &str) -> Result<ServiceHandle, IpcError> {
+        Ok(ServiceHandle(Box::new(self.event(name)?)))
     }
 
     /// A publisher on `name`. On a non-overflowing service a full subscriber makes `send`
@@ -253,9 +297,31 @@ impl Transport {
         name: &str,
         qos: Qos,
     ) -> Result<Pub<T>, IpcError> {
+        self.publisher_with(name, qos, true)
+    }
+
+    /// A publisher that never waits: on a non-overflowing service a sample a full
+    /// subscriber cannot take is dropped for that subscriber (real-time telemetry: the
+    /// recorder counts what it never got, the control loop is never held up).
+    pub fn publisher_dropping<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Pub<T>, IpcError> {
+        self.publisher_with(name, qos, false)
+    }
+
+    fn publisher_with<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+        wait_when_full: bool,
+    ) -> Result<Pub<T>, IpcError> {
         let service = self.pubsub::<T>(name, qos)?;
         let mut builder = service.publisher_builder().max_loaned_samples(2);
-        if !qos.overflow {
+        if !qos.overflow && !wait_when_full {
+            builder = builder.backpressure_strategy(BackpressureStrategy::DiscardData);
+        } else if !qos.overflow {
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
