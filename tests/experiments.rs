@@ -128,7 +128,7 @@ fn paper_runs_every_variant_with_the_summary_contract() {
     }
 }
 
-/// SPEC §12 paper-lab with L1, sync and compensation: every pair within 0.5 mm (the
+/// model.md §12 paper-lab with L1, sync and compensation: every pair within 0.5 mm (the
 /// paper: 5.1–9.6 mm), every robot within 36 mm, a synchronous start, sync error under
 /// 5 ms after the start and 1 ms at the end, every clock on robot 3's.
 #[test]
@@ -212,7 +212,7 @@ fn saturation_is_held_by_the_group_layer_and_better_by_formation_feedback() {
     }
 }
 
-/// Anti-windup (SPEC §7): while robot 2's base limits it, its coupling term is frozen, so
+/// Anti-windup (model.md §7): while robot 2's base limits it, its coupling term is frozen, so
 /// its reference point never runs more than 0.1 m from its slot.
 #[test]
 fn anti_windup_keeps_the_saturated_robots_point_near_its_slot() {

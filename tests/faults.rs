@@ -1,4 +1,4 @@
-//! Fault injection by killing processes (SPEC §14), each with the real binaries. Wall
+//! Fault injection by killing processes (model.md §14), each with the real binaries. Wall
 //! clock bounds here are generous deadlines that fail clearly, not timings.
 
 use integration::{

@@ -1,5 +1,5 @@
 //! The in-process runs against the golden traces of an independent implementation of
-//! SPEC (`fixtures/golden/`, copied from the project's shared reference material).
+//! the same model (`docs/model.md`; the traces are in `fixtures/golden/`).
 
 use group_proc::scenarios;
 use integration::capture;

@@ -82,7 +82,7 @@ fn lockstep_runs_are_bit_for_bit_reproducible_across_processes_and_in_process() 
     assert!(ca == cc, "multi-process and in-process runs differ");
 }
 
-/// SPEC §15 gains, group layer on: every pair within 0.36 mm (10× under the paper's best,
+/// model.md §15 gains, group layer on: every pair within 0.36 mm (10× under the paper's best,
 /// 3.6 mm), every robot within 10 mm of its slot (the paper: 34–42 mm).
 #[test]
 fn full_control_beats_the_papers_figures_tenfold() {

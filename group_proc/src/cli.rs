@@ -214,7 +214,7 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = ProgressArg::Auto)]
     pub progress: ProgressArg,
     /// Real-time mode: the plant runs at 1/dt on the wall clock, robots on arrival of
-    /// their state, commands apply when they arrive (SPEC §13).
+    /// their state, commands apply when they arrive (model.md §13).
     #[arg(long)]
     pub realtime: bool,
     /// Override the scenario's tick, s (real time: 0.01 = 100 Hz, down to 0.001 = 1 kHz).

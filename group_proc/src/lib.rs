@@ -6,7 +6,7 @@
 //! * [`supervisor`] — spawning, watching, reaping and cleaning up the processes of a run
 //! * [`engine`] — the in-process lockstep engine
 //! * [`record`] — rows of `timeseries.csv`
-//! * [`metrics`] — SPEC §11
+//! * [`metrics`] — model.md §11
 //! * [`paper`] — the paper's experiments side by side with ours
 //! * [`plot`] — the SVG figures of a run
 //! * [`summary`] — the JSON contract and the printed table

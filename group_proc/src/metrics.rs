@@ -1,4 +1,4 @@
-//! The paper's metrics and ours, accumulated one tick at a time (SPEC §11).
+//! The paper's metrics and ours, accumulated one tick at a time (model.md §11).
 //!
 //! * distance error e_dij = L_ij − ‖r_i − r_j‖ (mm): max |·|, final, RMS;
 //! * shape error e_sij = ‖(r_i − r_j) − R(θ_d(λ̄)) (f_i − f_j)‖ (mm): max, RMS, and max
@@ -41,7 +41,7 @@ impl Series {
     }
 }
 
-/// Something that happened during a run, at a tick (SPEC §14).
+/// Something that happened during a run, at a tick (model.md §14).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RunEvent {
     /// The tick.

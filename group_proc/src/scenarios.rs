@@ -92,7 +92,7 @@ pub fn load(arg: &str) -> Result<Scenario, LoadError> {
 
 /// Fills in every robot's initial state that the file leaves out: at rest on its slot
 /// of ξ_d(0), heading along the slot's velocity once the reference moves (the
-/// structure's heading where the slot does not move). SPEC §16.
+/// structure's heading where the slot does not move). model.md §16.
 pub fn resolve(mut s: Scenario) -> Scenario {
     let reference = Reference::new(&s.trajectory);
     let start = reference.sample(0.0);

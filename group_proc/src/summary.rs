@@ -131,7 +131,7 @@ pub struct PaperFigures {
     pub with_er_m: [f64; 3],
 }
 
-/// The paper's anchors (SPEC §12), where it has them.
+/// The paper's anchors (model.md §12), where it has them.
 pub fn paper_figures(scenario: &str) -> Option<PaperFigures> {
     match scenario {
         "paper-circle" => Some(PaperFigures {

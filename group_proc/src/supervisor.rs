@@ -1,4 +1,4 @@
-//! Launching, watching and cleaning up the processes of a run (SPEC §13, §14).
+//! Launching, watching and cleaning up the processes of a run (model.md §13, §14).
 //!
 //! The supervisor opens its telemetry ports first, writes the resolved scenario into the
 //! run's folder, spawns `plant_proc` and one `robot_proc` per robot (found next to its
@@ -7,7 +7,7 @@
 //! to the supervisor. It drains telemetry while the run goes, reaps every child, and
 //! removes every file of the run's prefix from `/dev/shm` and the iceoryx2 root folder.
 //!
-//! Faults (SPEC §14, §16). Scheduled kills and restarts are part of the scenario, so the
+//! Faults (model.md §14, §16). Scheduled kills and restarts are part of the scenario, so the
 //! plant stops at a barrier after the tick concerned and the supervisor acts while
 //! every process waits: it kills and reaps an idle robot process (it takes no part in
 //! its kill tick), or starts a fresh one that the plant admits at the restart tick — so

@@ -1,4 +1,4 @@
-//! The model of one differential-drive base (SPEC §3, eq. 1–2).
+//! The model of one differential-drive base (model.md §3, eq. 1–2).
 //!
 //! ```text
 //! ẋ = ρ v cos θ      v̇ = (u_v − σ3 v) / σ1

@@ -1,5 +1,5 @@
 //! The plant process: [`Plant`] wired to iceoryx2, and the clock of a lockstep run
-//! (SPEC §13). The only module of this crate that talks to the transport.
+//! (model.md §13). The only module of this crate that talks to the transport.
 //!
 //! Ports: publishes `state/i` for every robot and `telemetry/plant`; subscribes `cmd/i`
 //! and `control`; notifies the tick event and the supervisor event; listens on the cmd

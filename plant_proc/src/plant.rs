@@ -1,5 +1,5 @@
 //! The plant of a whole group: one base model per robot, its limits, its watchdog and
-//! the scenario's actuator events, advanced one tick at a time (SPEC §3, §13, §14, §16).
+//! the scenario's actuator events, advanced one tick at a time (model.md §3, §13, §14, §16).
 //!
 //! Tick k: the plant offers every robot its state k, takes the commands of tick k,
 //! then [`Plant::advance`] clamps them (setting `limited` for state k + 1), brakes robots

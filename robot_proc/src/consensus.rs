@@ -1,4 +1,4 @@
-//! L1b — extended consensus (SPEC §7, eq. 22), used as a reference governor.
+//! L1b — extended consensus (model.md §7, eq. 22), used as a reference governor.
 //!
 //! The paper's u_i is a planar velocity that keeps the formation. Here it moves a
 //! reference point p_i (started on the slot r_id) that the tracking layer follows:
@@ -24,11 +24,12 @@ pub struct Governor {
     /// k_ij ≥ 0, coupling to every live neighbour, s⁻¹.
     pub k_ij: f64,
     /// The reference point never moves faster than this, m/s: 80 % of the base's v_max.
-    /// (Beyond SPEC: a reference governor that respects the actuator. It never binds in
-    /// normal operation — u_i ≈ the slot speed — but after a large disturbance, a robot
-    /// that rejoins a metre behind its slot, it keeps p_i where the base can follow with
-    /// a margin; at 100 % the chase keeps the base at its limit, the anti-windup keeps the
-    /// coupling frozen at its huge first value, and the group runs away.)
+    /// (Beyond the paper, model.md §7: a reference governor that respects the actuator.
+    /// It never binds in normal operation — u_i ≈ the slot speed — but after a large
+    /// disturbance, a robot that rejoins a metre behind its slot, it keeps p_i where the
+    /// base can follow with a margin; at 100 % the chase keeps the base at its limit, the
+    /// anti-windup keeps the coupling frozen at its huge first value, and the group runs
+    /// away.)
     pub u_max: f64,
 }
 
@@ -129,7 +130,7 @@ impl Governor {
     }
 }
 
-/// The heading reference θ_r and its rates, from a planar reference velocity (SPEC §7).
+/// The heading reference θ_r and its rates, from a planar reference velocity (model.md §7).
 ///
 /// While the slot moves (‖ṙ_id‖ ≥ the hold speed) θ_r is the direction of the line of
 /// u_i, oriented within ±90° of the structure's heading, so reversing is allowed;

@@ -1,4 +1,4 @@
-//! L2b — the dynamic (inverse-dynamics) velocity controller (SPEC §10, eq. 27–28).
+//! L2b — the dynamic (inverse-dynamics) velocity controller (model.md §10, eq. 27–28).
 //!
 //! ```text
 //! ϑ1 = u̇_kv + k_v (u_kv − v)     u_v = σ̂1 ϑ1 + σ̂3 v
@@ -55,7 +55,7 @@ impl Dynamic {
         }
     }
 
-    /// Feed-forward only (SPEC §16): the inverse model of the demand, no measurement.
+    /// Feed-forward only (model.md §10): the inverse model of the demand, no measurement.
     pub fn feedforward(&mut self, uk: KinematicDemand, dt: f64) -> Command {
         let [s1, s2, s3, s4] = self.sigma_hat;
         let cmd = Command {
@@ -74,7 +74,7 @@ mod tests {
 
     const SIGMA: [f64; 4] = [0.24089, 0.2424, 0.99629, 1.0915];
 
-    /// The plant of SPEC §3 for the velocities alone, explicit Euler.
+    /// The plant of model.md §3 for the velocities alone, explicit Euler.
     fn base(v: &mut f64, w: &mut f64, cmd: Command, dt: f64) {
         *v += dt * (cmd.v - SIGMA[2] * *v) / SIGMA[0];
         *w += dt * (cmd.w - SIGMA[3] * *w) / SIGMA[1];

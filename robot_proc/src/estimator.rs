@@ -1,8 +1,8 @@
-//! L1a — the group state estimator (SPEC §6, eq. 21).
+//! L1a — the group state estimator (model.md §6, eq. 21).
 //!
 //! Each robot keeps ξ_i, its estimate of the virtual structure, and agrees it with its
 //! neighbours by consensus. For a robot that knows the reference (η_i = 1, every robot in
-//! the paper) SPEC's reading is
+//! the paper) the reading of model.md §6 is
 //!
 //! ```text
 //! ξ̇_i = ξ̇_d(τ_i) − γ [ (ξ_i − ξ_d(τ_i)) + Σ_j g_ij (ξ_i − ξ̂_j) ] / (1 + Σ_j g_ij)

@@ -1,4 +1,4 @@
-//! Formation feedback (beyond the paper; SPEC §7, §16): the whole structure slows down
+//! Formation feedback (beyond the paper; model.md §7): the whole structure slows down
 //! when any robot cannot keep up.
 //!
 //! Each robot runs a virtual time λ_i and evaluates the reference at λ_i instead of

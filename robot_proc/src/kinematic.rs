@@ -1,4 +1,4 @@
-//! L2a — the kinematic trajectory-tracking controller (SPEC §9, eq. 23–26).
+//! L2a — the kinematic trajectory-tracking controller (model.md §9, eq. 23–26).
 //!
 //! Errors are desired minus actual (the paper's sign would make the loop unstable):
 //!
@@ -14,7 +14,7 @@
 use crate::consensus::TrackRef;
 use shared_types::geometry::{wrap_angle, Vec2};
 
-/// Kinematic gains of SPEC §15.
+/// Kinematic gains of model.md §15.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kinematic {
     /// ζ ∈ (0, 1), damping.

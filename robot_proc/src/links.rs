@@ -1,4 +1,4 @@
-//! The communication model, applied on the receiving side (SPEC §6, §13, §16).
+//! The communication model, applied on the receiving side (model.md §6, §13, §16).
 //!
 //! Every directed link j → i has a hold queue: a message j sent at tick k is released to
 //! robot i at tick k + d + J, J uniform in −jitter..=jitter (d − jitter ≥ 1), or dropped. The draws come from one seeded stream
@@ -34,7 +34,7 @@ pub struct LinkModel {
 pub struct Delivered {
     /// The message as sent.
     pub msg: PeerMessage,
-    /// c_i at delivery, s (t2/t4 of SPEC §8).
+    /// c_i at delivery, s (t2/t4 of model.md §8).
     pub arrival_clock_s: f64,
 }
 

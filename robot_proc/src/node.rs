@@ -1,7 +1,7 @@
 //! The robot process: [`Robot`] wired to iceoryx2. The only module of this crate that
 //! talks to the transport.
 //!
-//! Ports (SPEC §13): subscribes `state/i`, `peer/j` of every neighbour j and `control`;
+//! Ports (model.md §13): subscribes `state/i`, `peer/j` of every neighbour j and `control`;
 //! publishes `cmd/i`, `peer/i` and `telemetry/robot/i`; listens on the tick event and
 //! notifies the cmd event. Lockstep tick k: block on the tick event until state k is
 //! there, take the neighbours' messages, step, publish peer k, telemetry k, then cmd k

@@ -1,4 +1,4 @@
-//! L0 — the desired trajectory of the virtual structure, ξ_d(t) (SPEC §4, eq. 11–14).
+//! L0 — the desired trajectory of the virtual structure, ξ_d(t) (model.md §4, eq. 11–14).
 //!
 //! Every kind is analytic in t, so ξ_d, ξ̇_d and the curvature are exact. The reference
 //! is held at its start pose with zero rate while t ≤ 0 (before the start, and at the

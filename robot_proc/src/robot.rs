@@ -1,4 +1,4 @@
-//! One robot's whole control stack for one tick, in the order of SPEC §16.
+//! One robot's whole control stack for one tick, in the order of model.md §16.
 //!
 //! [`Robot`] is pure: it takes the plant state of tick k and the peer messages the
 //! transport handed over, and returns the command, the peer message and the telemetry of
@@ -160,7 +160,7 @@ impl Robot {
         self.inbox.accept(msg, now_tick)
     }
 
-    /// One tick k: SPEC §16 steps 1–8.
+    /// One tick k: model.md §16 steps 1–8.
     pub fn step(&mut self, state: &PlantState) -> TickOutput {
         let dt = self.dt;
         let k = state.tick;

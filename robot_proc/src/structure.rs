@@ -1,4 +1,5 @@
-//! The virtual structure: where robot i's slot is for a structure state ξ (SPEC §5, eq. 15–16).
+//! The virtual structure: where robot i's slot is for a structure state ξ
+//! (model.md §5, eq. 15–16).
 
 use shared_types::geometry::{rotation, Vec2, Xi};
 use std::f64::consts::FRAC_PI_2;

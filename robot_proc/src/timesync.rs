@@ -1,4 +1,4 @@
-//! Clocks and their synchronization (SPEC §8).
+//! Clocks and their synchronization (model.md §8).
 //!
 //! Robot i's hardware clock reads c_i(t) = (1 + δ_i) t + o_i; its synchronized clock is
 //! τ_i = c_i + a_i. From the four stamps of a two-way exchange (t1 = i sends, t2 = j

@@ -1,4 +1,4 @@
-//! What every child process of a run does about its parent (SPEC §14).
+//! What every child process of a run does about its parent (model.md §14).
 
 /// Asks the kernel to send SIGTERM when the parent dies (PR_SET_PDEATHSIG), and exits at
 /// once if the parent `supervisor_pid` is already gone (it may have died before the

@@ -1,4 +1,4 @@
-//! Angles and planar geometry, in the paper's frames (SPEC §2).
+//! Angles and planar geometry, in the paper's frames (model.md §2).
 //!
 //! Payloads carry plain `f64`s; these helpers give them nalgebra shapes for the math.
 

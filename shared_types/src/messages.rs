@@ -1,4 +1,4 @@
-//! The payloads of the formation runtime (SPEC §13, §16).
+//! The payloads of the formation runtime (model.md §13, §16).
 //!
 //! Every payload is a fixed-size `#[repr(C)]` struct of plain numbers, so it can live in
 //! iceoryx2 shared memory unchanged. Each has a stable `type_name`, so processes built
@@ -64,7 +64,7 @@ pub struct VelocityCommand {
     pub sent_ns: u64,
 }
 
-/// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (SPEC §8).
+/// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (model.md §8).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("formation::Echo")]
@@ -79,7 +79,7 @@ pub struct Echo {
     pub received_clock_s: f64,
 }
 
-/// One robot's entry of the group error table (SPEC §16, formation feedback).
+/// One robot's entry of the group error table (model.md §7, formation feedback).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("formation::ErrorEntry")]
@@ -99,7 +99,7 @@ pub const STARTED: u32 = 1 << 0;
 /// `PeerMessage::flags`: the sender restarted and is still driving back to its slot.
 pub const REJOINING: u32 = 1 << 1;
 
-/// What robot j tells its neighbours once a tick (service `peer/j`, SPEC §16 step 7).
+/// What robot j tells its neighbours once a tick (service `peer/j`, model.md §16 step 7).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("formation::PeerMessage")]

@@ -1,4 +1,4 @@
-//! The scenario format: one TOML file describes a whole run (SPEC §12, §15, §16).
+//! The scenario format: one TOML file describes a whole run (model.md §12, §15, §16).
 //!
 //! The types here are the file format itself (serde, `deny_unknown_fields`, every field
 //! documented with its unit and default). Parsing checks the syntax (errors carry line
@@ -42,7 +42,7 @@ pub enum ScenarioError {
     Write(String),
 }
 
-/// Which layers of control run (SPEC §7, §16).
+/// Which layers of control run (model.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControlMode {
@@ -83,7 +83,7 @@ pub enum Direction {
     Cw,
 }
 
-/// The virtual structure's desired trajectory ξ_d(t) (SPEC §4).
+/// The virtual structure's desired trajectory ξ_d(t) (model.md §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Trajectory {
@@ -188,7 +188,7 @@ impl Trajectory {
     }
 }
 
-/// Controller gains (SPEC §15); every one can be set per scenario.
+/// Controller gains (model.md §15); every one can be set per scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Gains {
@@ -228,7 +228,7 @@ impl Default for Gains {
     }
 }
 
-/// Model and limits of one robot base (SPEC §3).
+/// Model and limits of one robot base (model.md §3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Base {
@@ -266,7 +266,7 @@ impl Base {
     }
 }
 
-/// The communication model of every directed link (SPEC §6, §16).
+/// The communication model of every directed link (model.md §6, §16).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Links {
@@ -279,7 +279,7 @@ pub struct Links {
     pub loss: f64,
     /// A link is dead once its newest message arrived this long ago, s. Default 0.5.
     pub timeout_s: f64,
-    /// Delay compensation in the estimator (SPEC §6). Default on.
+    /// Delay compensation in the estimator (model.md §6). Default on.
     pub compensation: bool,
 }
 
@@ -314,7 +314,7 @@ pub enum Topology {
     Edges,
 }
 
-/// Clock synchronization (SPEC §8).
+/// Clock synchronization (model.md §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Sync {
@@ -336,7 +336,7 @@ impl Default for Sync {
     }
 }
 
-/// Generated formations (SPEC §16): slots numbered by the robots' rank in id order.
+/// Generated formations (model.md §16): slots numbered by the robots' rank in id order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FormationKind {
@@ -470,7 +470,7 @@ pub struct RobotSpec {
     pub clock_drift_ppm: f64,
 }
 
-/// Something that happens at a simulated time (SPEC §14).
+/// Something that happens at a simulated time (model.md §14).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Event {

@@ -1,4 +1,4 @@
-//! Service names of one run (SPEC §13).
+//! Service names of one run (model.md §13).
 //!
 //! Every name starts with the run's prefix, and the same prefix is the iceoryx2
 //! `global.prefix` of every node of the run, so two runs on one machine — parallel tests,

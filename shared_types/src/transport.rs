@@ -134,7 +134,7 @@ impl Qos {
 }
 
 /// How long any wait blocks before the process checks that its peers are alive
-/// (SPEC §16: a slow process on a loaded machine is waited for, a dead one is noticed).
+/// (model.md §16: a slow process on a loaded machine is waited for, a dead one is noticed).
 pub const WAIT_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// A blocking wait returns at least this often, so that a stop or a signal (SIGTERM
