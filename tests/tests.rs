@@ -8,4 +8,5 @@ mod faults;
 mod fidelity;
 mod hostile;
 mod hosts;
+mod model_doc;
 mod processes;
