@@ -2,11 +2,13 @@
 //! binaries (built once per test run by `integration::bin_dir`).
 
 mod bench;
+mod chaos;
 mod errors;
 mod experiments;
 mod faults;
 mod fidelity;
 mod hostile;
 mod hosts;
+mod lossless;
 mod model_doc;
 mod processes;

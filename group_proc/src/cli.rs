@@ -396,6 +396,30 @@ pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
     Ok(s)
 }
 
+/// Runs past this many ticks say, before they start, how long they are and how much
+/// disk their record takes.
+pub const LONG_RUN_TICKS: u64 = 1_000_000;
+
+/// About how many bytes `timeseries.csv` of `s` takes: measured ≈ 17 bytes a value
+/// (Rust's shortest round-trip form of an f64 and its comma), one value for the time,
+/// nine per robot and one per pair.
+pub fn csv_bytes_estimate(s: &Scenario) -> u64 {
+    let n = s.robots.len() as u64;
+    let values = 1 + 9 * n + n * n.saturating_sub(1) / 2;
+    s.ticks().saturating_mul(17 * values)
+}
+
+/// A byte count for people: "3.4 GB".
+pub fn human_bytes(bytes: u64) -> String {
+    let b = bytes as f64;
+    match bytes {
+        0..=9_999 => format!("{bytes} B"),
+        10_000..=9_999_999 => format!("{:.0} kB", b / 1e3),
+        10_000_000..=9_999_999_999 => format!("{:.0} MB", b / 1e6),
+        _ => format!("{:.1} GB", b / 1e9),
+    }
+}
+
 /// Runs a scenario as `run` does, without printing.
 pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, CliError> {
     let s = scenario_for(args)?;
@@ -404,6 +428,20 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
             "--realtime paces the plant process by the wall clock; it cannot run --in-process"
                 .to_owned(),
         ));
+    }
+    if s.ticks() > LONG_RUN_TICKS {
+        eprintln!(
+            "group_proc: a long run: {} ticks ({:.0} s simulated){}",
+            s.ticks(),
+            s.ticks() as f64 * s.dt_s,
+            match &args.out {
+                Some(_) => format!(
+                    "; timeseries.csv will take about {}",
+                    human_bytes(csv_bytes_estimate(&s))
+                ),
+                None => String::new(),
+            }
+        );
     }
     let out_err = |path: &std::path::Path| {
         let path = path.display().to_string();
@@ -650,11 +688,12 @@ pub fn main(cli: Cli) -> u8 {
         Command::Validate { file } => match scenarios::load(&file) {
             Ok(s) => {
                 println!(
-                    "{file}: ok — {} robots, {} ticks of {} s, control {}",
+                    "{file}: ok — {} robots, {} ticks of {} s, control {}; with --out, timeseries.csv takes about {}",
                     s.robots.len(),
                     s.ticks(),
                     s.dt_s,
-                    s.control
+                    s.control,
+                    human_bytes(csv_bytes_estimate(&s))
                 );
                 Ok(0)
             }

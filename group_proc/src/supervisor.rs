@@ -375,7 +375,8 @@ impl Supervision<'_> {
         self.acknowledge(recorder, false)?;
         // the plant first: without it the run cannot go on
         let plant = self.table.poll(Role::Plant);
-        if plant.is_some_and(|s| !s.success()) {
+        // (a plant that dies once every row is recorded only waited to leave)
+        if plant.is_some_and(|s| !s.success()) && recorder.rows() < self.scenario.ticks() {
             self.node.drain(recorder)?;
             let tick = recorder.rows();
             recorder.plant_died();

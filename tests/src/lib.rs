@@ -267,6 +267,13 @@ impl Progress {
         }
     }
 
+    /// The next line, if one comes within `wait` (kept in `lines` too).
+    pub fn next_line_within(&mut self, wait: std::time::Duration) -> Option<String> {
+        let line = self.rx.recv_timeout(wait).ok()?;
+        self.lines.push(line.clone());
+        Some(line)
+    }
+
     /// The rest of stderr, once the child is done.
     pub fn rest(mut self) -> Vec<String> {
         self.lines.extend(self.rx.iter());
