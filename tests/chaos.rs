@@ -14,7 +14,6 @@
 use integration::{arg_of, children_of, cmdline, group_proc, summary, temp_dir};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
@@ -40,6 +39,8 @@ enum Fault {
 
 #[derive(Debug, Clone, Copy)]
 struct Case {
+    /// Printed with the case when it fails (it draws everything else).
+    #[allow(dead_code)]
     seed: u64,
     realtime: bool,
     on_failure: bool,

@@ -341,3 +341,50 @@ fn the_supervisor_records_in_bounded_memory() {
     );
     wait_all_gone(&[sup], Duration::from_secs(5));
 }
+
+/// A run over a million ticks says, in `validate` and before it starts, how many ticks
+/// and about how much disk its record takes.
+#[test]
+fn a_long_run_says_its_size_before_it_starts() {
+    let dir = temp_dir("long");
+    let file = integration::scenario_file(&dir, "paper-circle", "long", "");
+    let text = std::fs::read_to_string(&file)
+        .unwrap()
+        .replacen("dt_s = 0.01", "dt_s = 0.001", 1);
+    std::fs::write(&file, text).unwrap();
+    let v = group_proc().arg("validate").arg(&file).output().unwrap();
+    let said = String::from_utf8_lossy(&v.stdout).into_owned();
+    assert!(v.status.success(), "{said}");
+    assert!(
+        said.contains(" ticks of 0.001 s")
+            && said.contains("timeseries.csv takes about")
+            && said.contains("MB"),
+        "{said}"
+    );
+    let mut child = group_proc()
+        .args([
+            "run",
+            "--json",
+            "--until-s",
+            "2000",
+            "--dt-s",
+            "0.001",
+            "--out",
+        ])
+        .arg(dir.join("out"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut progress = integration::Progress::new(child.stderr.take().unwrap());
+    let line = wait_for("the size line", Duration::from_secs(10), || {
+        progress.next_line_within(Duration::from_millis(100))
+    });
+    assert!(
+        line.contains("2000000 ticks") && line.contains("GB"),
+        "{line}"
+    );
+    signal(child.id(), nix::sys::signal::Signal::SIGINT);
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130));
+}

@@ -265,6 +265,25 @@ impl Recorder {
             .is_some_and(|plant| Self::reported(ids, plant, &p.robots))
     }
 
+    /// Real time: the plant's records come in tick order, so ticks before the oldest
+    /// plant record pending that have none never will (the plant dropped them): they
+    /// are lost rows, and the robots' records of them go.
+    fn skip_lost(&mut self) {
+        let Some(first) = self
+            .pending
+            .iter()
+            .find(|(_, p)| p.plant.is_some())
+            .map(|(k, _)| *k)
+        else {
+            return;
+        };
+        if first > self.next_tick {
+            self.pending.retain(|k, _| *k >= first);
+            self.lost += first - self.next_tick;
+            self.next_tick = first;
+        }
+    }
+
     /// Whether every robot that took part in `plant`'s tick has its record in `robots`.
     fn reported(ids: &[u32], plant: &PlantTelemetry, robots: &[Option<RobotTelemetry>]) -> bool {
         ids.iter().zip(robots).all(|(id, r)| {
@@ -273,6 +292,9 @@ impl Recorder {
     }
 
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
+        if self.late_rows.is_some() {
+            self.skip_lost();
+        }
         let newest = self.pending.last_key_value().map(|(k, _)| *k);
         while let Some(entry) = self.pending.first_entry() {
             let tick = *entry.key();
@@ -390,5 +412,133 @@ impl TelemetrySink for Recorder {
         let tick = self.next_tick;
         self.metrics.hosts(tick, s);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every record of a short in-process run, in the order the engine made them.
+    #[derive(Default)]
+    struct Tape {
+        plant: Vec<PlantTelemetry>,
+        robots: Vec<RobotTelemetry>,
+    }
+
+    impl TelemetrySink for Tape {
+        fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
+            self.plant.push(*t);
+            Ok(())
+        }
+        fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
+            self.robots.push(*t);
+            Ok(())
+        }
+    }
+
+    fn scenario(ticks: u64) -> Scenario {
+        let mut s = crate::scenarios::load("paper-circle").unwrap();
+        s.duration_s = Some(ticks as f64 * s.dt_s);
+        s
+    }
+
+    fn tape(s: &Scenario) -> Tape {
+        let mut t = Tape::default();
+        crate::engine::run(s, None, &mut t).unwrap();
+        t
+    }
+
+    #[test]
+    fn every_record_in_makes_every_row() {
+        let s = scenario(50);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap();
+        // robots' records first, the plant's after: as the supervisor drains
+        for x in &t.robots {
+            r.robot(x).unwrap();
+        }
+        for p in &t.plant {
+            r.plant(p).unwrap();
+        }
+        let done = r.finish().unwrap();
+        assert_eq!(
+            (done.rows, done.lost_rows, done.incomplete_rows),
+            (50, 0, 0)
+        );
+    }
+
+    #[test]
+    fn real_time_rows_whose_plant_record_never_came_are_counted_lost() {
+        let s = scenario(400);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
+        for tick in 0..400u64 {
+            for x in t.robots.iter().filter(|x| x.tick == tick) {
+                r.robot(x).unwrap();
+            }
+            if !(100..130).contains(&tick) {
+                r.plant(&t.plant[tick as usize]).unwrap();
+            }
+        }
+        let done = r.finish().unwrap();
+        assert_eq!(
+            (done.rows, done.lost_rows, done.incomplete_rows),
+            (370, 30, 0)
+        );
+    }
+
+    #[test]
+    fn the_first_unwritten_row_says_what_it_waits_for() {
+        let s = scenario(10);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap();
+        let of = |tick: u64, id: u32| {
+            *t.robots
+                .iter()
+                .find(|x| x.tick == tick && x.robot == id)
+                .unwrap()
+        };
+        assert_eq!(r.waiting_for(), None);
+        assert!(r.reported_next().is_empty());
+        r.robot(&of(0, 1)).unwrap();
+        r.robot(&of(0, 3)).unwrap();
+        // the plant's record has not come: it waits for robot 2's command
+        assert_eq!(r.waiting_for(), None);
+        assert_eq!(r.reported_next(), vec![1, 3]);
+        r.plant(&t.plant[0]).unwrap();
+        // now only the record of robot 2 holds the row back
+        assert_eq!(r.waiting_for(), Some(vec![2]));
+        r.robot(&of(0, 2)).unwrap();
+        assert_eq!(r.rows(), 1);
+        assert_eq!(r.written(), 1);
+    }
+
+    #[test]
+    fn the_plot_trace_stays_bounded_however_long_the_run() {
+        let mut tr = Trace {
+            stride: 1,
+            ..Trace::default()
+        };
+        let mut kept = 0u64;
+        for row in 0..200_000u64 {
+            if tr.keep_next() {
+                tr.t.push(row as f64);
+                tr.sync_error_ms.push(0.0);
+                kept += 1;
+            }
+            assert!(tr.t.len() <= TRACE_POINTS);
+        }
+        assert!(
+            tr.stride.is_power_of_two() && tr.stride >= 8,
+            "{}",
+            tr.stride
+        );
+        assert!(tr.t.len() > TRACE_POINTS / 2, "{}", tr.t.len());
+        assert!(kept > tr.t.len() as u64);
+        // the points left are evenly spaced, a stride apart, from the first row
+        let step = tr.t[1] - tr.t[0];
+        assert!(tr.t.windows(2).all(|w| w[1] - w[0] == step), "uneven");
+        assert_eq!(tr.t[0], 0.0);
     }
 }

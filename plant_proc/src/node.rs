@@ -243,6 +243,8 @@ struct Heard {
     hinted: Option<u64>,
     /// Past start-up.
     ticking: bool,
+    /// Ticks whose record was sent and not yet acknowledged, oldest first.
+    in_flight: std::collections::VecDeque<u64>,
 }
 
 impl Heard {
@@ -303,6 +305,9 @@ impl Heard {
         transport::drain(&ports.ack, &ports.ack_name, |a| {
             self.acked = self.acked.max(a.rows)
         })?;
+        while self.in_flight.front().is_some_and(|&k| k < self.acked) {
+            self.in_flight.pop_front();
+        }
         Ok(())
     }
 
@@ -501,14 +506,14 @@ fn run_ticks(
             plant,
             &mut heard,
             ctx,
-            k,
             last || !ctx.realtime,
             &check,
         )? {
             return Ok(Outcome::Stopped);
         }
-        if k < heard.acked + RECORD_WINDOW {
+        if heard.in_flight.len() < RECORD_WINDOW as usize {
             transport::send(&ports.telemetry, record, &ports.telemetry_name)?;
+            heard.in_flight.push_back(k);
         }
 
         // the supervisor's barrier: kills at k, restarts at k + 1
@@ -582,26 +587,28 @@ impl Deadlines {
     }
 }
 
-/// Room in the record's window for tick `k`'s record. Past half the window the
-/// supervisor is asked to drain now; past the whole window the plant waits for it if
-/// `wait` (lockstep), else the record is dropped. Returns whether a stop came meanwhile.
+/// Room in the record's window for the next record: records sent and not yet
+/// acknowledged stay under [`RECORD_WINDOW`]. Past half the window the supervisor is
+/// asked to drain now; with the window full the plant waits for it if `wait`
+/// (lockstep), else the record is dropped (real time: the recorder counts the row
+/// lost). Returns whether a stop came meanwhile.
 fn make_room(
     ports: &Ports,
     plant: &mut Plant,
     heard: &mut Heard,
     ctx: &RunContext,
-    k: u64,
     wait: bool,
     check: &impl Fn(&mut Plant, &Heard, &mut Watch, &[u32]) -> Result<bool, NodeError>,
 ) -> Result<bool, NodeError> {
-    if k < heard.acked + RECORD_WINDOW / 2 {
+    let half = RECORD_WINDOW as usize / 2;
+    if heard.in_flight.len() < half {
         return Ok(false);
     }
     heard.take_acks(ports)?;
     let mut watch = Watch(Instant::now());
-    while k >= heard.acked + RECORD_WINDOW / 2 {
+    while heard.in_flight.len() >= half {
         heard.hint(ports)?;
-        if k < heard.acked + RECORD_WINDOW || !wait {
+        if heard.in_flight.len() < RECORD_WINDOW as usize || !wait {
             break;
         }
         heard.wake(ports, plant, &ctx.waiter, WAIT_SLICE)?;
