@@ -415,7 +415,7 @@ pub fn human_bytes(bytes: u64) -> String {
     match bytes {
         0..=9_999 => format!("{bytes} B"),
         10_000..=9_999_999 => format!("{:.0} kB", b / 1e3),
-        10_000_000..=9_999_999_999 => format!("{:.0} MB", b / 1e6),
+        10_000_000..=999_999_999 => format!("{:.0} MB", b / 1e6),
         _ => format!("{:.1} GB", b / 1e9),
     }
 }

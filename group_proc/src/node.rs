@@ -190,7 +190,7 @@ impl SupervisorNode {
         self.control(control_kind::ROBOT_GONE, robot, 0)
     }
 
-    /// Tells the plant that a fresh process of robot `robot` is starting.
+    /// Tells the plant that robot `robot`'s process died and a fresh one is starting.
     pub fn robot_back(&self, robot: u32) -> Result<(), IpcError> {
         self.control(control_kind::ROBOT_BACK, robot, 0)
     }

@@ -451,7 +451,6 @@ impl Supervision<'_> {
             );
             self.deaths.push((id, describe(status)));
             self.node.cleanup_dead_nodes();
-            self.node.robot_gone(id)?;
             let n = self.restarts.entry(id).or_insert(0);
             if self.opts.restart_policy == RestartPolicy::OnFailure
                 && *n < self.opts.max_restarts
@@ -461,6 +460,8 @@ impl Supervision<'_> {
                 *n += 1;
                 self.table.restart(Role::Robot(id))?;
                 self.node.robot_back(id)?;
+            } else {
+                self.node.robot_gone(id)?;
             }
         }
         Ok(())

@@ -6,5 +6,6 @@
 //! * [`node`] — the only module that talks to iceoryx2
 
 pub mod model;
+#[cfg(feature = "ipc")]
 pub mod node;
 pub mod plant;

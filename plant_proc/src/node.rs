@@ -288,7 +288,11 @@ impl Heard {
                 self.back.remove(&m.robot);
                 self.dead.insert(m.robot);
             }
+            // the old process died and a fresh one is starting (one message, so a
+            // death before the first tick never lets the plant start without it)
             control_kind::ROBOT_BACK => {
+                plant.set_gone(m.robot, true);
+                self.ready.remove(&m.robot);
                 self.dead.remove(&m.robot);
                 self.back.insert(m.robot);
             }

@@ -19,6 +19,7 @@ pub mod estimator;
 pub mod feedback;
 pub mod kinematic;
 pub mod links;
+#[cfg(feature = "ipc")]
 pub mod node;
 pub mod reference;
 pub mod robot;

@@ -15,6 +15,27 @@ pub fn die_with_parent(supervisor_pid: Option<u32>) {
     }
 }
 
+/// The signals that end a child cleanly once iceoryx2's handler is installed.
+fn termination_signals() -> nix::sys::signal::SigSet {
+    let mut set = nix::sys::signal::SigSet::empty();
+    set.add(nix::sys::signal::Signal::SIGTERM);
+    set.add(nix::sys::signal::Signal::SIGINT);
+    set
+}
+
+/// Holds SIGTERM and SIGINT back (pending, not lost) until
+/// [`release_termination_signals`]: a child told to stop in its first milliseconds —
+/// before iceoryx2 installed the handler that turns the signal into a clean exit — would
+/// otherwise die at once and leave its files behind.
+pub fn hold_termination_signals() {
+    let _ = termination_signals().thread_block();
+}
+
+/// Lets SIGTERM and SIGINT through again (one that came meanwhile is delivered now).
+pub fn release_termination_signals() {
+    let _ = termination_signals().thread_unblock();
+}
+
 /// Where a child process belongs: its run, its supervisor, the run's folder.
 #[derive(Debug, Clone)]
 pub struct RunContext {
@@ -102,9 +123,12 @@ pub enum ChildError {
 }
 
 impl ChildArgs {
-    /// Ties this process to its supervisor ([`die_with_parent`]), reads the scenario
-    /// and builds the run context.
+    /// Ties this process to its supervisor ([`die_with_parent`]), holds the termination
+    /// signals until the process has joined the run ([`hold_termination_signals`]),
+    /// reads the scenario and builds the run context.
     pub fn load(&self) -> Result<(crate::scenario::Scenario, RunContext), ChildError> {
+        // (released by `Transport::join` once iceoryx2 handles them)
+        hold_termination_signals();
         die_with_parent(self.supervisor_pid);
         let path = self.scenario.display().to_string();
         let text = std::fs::read_to_string(&self.scenario).map_err(|source| ChildError::Read {

@@ -6,12 +6,14 @@
 //! * [`scenario`] — the TOML scenario format and its resolution into run parameters,
 //! * [`transport`] — the iceoryx2 plumbing every process shares (config, ports, waits).
 
+#[cfg(feature = "ipc")]
 pub mod child;
 pub mod geometry;
 pub mod messages;
 pub mod placement;
 pub mod scenario;
 pub mod services;
+#[cfg(feature = "ipc")]
 pub mod transport;
 pub mod wire;
 

@@ -5,6 +5,7 @@
 //! separately still agree on it. Boolean facts travel as bits of a `flags` word.
 
 use crate::MAX_ROBOTS;
+#[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// `PlantState::flags`: the base limited the last linear command (|u_v| > v_max).
@@ -22,8 +23,12 @@ pub const NO_COMMAND: u32 = 1 << 4;
 
 /// What the plant tells robot i at the start of tick k (service `state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PlantState")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::PlantState")
+)]
 pub struct PlantState {
     /// Lockstep tick index k; the state is the one at t = k·dt.
     pub tick: u64,
@@ -47,8 +52,12 @@ pub struct PlantState {
 
 /// The velocity command robot i sends to its base for tick k (service `cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::VelocityCommand")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::VelocityCommand")
+)]
 pub struct VelocityCommand {
     /// The tick whose state this command answers.
     pub tick: u64,
@@ -66,8 +75,8 @@ pub struct VelocityCommand {
 
 /// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (model.md §8).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("formation::Echo")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("formation::Echo"))]
 pub struct Echo {
     /// 1 when the sender has heard from this neighbour, else 0 and the stamps are unset.
     pub valid: u32,
@@ -81,8 +90,12 @@ pub struct Echo {
 
 /// One robot's entry of the group error table (model.md §7, formation feedback).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("formation::ErrorEntry")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::ErrorEntry")
+)]
 pub struct ErrorEntry {
     /// 1 when the entry holds a value.
     pub valid: u32,
@@ -101,8 +114,12 @@ pub const REJOINING: u32 = 1 << 1;
 
 /// What robot j tells its neighbours once a tick (service `peer/j`, model.md §16 step 7).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PeerMessage")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::PeerMessage")
+)]
 pub struct PeerMessage {
     /// The sender's tick index.
     pub tick: u64,
@@ -155,8 +172,12 @@ impl PeerMessage {
 
 /// Per directed link j → i, as counted by the receiver i.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("formation::LinkStats")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::LinkStats")
+)]
 pub struct LinkStats {
     /// Messages j sent that reached i's hold queue.
     pub sent: u32,
@@ -172,8 +193,12 @@ pub const TELEMETRY_STARTED: u32 = 1 << 0;
 /// What robot i reports to the supervisor every tick (service `telemetry/robot/i`).
 /// Used for metrics and logs only, never for control.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::RobotTelemetry")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::RobotTelemetry")
+)]
 pub struct RobotTelemetry {
     /// Tick index k.
     pub tick: u64,
@@ -215,8 +240,12 @@ pub struct RobotTelemetry {
 
 /// One robot's row inside [`PlantTelemetry`].
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("formation::PlantRobotRecord")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::PlantRobotRecord")
+)]
 pub struct PlantRobotRecord {
     /// Flags of the robot's [`PlantState`] at this tick.
     pub flags: u32,
@@ -240,8 +269,12 @@ pub struct PlantRobotRecord {
 /// tick's commands are in, so [`GONE`] says exactly which robots took part in tick k
 /// (service `telemetry/plant`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::PlantTelemetry")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::PlantTelemetry")
+)]
 pub struct PlantTelemetry {
     /// Tick index k.
     pub tick: u64,
@@ -274,7 +307,8 @@ pub mod control_kind {
     pub const STOP: u32 = 1;
     /// Robot `robot` died (its process is gone): do not wait for it any more.
     pub const ROBOT_GONE: u32 = 2;
-    /// A fresh process of robot `robot` was started: take it back once it is ready.
+    /// Robot `robot`'s process died and a fresh one was started: do not wait for the
+    /// dead one; take the new one back once it is ready.
     pub const ROBOT_BACK: u32 = 3;
     /// The supervisor releases the barrier of tick `tick`.
     pub const RELEASE: u32 = 4;
@@ -284,8 +318,12 @@ pub mod control_kind {
 /// including) `rows` is recorded. The plant runs at most a window of ticks ahead of it,
 /// and nobody leaves the run before the last row is in, so telemetry is never lost.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::RecordAck")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::RecordAck")
+)]
 pub struct RecordAck {
     /// Rows recorded so far.
     pub rows: u64,
@@ -293,8 +331,12 @@ pub struct RecordAck {
 
 /// Supervisor → every process (service `control`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::ControlMessage")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::ControlMessage")
+)]
 pub struct ControlMessage {
     /// One of [`control_kind`].
     pub kind: u32,
@@ -306,8 +348,12 @@ pub struct ControlMessage {
 
 /// `group_proc bench`: a plant state stamped when it was sent (service `bench/state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::BenchState")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::BenchState")
+)]
 pub struct BenchState {
     /// Sample number.
     pub seq: u64,
@@ -320,8 +366,12 @@ pub struct BenchState {
 /// `group_proc bench`: the answer, stamped when the state arrived (service
 /// `bench/cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::BenchCmd")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::BenchCmd")
+)]
 pub struct BenchCmd {
     /// The sample number it answers.
     pub seq: u64,
@@ -333,8 +383,12 @@ pub struct BenchCmd {
 
 /// One host's bridge as [`BridgeStatus`] reports it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("formation::BridgeHostStatus")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::BridgeHostStatus")
+)]
 pub struct BridgeHostStatus {
     /// 1 while the first host's bridge hears this host's bridge (its Zenoh liveliness
     /// token is present); always 1 for the first host itself.
@@ -365,8 +419,12 @@ pub struct BridgeHostStatus {
 /// The first host's bridge → the supervisor, about every host of the run, once a
 /// second and whenever a host goes down or comes back (service `bridge/status`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("formation::BridgeStatus")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::BridgeStatus")
+)]
 pub struct BridgeStatus {
     /// Hosts of the run; entries past it are unused.
     pub hosts: u32,

@@ -214,6 +214,9 @@ impl Transport {
             .signal_handling_mode(mode)
             .create::<Ipc>()
             .map_err(|e| err(format!("{e:?}")))?;
+        if handle_signals {
+            crate::child::release_termination_signals();
+        }
         Ok(Self {
             node,
             config,
