@@ -1,4 +1,4 @@
-//! The command line of `group_proc`: `run`, `scenarios`, `validate`.
+//! The command line of `group_proc`: `run`, `paper`, `clean`, `scenarios`, `validate`, …
 
 use crate::engine;
 use crate::plot::{self, PlotError};
@@ -103,6 +103,16 @@ pub enum Command {
         #[arg(long)]
         run: String,
     },
+    /// Remove what runs whose processes are all dead left behind (a `kill -9` of a whole
+    /// run, say): their iceoryx2 files in /dev/shm and /tmp/iceoryx2 and their run
+    /// folders formation-fm_* in the temp folder; every `run` does it as it starts.
+    /// A run is left alone while its supervisor holds its folder's lock, or any of its
+    /// processes or iceoryx2 nodes is alive. Prints each path removed and a total.
+    Clean {
+        /// Only list what would be removed; remove nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
     /// Check a scenario file and explain every problem in it.
     Validate {
         /// The scenario file (TOML) or an embedded scenario's name.
@@ -185,9 +195,13 @@ pub struct RunArgs {
     #[arg(long)]
     pub json: bool,
     /// Write timeseries.csv (one row per tick, as the run goes), summary.json and the
-    /// resolved scenario.toml into this folder.
+    /// resolved scenario.toml into this folder. One run at a time: a folder another run
+    /// writes into is refused, and one holding a finished run's results needs --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace the results of an earlier run in the --out folder.
+    #[arg(long, requires = "out")]
+    pub force: bool,
     /// Stop the run after this much simulated time, s.
     #[arg(long)]
     pub until_s: Option<f64>,
@@ -277,6 +291,7 @@ impl Default for RunArgs {
             in_process: false,
             json: false,
             out: None,
+            force: false,
             until_s: None,
             kappa: None,
             no_sync: false,
@@ -320,6 +335,10 @@ pub enum CliError {
     /// A figure could not be drawn: exit code 1.
     #[error(transparent)]
     Plot(#[from] PlotError),
+    /// The --out folder is another run's (busy, or its results without --force): exit
+    /// code 2.
+    #[error(transparent)]
+    Out(#[from] crate::stale::OutError),
     /// Writing an output failed: exit code 1.
     #[error("cannot write {path}: {source}")]
     Output {
@@ -335,6 +354,8 @@ impl CliError {
     pub fn exit_code(&self) -> u8 {
         match self {
             CliError::Load(_) | CliError::Scenario(_) | CliError::Usage(_) => 2,
+            CliError::Out(crate::stale::OutError::Io { .. }) => 1,
+            CliError::Out(_) => 2,
             _ => 1,
         }
     }
@@ -394,8 +415,15 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         let path = path.display().to_string();
         move |source| CliError::Output { path, source }
     };
+    // held until the run's last file is written
+    let _out_lock = match &args.out {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(out_err(dir))?;
+            Some(crate::stale::OutLock::acquire(dir, args.force)?)
+        }
+        None => None,
+    };
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).map_err(out_err(dir))?;
         let file = dir.join("scenario.toml");
         std::fs::write(&file, s.to_toml()?).map_err(out_err(&file))?;
     }
@@ -434,6 +462,16 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
             },
             realtime: args.realtime,
         };
+        // what runs whose processes all died left behind
+        let cleaned = crate::stale::clean(false);
+        if !cleaned.paths.is_empty() {
+            eprintln!(
+                "group_proc: removed {} files and folders ({:.1} MB) left by {} dead run(s)",
+                cleaned.paths.len(),
+                cleaned.bytes as f64 / 1e6,
+                cleaned.runs.len()
+            );
+        }
         let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
         (done.ending, done.prefix.to_string())
     };
@@ -612,6 +650,15 @@ pub fn main(cli: Cli) -> u8 {
                     .map(|_| 0)
                     .map_err(|e| CliError::Runtime(format!("bridge: {e}")))
             })
+        }
+        Command::Clean { dry_run } => {
+            let report = crate::stale::clean(dry_run);
+            let verb = if dry_run { "would remove" } else { "removed" };
+            for p in &report.paths {
+                println!("{verb} {}", p.display());
+            }
+            println!("{}", report.total());
+            Ok(0)
         }
         Command::Scenarios => {
             for e in EMBEDDED {

@@ -16,6 +16,7 @@
 //! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
 //! * [`netns`] — two hosts on one machine, for tests and benchmarks
 //! * [`remote`] — the supervisor's side of the other hosts
+//! * [`stale`] — run folders and their locks, dead runs' leftovers, `--out` locks
 
 pub mod bench;
 pub mod bridge;
@@ -31,5 +32,6 @@ pub mod plot;
 pub mod record;
 pub mod remote;
 pub mod scenarios;
+pub mod stale;
 pub mod summary;
 pub mod supervisor;

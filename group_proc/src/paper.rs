@@ -113,6 +113,8 @@ pub fn run_all(
         let name = format!("{}--{}", s.name, crate::summary::variant(&s));
         progress(&name);
         args.out = out.map(|d| d.join(&name));
+        // the subfolders are this command's own: an earlier `paper`'s results are replaced
+        args.force = true;
         summaries.push(cli::run(&args, Arc::new(AtomicBool::new(false)))?.summary);
     }
     Ok(summaries)

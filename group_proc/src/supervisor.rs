@@ -193,7 +193,7 @@ impl Proc {
 /// it and removes the files, whatever path the supervisor leaves by.
 struct Run {
     prefix: RunPrefix,
-    dir: PathBuf,
+    dir: crate::stale::RunDir,
     common: Vec<String>,
     robot_bin: PathBuf,
     plant: Option<Proc>,
@@ -259,7 +259,7 @@ impl Drop for Run {
         self.stop(STOP_GRACE);
         self.stop_bridge();
         transport::remove_run_files(&self.prefix);
-        let _ = std::fs::remove_dir_all(&self.dir);
+        self.dir.remove();
     }
 }
 
@@ -352,11 +352,11 @@ pub fn run_processes(
         let path = path.display().to_string();
         move |source| SupervisorError::Io { path, source }
     };
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let run_dir = crate::stale::RunDir::create(&dir).map_err(io(&dir))?;
     let scenario_file = dir.join("scenario.toml");
     let mut run = Run {
         prefix: prefix.clone(),
-        dir: dir.clone(),
+        dir: run_dir,
         common: vec![
             "--scenario".to_owned(),
             scenario_file.display().to_string(),

@@ -1,0 +1,733 @@
+//! What runs leave behind, and who may write where.
+//!
+//! * [`RunDir`] — a run's folder `temp_dir()/formation-<prefix>`, created fresh (mode
+//!   0700, never through an existing path or link) with a `lock` file inside on which the
+//!   supervisor holds an exclusive `flock` for the run's life. The kernel releases the
+//!   lock when the process dies, however it dies, so "someone holds the lock" tells a
+//!   live run from a dead one without trusting a pid.
+//! * [`scan`] / [`clean`] — the leftovers of runs whose processes are all dead (a
+//!   `kill -9` of every process at once, a supervisor killed while it started): their
+//!   files in `/dev/shm` and the iceoryx2 root folder and their run folders. `group_proc
+//!   clean` removes them on demand, every multi-process `run` as it starts.
+//! * [`OutLock`] — one run at a time in an `--out` folder, and a finished run's files
+//!   replaced only with `--force`.
+//!
+//! A run is recognised by its prefix `fm_<pid>_<clock>_<count>_` (see
+//! [`RunPrefix::unique`]), across hosts `<run>h<k>_` per host, which belong to the run.
+//! It is left alone while any of these holds: its run folder's lock is held (or cannot
+//! be probed: someone else's), the process that named it (the pid in the prefix) is
+//! alive, a process with the run's `--prefix` or `--run` on its command line is alive
+//! (a dead supervisor's children finish and clean up after themselves), or one of its
+//! iceoryx2 nodes is alive (or cannot be probed). Only then are its dead nodes'
+//! resources removed with iceoryx2's own cleanup, then every file named with its
+//! prefix, then its run folders. Nothing that does not match these names is touched
+//! (tests' `formation-test-*` folders, benchmarks' `formation-bench-*`, other programs').
+
+use iceoryx2::prelude::*;
+use nix::fcntl::{Flock, FlockArg, OFlag};
+use shared_types::services::RunPrefix;
+use shared_types::transport::{self, Ipc, ICEORYX2_ROOT};
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::io::{self, Read, Write};
+use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt};
+use std::path::{Path, PathBuf};
+
+/// The name of the lock file in a run's folder.
+pub const LOCK_FILE: &str = "lock";
+/// Run folders are named `formation-<prefix>`.
+const RUN_DIR_PREFIX: &str = "formation-";
+/// The lock file of an `--out` folder.
+pub const OUT_LOCK_FILE: &str = ".formation.lock";
+/// The files that say an `--out` folder holds a run's results.
+pub const RUN_OUTPUTS: [&str; 2] = ["timeseries.csv", "summary.json"];
+
+/// The folder of run `prefix`: `temp_dir()/formation-<prefix>`.
+pub fn run_dir_path(prefix: &RunPrefix) -> PathBuf {
+    std::env::temp_dir().join(format!("{RUN_DIR_PREFIX}{prefix}"))
+}
+
+/// Opens `path` for a lock: created if `create_new` (and then it must not exist), never
+/// through a symbolic link, mode 0600.
+fn open_lock_file(path: &Path, create_new: bool, create: bool) -> io::Result<File> {
+    let mut o = std::fs::OpenOptions::new();
+    o.read(true)
+        .mode(0o600)
+        .custom_flags(OFlag::O_NOFOLLOW.bits() | OFlag::O_CLOEXEC.bits());
+    if create_new {
+        o.write(true).create_new(true);
+    } else if create {
+        o.write(true).create(true);
+    }
+    o.open(path)
+}
+
+/// The facts a lock file holds, written by its holder.
+fn lock_text() -> String {
+    let started = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    format!("pid {}\nstarted {started}\n", std::process::id())
+}
+
+/// The pid a lock file names, if it names one.
+fn lock_pid(file: &mut File) -> Option<u32> {
+    let mut text = String::new();
+    file.read_to_string(&mut text).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("pid "))
+        .and_then(|p| p.trim().parse().ok())
+}
+
+/// A run's folder, held for the run's life (see the module's doc). Dropping it removes
+/// the folder, then releases the lock.
+#[derive(Debug)]
+pub struct RunDir {
+    path: PathBuf,
+    lock: Option<Flock<File>>,
+}
+
+impl RunDir {
+    /// Creates the folder `path` (mode 0700) with its lock file and takes the lock. Fails
+    /// if anything is at `path` already — a folder, a file or a symbolic link, which is
+    /// not followed.
+    pub fn create(path: &Path) -> io::Result<RunDir> {
+        std::fs::DirBuilder::new().mode(0o700).create(path)?;
+        // from here the folder is ours: a failure below removes it again
+        let mut dir = RunDir {
+            path: path.to_path_buf(),
+            lock: None,
+        };
+        let file = open_lock_file(&path.join(LOCK_FILE), true, true)?;
+        let mut lock = Flock::lock(file, FlockArg::LockExclusiveNonblock)
+            .map_err(|(_, errno)| io::Error::from(errno))?;
+        lock.write_all(lock_text().as_bytes())?;
+        dir.lock = Some(lock);
+        Ok(dir)
+    }
+
+    /// The folder of run `prefix` ([`run_dir_path`]), created as [`RunDir::create`] does.
+    pub fn for_prefix(prefix: &RunPrefix) -> io::Result<RunDir> {
+        RunDir::create(&run_dir_path(prefix))
+    }
+
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Removes the folder while still holding its lock, then releases the lock.
+    pub fn remove(&mut self) {
+        if self.lock.is_some() || self.path.exists() {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+        self.lock = None;
+    }
+}
+
+impl Drop for RunDir {
+    fn drop(&mut self) {
+        self.remove();
+    }
+}
+
+/// Whether the lock file in run folder `dir` is held by someone (or cannot be probed:
+/// someone else's folder, say). A folder without a lock file is not held.
+fn held(dir: &Path) -> bool {
+    match open_lock_file(&dir.join(LOCK_FILE), false, false) {
+        Ok(file) => match Flock::lock(file, FlockArg::LockExclusiveNonblock) {
+            Ok(_probe) => false,
+            Err(_) => true,
+        },
+        Err(e) => e.kind() != io::ErrorKind::NotFound,
+    }
+}
+
+/// Splits a file name that starts with a run prefix: (the run's prefix
+/// `fm_<hex>_<hex>_<hex>_`, the full prefix — the run's with its host part `h<k>_`, if
+/// any).
+fn parse_prefix(name: &str) -> Option<(&str, &str)> {
+    let b = name.as_bytes();
+    let mut i = "fm_".len();
+    if !name.starts_with("fm_") {
+        return None;
+    }
+    for _ in 0..3 {
+        let start = i;
+        while i < b.len() && (b[i].is_ascii_digit() || (b'a'..=b'f').contains(&b[i])) {
+            i += 1;
+        }
+        if i == start || i >= b.len() || b[i] != b'_' {
+            return None;
+        }
+        i += 1;
+    }
+    let run = &name[..i];
+    let mut j = i;
+    if j < b.len() && b[j] == b'h' {
+        j += 1;
+        let start = j;
+        while j < b.len() && b[j].is_ascii_digit() {
+            j += 1;
+        }
+        if j > start && j < b.len() && b[j] == b'_' {
+            return Some((run, &name[..=j]));
+        }
+    }
+    Some((run, run))
+}
+
+/// The pid a run's prefix names (the process that named the run: its supervisor).
+fn creator(run: &str) -> Option<u32> {
+    let hex = run.strip_prefix("fm_")?.split('_').next()?;
+    u32::from_str_radix(hex, 16).ok()
+}
+
+/// Whether process `pid` exists and has not exited (a zombie has).
+fn process_alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rfind(')')
+            .is_some_and(|i| !s[i + 1..].trim_start().starts_with('Z'))
+    })
+}
+
+/// The values of `--prefix` and `--run` on the command lines of every live process.
+fn prefixes_in_use() -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(bytes) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = bytes.split(|&c| c == 0).collect();
+        let mut found = Vec::new();
+        for w in args.windows(2) {
+            if w[0] == b"--prefix" || w[0] == b"--run" {
+                found.push(String::from_utf8_lossy(w[1]).into_owned());
+            }
+        }
+        if !found.is_empty() && process_alive(pid) {
+            out.extend(found);
+        }
+    }
+    out
+}
+
+/// Whether a node of iceoryx2 prefix `prefix` is alive, or cannot be told dead.
+fn nodes_alive(prefix: &str) -> bool {
+    let Ok(config) = RunPrefix::new(prefix)
+        .map_err(|_| ())
+        .and_then(|p| transport::config(&p).map_err(|_| ()))
+    else {
+        return false;
+    };
+    let mut alive = false;
+    let _ = Node::<Ipc>::list(&config, |state| {
+        if matches!(state, NodeState::Alive(_) | NodeState::Inaccessible(_)) {
+            alive = true;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}
+
+/// Removes the resources of every dead iceoryx2 node of prefix `prefix` with
+/// iceoryx2's own cleanup.
+fn remove_dead_nodes(prefix: &str) {
+    let Ok(config) = RunPrefix::new(prefix)
+        .map_err(|_| ())
+        .and_then(|p| transport::config(&p).map_err(|_| ()))
+    else {
+        return;
+    };
+    let _ = Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Dead(view) = state {
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+}
+
+/// Where leftovers are looked for.
+#[derive(Debug, Clone)]
+struct Roots {
+    /// Folders whose entries (and, recursively, sub-folders' entries) are named with a
+    /// prefix: `/dev/shm`, the iceoryx2 root.
+    ipc: Vec<PathBuf>,
+    /// The folder of the run folders.
+    tmp: PathBuf,
+}
+
+impl Roots {
+    fn system() -> Self {
+        Roots {
+            ipc: vec![PathBuf::from("/dev/shm"), PathBuf::from(ICEORYX2_ROOT)],
+            tmp: std::env::temp_dir(),
+        }
+    }
+}
+
+/// What one run left: its full prefixes, its files and its run folders.
+#[derive(Debug, Default, Clone)]
+struct Found {
+    prefixes: BTreeSet<String>,
+    files: BTreeSet<PathBuf>,
+    folders: BTreeSet<PathBuf>,
+}
+
+fn walk(dir: &Path, runs: &mut BTreeMap<String, Found>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if let Some((run, full)) = parse_prefix(&name) {
+            let f = runs.entry(run.to_owned()).or_default();
+            f.prefixes.insert(full.to_owned());
+            f.files.insert(e.path());
+        } else if e.file_type().is_ok_and(|t| t.is_dir()) {
+            walk(&e.path(), runs);
+        }
+    }
+}
+
+fn collect(roots: &Roots) -> BTreeMap<String, Found> {
+    let mut runs = BTreeMap::new();
+    for root in &roots.ipc {
+        walk(root, &mut runs);
+    }
+    if let Ok(entries) = std::fs::read_dir(&roots.tmp) {
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            let Some(rest) = name.strip_prefix(RUN_DIR_PREFIX) else {
+                continue;
+            };
+            // exactly a run's prefix, nothing else (not formation-test-*, -bench-*)
+            if let Some((run, full)) = parse_prefix(rest).filter(|(_, full)| *full == rest) {
+                let f = runs.entry(run.to_owned()).or_default();
+                f.prefixes.insert(full.to_owned());
+                f.folders.insert(e.path());
+            }
+        }
+    }
+    runs
+}
+
+/// Whether run `run` is alive (see the module's doc).
+fn live(run: &str, found: &Found, in_use: &BTreeSet<String>) -> bool {
+    creator(run).is_some_and(|pid| pid == std::process::id() || process_alive(pid))
+        || found.folders.iter().any(|d| held(d))
+        || in_use.iter().any(|p| p.starts_with(run))
+        || found.prefixes.iter().any(|p| nodes_alive(p))
+}
+
+/// The leftovers of one dead run.
+#[derive(Debug, Clone)]
+pub struct Stale {
+    /// The run's prefix.
+    pub run: String,
+    /// Its files and folders in `/dev/shm` and the iceoryx2 root, then its run folders.
+    pub paths: Vec<PathBuf>,
+    /// Their size, bytes.
+    pub bytes: u64,
+    prefixes: Vec<String>,
+}
+
+/// What a look for leftovers found.
+#[derive(Debug, Clone, Default)]
+pub struct Scan {
+    /// The runs whose processes are all dead, with what they left.
+    pub stale: Vec<Stale>,
+    /// How many runs with files here are alive (left alone).
+    pub live: usize,
+}
+
+fn size(path: &Path) -> u64 {
+    let Ok(meta) = std::fs::symlink_metadata(path) else {
+        return 0;
+    };
+    if meta.is_dir() {
+        std::fs::read_dir(path)
+            .map(|entries| entries.flatten().map(|e| size(&e.path())).sum())
+            .unwrap_or(0)
+    } else {
+        meta.len()
+    }
+}
+
+fn scan_in(roots: &Roots) -> Scan {
+    let runs = collect(roots);
+    let in_use = prefixes_in_use();
+    let mut scan = Scan::default();
+    for (run, found) in runs {
+        if live(&run, &found, &in_use) {
+            scan.live += 1;
+            continue;
+        }
+        let paths: Vec<PathBuf> = found
+            .files
+            .iter()
+            .chain(found.folders.iter())
+            .cloned()
+            .collect();
+        scan.stale.push(Stale {
+            bytes: paths.iter().map(|p| size(p)).sum(),
+            run,
+            paths,
+            prefixes: found.prefixes.into_iter().collect(),
+        });
+    }
+    scan
+}
+
+/// Finds the leftovers of every dead run on this machine; removes nothing.
+pub fn scan() -> Scan {
+    scan_in(&Roots::system())
+}
+
+/// What [`clean`] did.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    /// Only looked.
+    pub dry_run: bool,
+    /// The dead runs whose leftovers were removed (or would be).
+    pub runs: Vec<String>,
+    /// Every path removed (or that would be).
+    pub paths: Vec<PathBuf>,
+    /// Their size, bytes.
+    pub bytes: u64,
+    /// Runs left alone because they are alive.
+    pub live: usize,
+}
+
+impl Report {
+    /// One line: how much of how many runs, and how many live ones were left alone.
+    pub fn total(&self) -> String {
+        let live = match self.live {
+            0 => String::new(),
+            1 => "; 1 live run left alone".to_owned(),
+            n => format!("; {n} live runs left alone"),
+        };
+        if self.paths.is_empty() {
+            return format!("nothing to remove{live}");
+        }
+        let runs = match self.runs.len() {
+            1 => "1 dead run".to_owned(),
+            n => format!("{n} dead runs"),
+        };
+        format!(
+            "{} {} files and folders of {runs} ({:.1} MB){live}",
+            if self.dry_run {
+                "would remove"
+            } else {
+                "removed"
+            },
+            self.paths.len(),
+            self.bytes as f64 / 1e6,
+        )
+    }
+}
+
+fn remove_path(path: &Path) {
+    match std::fs::symlink_metadata(path) {
+        // a link is removed, never followed
+        Ok(m) if m.is_dir() => {
+            let _ = std::fs::remove_dir_all(path);
+        }
+        Ok(_) => {
+            let _ = std::fs::remove_file(path);
+        }
+        Err(_) => {}
+    }
+}
+
+fn clean_in(roots: &Roots, dry_run: bool) -> Report {
+    let scan = scan_in(roots);
+    let mut report = Report {
+        dry_run,
+        live: scan.live,
+        ..Report::default()
+    };
+    for s in scan.stale {
+        if dry_run {
+            report.paths.extend(s.paths);
+            report.bytes += s.bytes;
+            report.runs.push(s.run);
+            continue;
+        }
+        // iceoryx2's cleanup first (it knows its resources), then whatever is left
+        for p in &s.prefixes {
+            remove_dead_nodes(p);
+        }
+        for p in &s.paths {
+            remove_path(p);
+        }
+        let gone: Vec<PathBuf> = s
+            .paths
+            .into_iter()
+            .filter(|p| std::fs::symlink_metadata(p).is_err())
+            .collect();
+        if !gone.is_empty() {
+            report.bytes += s.bytes;
+            report.paths.extend(gone);
+            report.runs.push(s.run);
+        }
+    }
+    report
+}
+
+/// Removes (with `dry_run`: only lists) the leftovers of every dead run on this
+/// machine (see the module's doc).
+pub fn clean(dry_run: bool) -> Report {
+    clean_in(&Roots::system(), dry_run)
+}
+
+/// Why an `--out` folder cannot be written.
+#[derive(Debug, thiserror::Error)]
+pub enum OutError {
+    /// Another run writes into it now.
+    #[error("{dir} is in use by another run (pid {pid}); wait for it to end or choose another --out", pid = pid.map_or_else(|| "unknown".to_owned(), |p| p.to_string()))]
+    Busy {
+        /// The folder.
+        dir: String,
+        /// The other run's process, if it said.
+        pid: Option<u32>,
+    },
+    /// It holds a finished run's results.
+    #[error("{dir} holds another run's results ({files}); pass --force to replace them, or choose another --out")]
+    Used {
+        /// The folder.
+        dir: String,
+        /// Which of the results.
+        files: String,
+    },
+    /// The lock file could not be made or taken.
+    #[error("cannot lock {path}: {source}")]
+    Io {
+        /// The lock file.
+        path: String,
+        /// The OS error.
+        source: io::Error,
+    },
+}
+
+/// One run's hold on an `--out` folder: an exclusive `flock` on its `.formation.lock`,
+/// which names the run's pid. Dropping it removes the lock file, then releases it.
+#[derive(Debug)]
+pub struct OutLock {
+    path: PathBuf,
+    lock: Option<Flock<File>>,
+}
+
+impl OutLock {
+    /// Takes folder `dir` (which exists) for this run: refused while another run holds
+    /// it, or — unless `force` — while it holds a finished run's results; with `force`
+    /// those results are removed.
+    pub fn acquire(dir: &Path, force: bool) -> Result<OutLock, OutError> {
+        let path = dir.join(OUT_LOCK_FILE);
+        let io = |source| OutError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        // the holder removes the file as it leaves: a lock taken on a file that was
+        // removed meanwhile is no lock, so look again
+        let mut lock = loop {
+            let file = open_lock_file(&path, false, true).map_err(io)?;
+            match Flock::lock(file, FlockArg::LockExclusiveNonblock) {
+                Ok(lock) => {
+                    let ours = lock.metadata().map_err(io)?;
+                    let there = std::fs::symlink_metadata(&path);
+                    if there.is_ok_and(|m| m.dev() == ours.dev() && m.ino() == ours.ino()) {
+                        break lock;
+                    }
+                }
+                Err((mut file, nix::errno::Errno::EWOULDBLOCK)) => {
+                    return Err(OutError::Busy {
+                        dir: dir.display().to_string(),
+                        pid: lock_pid(&mut file),
+                    })
+                }
+                Err((_, errno)) => return Err(io(errno.into())),
+            }
+        };
+        let used: Vec<&str> = RUN_OUTPUTS
+            .into_iter()
+            .filter(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())
+            .collect();
+        if !used.is_empty() {
+            if !force {
+                let _ = std::fs::remove_file(&path);
+                return Err(OutError::Used {
+                    dir: dir.display().to_string(),
+                    files: used.join(", "),
+                });
+            }
+            for f in used {
+                let _ = std::fs::remove_file(dir.join(f));
+            }
+        }
+        lock.set_len(0).map_err(io)?;
+        lock.write_all(lock_text().as_bytes()).map_err(io)?;
+        Ok(OutLock {
+            path,
+            lock: Some(lock),
+        })
+    }
+}
+
+impl Drop for OutLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+        self.lock = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!(
+            "formation-test-stale-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::DirBuilder::new().mode(0o700).create(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn prefixes_are_recognised_with_their_host_part() {
+        assert_eq!(
+            parse_prefix("fm_1a_2b_0_iox2_abc"),
+            Some(("fm_1a_2b_0_", "fm_1a_2b_0_"))
+        );
+        assert_eq!(
+            parse_prefix("fm_1a_2b_0_h1_x"),
+            Some(("fm_1a_2b_0_", "fm_1a_2b_0_h1_"))
+        );
+        assert_eq!(
+            parse_prefix("fm_1a_2b_0_h1x"),
+            Some(("fm_1a_2b_0_", "fm_1a_2b_0_"))
+        );
+        assert_eq!(parse_prefix("fm_1a_2b_"), None);
+        assert_eq!(parse_prefix("fm_1g_2b_0_"), None);
+        assert_eq!(parse_prefix("test-fm_1_2_3_"), None);
+        assert_eq!(creator("fm_1a_2b_0_"), Some(0x1a));
+    }
+
+    #[test]
+    fn a_planted_link_at_the_run_folder_is_not_followed() {
+        let base = scratch("link");
+        let target = base.join("target");
+        std::fs::create_dir(&target).unwrap();
+        std::fs::write(target.join("keep"), "x").unwrap();
+        let link = base.join("formation-fm_1_2_3_");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        let err = RunDir::create(&link).expect_err("a link is not a fresh folder");
+        assert_eq!(err.kind(), io::ErrorKind::AlreadyExists);
+        // the link is still a link, its target untouched
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        let names: Vec<_> = std::fs::read_dir(&target)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("keep")]);
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
+    fn a_run_folder_is_private_locked_while_held_and_removed_on_drop() {
+        let base = scratch("held");
+        let path = base.join("formation-fm_1_2_3_");
+        let dir = RunDir::create(&path).unwrap();
+        let mode = std::fs::metadata(&path).unwrap().mode() & 0o777;
+        assert_eq!(mode, 0o700);
+        assert!(held(&path), "the lock is held while the RunDir lives");
+        assert!(RunDir::create(&path).is_err(), "an existing folder is refused");
+        let text = std::fs::read_to_string(path.join(LOCK_FILE)).unwrap();
+        assert!(text.starts_with(&format!("pid {}\n", std::process::id())));
+        drop(dir);
+        assert!(!path.exists());
+        assert!(!held(&path));
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
+    fn an_out_folder_takes_one_run_and_a_finished_one_needs_force() {
+        let dir = scratch("out");
+        let first = OutLock::acquire(&dir, false).unwrap();
+        let busy = OutLock::acquire(&dir, true).unwrap_err();
+        assert!(
+            matches!(busy, OutError::Busy { pid: Some(p), .. } if p == std::process::id()),
+            "{busy}"
+        );
+        std::fs::write(dir.join("summary.json"), "{}").unwrap();
+        drop(first);
+        assert!(!dir.join(OUT_LOCK_FILE).exists());
+        let used = OutLock::acquire(&dir, false).unwrap_err();
+        assert!(matches!(used, OutError::Used { .. }), "{used}");
+        assert!(dir.join("summary.json").exists(), "nothing removed without force");
+        let forced = OutLock::acquire(&dir, true).unwrap();
+        assert!(!dir.join("summary.json").exists());
+        drop(forced);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_dead_runs_are_stale() {
+        let base = scratch("scan");
+        let (shm, tmp) = (base.join("shm"), base.join("tmp"));
+        std::fs::create_dir_all(shm.join("sub")).unwrap();
+        std::fs::create_dir_all(&tmp).unwrap();
+        // pid 0x7fffffff does not exist: a dead run; this process's pid: a live one
+        let dead = "fm_7fffffff_1_0_";
+        let mine = format!("fm_{:x}_1_0_", std::process::id());
+        std::fs::write(shm.join(format!("{dead}a")), "1234").unwrap();
+        std::fs::write(shm.join("sub").join(format!("{dead}h1_b")), "").unwrap();
+        std::fs::write(shm.join(format!("{mine}a")), "").unwrap();
+        std::fs::write(shm.join("unrelated"), "").unwrap();
+        std::fs::create_dir(tmp.join(format!("formation-{dead}"))).unwrap();
+        std::fs::create_dir(tmp.join(format!("formation-test-{dead}"))).unwrap();
+        // a dead pid, but its folder is held: alive
+        let held_run = "fm_7ffffffe_1_0_";
+        let _held = RunDir::create(&tmp.join(format!("formation-{held_run}"))).unwrap();
+        let roots = Roots {
+            ipc: vec![shm.clone()],
+            tmp: tmp.clone(),
+        };
+        let look = clean_in(&roots, true);
+        assert_eq!(look.runs, vec![dead.to_owned()]);
+        assert_eq!(look.paths.len(), 3, "{:?}", look.paths);
+        assert_eq!(look.bytes, 4);
+        assert_eq!(look.live, 2);
+        assert!(shm.join(format!("{dead}a")).exists(), "a dry run removes nothing");
+        let done = clean_in(&roots, false);
+        assert_eq!(done.paths, look.paths);
+        assert!(!shm.join(format!("{dead}a")).exists());
+        assert!(!shm.join("sub").join(format!("{dead}h1_b")).exists());
+        assert!(!tmp.join(format!("formation-{dead}")).exists());
+        for kept in [
+            shm.join(format!("{mine}a")),
+            shm.join("unrelated"),
+            tmp.join(format!("formation-test-{dead}")),
+            tmp.join(format!("formation-{held_run}")),
+        ] {
+            assert!(kept.exists(), "{} removed", kept.display());
+        }
+        assert_eq!(clean_in(&roots, false).total(), "nothing to remove; 2 live runs left alone");
+        drop(_held);
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+}
