@@ -159,7 +159,7 @@ fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
 
 /// The processes of one run on this host.
 struct Local {
-    dir: PathBuf,
+    dir: crate::stale::RunDir,
     prefix: RunPrefix,
     common: Vec<String>,
     bridge: Option<Proc>,
@@ -182,7 +182,7 @@ impl Local {
             p.kill();
         }
         transport::remove_run_files(&self.prefix);
-        let _ = std::fs::remove_dir_all(&self.dir);
+        self.dir.remove();
     }
 }
 
@@ -219,7 +219,7 @@ fn serve_run(
             path: dir.display().to_string(),
             source,
         };
-        std::fs::create_dir_all(&dir).map_err(io)?;
+        let run_dir = crate::stale::RunDir::create(&dir).map_err(io)?;
         let file = dir.join("scenario.toml");
         std::fs::write(&file, &p.request.scenario).map_err(io)?;
         let mut common: Vec<String> = [
@@ -243,7 +243,7 @@ fn serve_run(
             common.push("--realtime".into());
         }
         let mut local = Local {
-            dir: dir.clone(),
+            dir: run_dir,
             prefix: p.prefix.clone(),
             common,
             bridge: None,

@@ -336,7 +336,7 @@ pub struct Stale {
     pub run: String,
     /// Its files and folders in `/dev/shm` and the iceoryx2 root, then its run folders.
     pub paths: Vec<PathBuf>,
-    /// Their size, bytes.
+    /// What they take in memory or on disk, bytes.
     pub bytes: u64,
     prefixes: Vec<String>,
 }
@@ -359,7 +359,8 @@ fn size(path: &Path) -> u64 {
             .map(|entries| entries.flatten().map(|e| size(&e.path())).sum())
             .unwrap_or(0)
     } else {
-        meta.len()
+        // what it takes in memory or on disk (shared-memory files are sparse)
+        meta.blocks() * 512
     }
 }
 
@@ -655,7 +656,10 @@ mod tests {
         let mode = std::fs::metadata(&path).unwrap().mode() & 0o777;
         assert_eq!(mode, 0o700);
         assert!(held(&path), "the lock is held while the RunDir lives");
-        assert!(RunDir::create(&path).is_err(), "an existing folder is refused");
+        assert!(
+            RunDir::create(&path).is_err(),
+            "an existing folder is refused"
+        );
         let text = std::fs::read_to_string(path.join(LOCK_FILE)).unwrap();
         assert!(text.starts_with(&format!("pid {}\n", std::process::id())));
         drop(dir);
@@ -678,7 +682,10 @@ mod tests {
         assert!(!dir.join(OUT_LOCK_FILE).exists());
         let used = OutLock::acquire(&dir, false).unwrap_err();
         assert!(matches!(used, OutError::Used { .. }), "{used}");
-        assert!(dir.join("summary.json").exists(), "nothing removed without force");
+        assert!(
+            dir.join("summary.json").exists(),
+            "nothing removed without force"
+        );
         let forced = OutLock::acquire(&dir, true).unwrap();
         assert!(!dir.join("summary.json").exists());
         drop(forced);
@@ -710,9 +717,12 @@ mod tests {
         let look = clean_in(&roots, true);
         assert_eq!(look.runs, vec![dead.to_owned()]);
         assert_eq!(look.paths.len(), 3, "{:?}", look.paths);
-        assert_eq!(look.bytes, 4);
+        assert!(look.bytes >= 4, "{}", look.bytes);
         assert_eq!(look.live, 2);
-        assert!(shm.join(format!("{dead}a")).exists(), "a dry run removes nothing");
+        assert!(
+            shm.join(format!("{dead}a")).exists(),
+            "a dry run removes nothing"
+        );
         let done = clean_in(&roots, false);
         assert_eq!(done.paths, look.paths);
         assert!(!shm.join(format!("{dead}a")).exists());
@@ -726,7 +736,10 @@ mod tests {
         ] {
             assert!(kept.exists(), "{} removed", kept.display());
         }
-        assert_eq!(clean_in(&roots, false).total(), "nothing to remove; 2 live runs left alone");
+        assert_eq!(
+            clean_in(&roots, false).total(),
+            "nothing to remove; 2 live runs left alone"
+        );
         drop(_held);
         std::fs::remove_dir_all(&base).unwrap();
     }
