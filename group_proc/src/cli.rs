@@ -103,11 +103,15 @@ pub enum Command {
         #[arg(long)]
         run: String,
     },
-    /// Remove what runs whose processes are all dead left behind (a `kill -9` of a whole
-    /// run, say): their iceoryx2 files in /dev/shm and /tmp/iceoryx2 and their run
-    /// folders formation-fm_* in the temp folder; every `run` does it as it starts.
-    /// A run is left alone while its supervisor holds its folder's lock, or any of its
-    /// processes or iceoryx2 nodes is alive. Prints each path removed and a total.
+    /// Remove what runs whose processes all died left in /dev/shm, /tmp/iceoryx2 and the
+    /// temp folder.
+    ///
+    /// A run killed whole (`kill -9` of every process, or of the supervisor as it starts)
+    /// leaves its iceoryx2 files and its run folder formation-fm_* behind; every `run`
+    /// removes such leftovers as it starts, `clean` on demand. A run is left alone while
+    /// its supervisor holds its folder's lock, the process that named it or any process
+    /// with its --prefix is alive, or any of its iceoryx2 nodes is. Prints each path
+    /// removed (or, with --dry-run, that would be) and a total; exit code 0.
     Clean {
         /// Only list what would be removed; remove nothing.
         #[arg(long)]
