@@ -138,7 +138,7 @@ fn succeeded(out: &Output) -> serde_json::Value {
 
 /// Two runs are killed whole, files and run folder left behind: `clean --dry-run` lists
 /// them and removes nothing, `clean` removes them, a new run removes the second set as
-/// it starts — while a live run (its plant stopped meanwhile, so it surely runs) is
+/// it starts — while a live run (its supervisor stopped meanwhile, so it surely runs) is
 /// left alone and ends byte for byte as the same run alone.
 #[test]
 fn dead_runs_leftovers_are_removed_and_a_live_run_is_untouched() {
@@ -157,7 +157,9 @@ fn dead_runs_leftovers_are_removed_and_a_live_run_is_untouched() {
         .find(|(_, c)| c == "plant_proc")
         .expect("the live run's plant")
         .0;
-    signal(plant, Signal::SIGSTOP);
+    // the supervisor stopped: the run is surely live (and not over) while the rest of
+    // the test runs; its plant waits on the telemetry it does not take (up to 10 s)
+    signal(live.id(), Signal::SIGSTOP);
     let live_prefix = arg_of(plant, "--prefix").expect("the live run's prefix");
     let live_files = leftover_files(&live_prefix);
     assert!(!live_files.is_empty());
@@ -210,10 +212,14 @@ fn dead_runs_leftovers_are_removed_and_a_live_run_is_untouched() {
     let mut live = live;
     assert!(live.try_wait().unwrap().is_none(), "the live run ended");
     assert!(alive(plant));
-    signal(plant, Signal::SIGCONT);
+    signal(live.id(), Signal::SIGCONT);
     let beside = live.wait_with_output().unwrap();
-    drop(live_progress);
-    succeeded(&beside);
+    assert!(
+        beside.status.success(),
+        "the live run: {:?} {:?}",
+        beside.status,
+        live_progress.rest()
+    );
     let alone = group_proc()
         .args(["run", "--json"])
         .args(live_args(&dir.join("alone")))
