@@ -100,7 +100,8 @@ impl RunDir {
             lock: None,
         };
         let file = open_lock_file(&path.join(LOCK_FILE), true, true)?;
-        let mut lock = Flock::lock(file, FlockArg::LockExclusiveNonblock)
+        // blocking: nobody else holds this new file but a cleaner probing it, briefly
+        let mut lock = Flock::lock(file, FlockArg::LockExclusive)
             .map_err(|(_, errno)| io::Error::from(errno))?;
         lock.write_all(lock_text().as_bytes())?;
         dir.lock = Some(lock);
