@@ -12,3 +12,4 @@ mod hosts;
 mod lossless;
 mod model_doc;
 mod processes;
+mod stale;

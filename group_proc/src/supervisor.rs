@@ -204,13 +204,15 @@ fn barriers(scenario: &Scenario) -> VecDeque<(u64, Vec<u32>, Vec<u32>)> {
 /// this is dropped — after the processes, which are declared before it in [`Run`].
 struct RunFiles {
     prefix: RunPrefix,
-    dir: PathBuf,
+    /// Created fresh and locked while the run lives (so a cleaner never takes it for a
+    /// dead run's leftovers).
+    dir: crate::stale::RunDir,
 }
 
 impl Drop for RunFiles {
     fn drop(&mut self) {
         transport::remove_run_files(&self.prefix);
-        let _ = std::fs::remove_dir_all(&self.dir);
+        self.dir.remove();
     }
 }
 
@@ -243,12 +245,12 @@ pub fn run_processes(
         let path = path.display().to_string();
         move |source| SupervisorError::Io { path, source }
     };
-    std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+    let run_dir = crate::stale::RunDir::create(&dir).map_err(io(&dir))?;
     let mut run = Run {
         table: ProcessTable::new(),
         _files: RunFiles {
             prefix: prefix.clone(),
-            dir: dir.clone(),
+            dir: run_dir,
         },
     };
     let scenario_file = dir.join("scenario.toml");
