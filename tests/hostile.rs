@@ -208,7 +208,7 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let bad = VelocityCommand {
         tick: 0,
         robot: 1,
-        reserved: 0,
+        flags: 0,
         u_v: f64::NAN,
         u_w: 0.0,
         sent_ns: 0,

@@ -174,7 +174,7 @@ fn garbage() -> (Frames, Frames) {
     let cmd = VelocityCommand {
         tick: 1,
         robot: 3,
-        reserved: 0,
+        flags: 0,
         u_v: f64::INFINITY,
         u_w: 0.0,
         sent_ns: 0,

@@ -38,7 +38,7 @@ fn plant_step(c: &mut Criterion) {
                 let cmd = shared_types::messages::VelocityCommand {
                     tick: plant.tick(),
                     robot: id,
-                    reserved: 0,
+                    flags: 0,
                     u_v: 0.1,
                     u_w: 0.05,
                     sent_ns: 0,

@@ -30,7 +30,7 @@ use shared_types::messages::{
     BridgeHostStatus, BridgeStatus, ControlMessage, PeerMessage, PlantState, RobotTelemetry,
     VelocityCommand,
 };
-use shared_types::placement::{host_prefix, Placement, MAX_HOSTS};
+use shared_types::placement::{try_host_prefix, Placement, MAX_HOSTS};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
@@ -237,7 +237,8 @@ pub fn run(
     let host = placement
         .index_of(&host_name)
         .ok_or_else(|| BridgeError::Placement(format!("no host {host_name:?} in [placement]")))?;
-    let prefix = host_prefix(run, host);
+    let prefix =
+        try_host_prefix(run, host).map_err(|e| BridgeError::Placement(e.to_string()))?;
     if prefix != ctx.prefix {
         return Err(BridgeError::Placement(format!(
             "--prefix {} is not host {host_name}'s prefix {prefix} of run {run}",

@@ -200,8 +200,9 @@ pub struct RunArgs {
     /// Switch delay compensation in the estimator off.
     #[arg(long)]
     pub no_compensation: bool,
-    /// Seed of the link model's random streams (loss, jitter).
-    #[arg(long)]
+    /// Seed of the link model's random streams (loss, jitter); 0..=9223372036854775807
+    /// (the resolved scenario is written as TOML, whose integers are 64-bit signed).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: Option<u64>,
     /// When a robot process dies unplanned: go on without it, or start a fresh one.
     #[arg(long, value_enum, default_value_t = RestartPolicyArg::Never)]
@@ -320,6 +321,14 @@ pub enum CliError {
     /// A figure could not be drawn: exit code 1.
     #[error(transparent)]
     Plot(#[from] PlotError),
+    /// `--out` names no usable folder (a file, no permission): bad input, exit code 2.
+    #[error("--out {path}: {reason}")]
+    OutDir {
+        /// The folder given.
+        path: String,
+        /// Why it cannot be used.
+        reason: String,
+    },
     /// Writing an output failed: exit code 1.
     #[error("cannot write {path}: {source}")]
     Output {
@@ -334,7 +343,10 @@ impl CliError {
     /// The process exit code for this error.
     pub fn exit_code(&self) -> u8 {
         match self {
-            CliError::Load(_) | CliError::Scenario(_) | CliError::Usage(_) => 2,
+            CliError::Load(_)
+            | CliError::Scenario(_)
+            | CliError::Usage(_)
+            | CliError::OutDir { .. } => 2,
             _ => 1,
         }
     }
@@ -395,11 +407,15 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         move |source| CliError::Output { path, source }
     };
     if let Some(dir) = &args.out {
-        std::fs::create_dir_all(dir).map_err(out_err(dir))?;
-        let file = dir.join("scenario.toml");
-        std::fs::write(&file, s.to_toml()?).map_err(out_err(&file))?;
+        prepare_out_dir(dir, &s.to_toml()?)?;
     }
+    crate::limits::ensure_descriptors(&s, args.in_process)?;
     let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
+    let csv_name = csv
+        .as_deref()
+        .unwrap_or(std::path::Path::new("timeseries.csv"))
+        .display()
+        .to_string();
     let mut recorder = Recorder::new(&s, csv.as_deref()).map_err(out_err(
         csv.as_deref()
             .unwrap_or(std::path::Path::new("timeseries.csv")),
@@ -412,7 +428,14 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     }
     let started = Instant::now();
     let (ending, prefix) = if args.in_process {
-        engine::run(&s, None, &mut recorder)?;
+        engine::run(&s, None, &mut recorder).map_err(|e| match e {
+            // the recorder writes only the CSV: name it (a full disk, say)
+            engine::EngineError::Record(source) => CliError::Output {
+                path: csv_name.clone(),
+                source,
+            },
+            e => e.into(),
+        })?;
         (Ending::Completed, String::new())
     } else {
         let opts = ProcessOptions {
@@ -434,7 +457,13 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
             },
             realtime: args.realtime,
         };
-        let done = supervisor::run_processes(&s, &mut recorder, &opts)?;
+        let done = supervisor::run_processes(&s, &mut recorder, &opts).map_err(|e| match e {
+            SupervisorError::Drain(crate::node::DrainError::Record(source)) => CliError::Output {
+                path: csv_name.clone(),
+                source,
+            },
+            e => e.into(),
+        })?;
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
@@ -461,6 +490,46 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         std::fs::write(&file, text + "\n").map_err(out_err(&file))?;
     }
     Ok(RunOutcome { summary, ending })
+}
+
+/// Makes `--out` DIR and writes the resolved scenario into it. A DIR that is a file, or
+/// that cannot be created or written for want of permission, is bad input (exit 2,
+/// the path named); any other failure (a full disk) is a failed run (exit 1).
+fn prepare_out_dir(dir: &std::path::Path, scenario_toml: &str) -> Result<(), CliError> {
+    let bad = |reason: String| CliError::OutDir {
+        path: dir.display().to_string(),
+        reason,
+    };
+    if dir.exists() && !dir.is_dir() {
+        return Err(bad("exists and is not a folder".to_owned()));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| bad(format!("cannot create the folder: {e}")))?;
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, scenario_toml).map_err(|source| {
+        let refused = [nix::libc::EACCES, nix::libc::EPERM, nix::libc::EROFS];
+        if source.raw_os_error().is_some_and(|c| refused.contains(&c)) {
+            bad(format!("cannot write into the folder: {source}"))
+        } else {
+            CliError::Output {
+                path: file.display().to_string(),
+                source,
+            }
+        }
+    })
+}
+
+/// `bench --robots`: every count must be a group the runtime can run.
+fn check_bench_robots(robots: &[u32]) -> Result<(), CliError> {
+    match robots
+        .iter()
+        .find(|&&n| !(1..=shared_types::MAX_ROBOTS as u32).contains(&n))
+    {
+        Some(n) => Err(CliError::Usage(format!(
+            "--robots {n}: a group has 1..={} robots",
+            shared_types::MAX_ROBOTS
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Prints `report` as JSON, or as the table `table` makes of it.
@@ -521,6 +590,10 @@ pub fn main(cli: Cli) -> u8 {
                 crate::bench::BenchOptions::full()
             };
             if let Some(r) = b.robots {
+                if let Err(e) = check_bench_robots(&r) {
+                    eprintln!("group_proc: {e}");
+                    return e.exit_code();
+                }
                 opts.robots = r;
             }
             if let Some(n) = b.samples {

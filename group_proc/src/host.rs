@@ -14,7 +14,7 @@
 
 use crate::net::{self, AgentStatus, LaunchRequest, NetError};
 use crate::supervisor::{sibling, Proc, SupervisorError};
-use shared_types::placement::host_prefix;
+use shared_types::placement::try_host_prefix;
 use shared_types::scenario::Scenario;
 use shared_types::services::{keys, RunPrefix};
 use shared_types::transport;
@@ -150,7 +150,7 @@ fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
         return Err(format!("unknown wait strategy {:?}", request.wait));
     }
     Ok(Prepared {
-        prefix: host_prefix(&run, index),
+        prefix: try_host_prefix(&run, index).map_err(|e| e.to_string())?,
         robots: placement.hosts[index].robots.clone(),
         run,
         request: request.clone(),

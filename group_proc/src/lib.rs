@@ -22,6 +22,7 @@ pub mod bridge;
 pub mod cli;
 pub mod engine;
 pub mod host;
+pub mod limits;
 pub mod metrics;
 pub mod net;
 pub mod netns;

@@ -12,7 +12,9 @@ use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
 use serde::Serialize;
 use shared_types::geometry::{rotation, Vec2};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE, TELEMETRY_STARTED, WATCHDOG};
+use shared_types::messages::{
+    PlantTelemetry, RobotTelemetry, GONE, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
+};
 use shared_types::scenario::Scenario;
 
 /// max |x| and the sum of squares of a series.
@@ -49,7 +51,9 @@ pub struct RunEvent {
     /// Its simulated time, s.
     pub t_s: f64,
     /// `kill` (scheduled), `death` (unplanned), `restart`, `watchdog` (the plant braked
-    /// a robot whose commands stopped), `link-down`, `link-up`.
+    /// a robot whose commands stopped), `invalid-command` (a robot's controller yielded
+    /// a non-finite command and sent zero instead; once per onset), `link-down`,
+    /// `link-up`.
     pub kind: &'static str,
     /// The robot concerned (the receiver, for link events; 0: the plant).
     pub robot: u32,
@@ -234,6 +238,8 @@ pub struct Metrics {
     events: Vec<RunEvent>,
     alive: Vec<bool>,
     watchdog: Vec<bool>,
+    /// Per robot: its last command was marked invalid (an event is its onset).
+    invalid_command: Vec<bool>,
     links_prev: Vec<Option<u64>>,
     links_down: Vec<u64>,
     hosts: Vec<HostSummary>,
@@ -301,6 +307,7 @@ impl Metrics {
             events: Vec::new(),
             alive: vec![true; n],
             watchdog: vec![false; n],
+            invalid_command: vec![false; n],
             links_prev: vec![None; n],
             links_down: vec![0; n],
             ticks: s.ticks(),
@@ -412,6 +419,7 @@ impl Metrics {
             let Some(r) = r else { continue };
             self.rejected_robots[i] = r.rejected_messages;
             self.link_events(i, r);
+            self.invalid_command_event(i, r);
             self.clock_error[i] = r.tau_s - t;
             self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
@@ -530,6 +538,16 @@ impl Metrics {
             }
             self.watchdog[i] = braking;
         }
+    }
+
+    /// `invalid-command` when robot i's controller starts yielding non-finite commands
+    /// (once per onset, as `watchdog`: a diverged controller stays diverged).
+    fn invalid_command_event(&mut self, i: usize, r: &RobotTelemetry) {
+        let invalid = r.flags & TELEMETRY_INVALID_COMMAND != 0;
+        if invalid && !self.invalid_command[i] {
+            self.event(r.tick, "invalid-command", r.robot, None);
+        }
+        self.invalid_command[i] = invalid;
     }
 
     /// Link-down and link-up as robot i sees its incoming links (a link's first coming

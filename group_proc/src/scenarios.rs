@@ -59,6 +59,27 @@ pub enum LoadError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// The path names something that is not a regular file (a directory, a FIFO, a
+    /// socket, a device, or a symbolic link that never ends in a file).
+    #[error("scenario {path} is {what}, not a regular file")]
+    NotAFile {
+        /// The path given.
+        path: String,
+        /// What it is instead ("a directory", "a FIFO", …).
+        what: &'static str,
+    },
+    /// The file is not UTF-8 text; the position is the first bad byte's.
+    #[error("{path}:{line}:{column}: not UTF-8 text (byte 0x{byte:02x}); save the scenario as UTF-8")]
+    NotUtf8 {
+        /// The path given.
+        path: String,
+        /// 1-based line of the first bad byte.
+        line: usize,
+        /// 1-based column (in characters) of the first bad byte.
+        column: usize,
+        /// The first bad byte.
+        byte: u8,
+    },
     /// The text is not a valid scenario.
     #[error(transparent)]
     Invalid(#[from] ScenarioError),
@@ -79,15 +100,80 @@ pub fn load(arg: &str) -> Result<Scenario, LoadError> {
         return Ok(resolve(s));
     }
     let path = Path::new(arg);
-    if path.is_file() || arg.ends_with(".toml") {
-        let text = std::fs::read_to_string(path).map_err(|source| LoadError::Read {
-            path: arg.to_owned(),
-            source,
-        })?;
+    // anything at the path (even a dangling or looping link) is the user's file
+    if path.symlink_metadata().is_ok() || arg.ends_with(".toml") {
+        let text = read_scenario_file(path, arg)?;
         let s = Scenario::from_toml(&text, arg)?;
         return Ok(resolve(s));
     }
     Err(LoadError::Unknown(arg.to_owned()))
+}
+
+/// Reads a scenario file as UTF-8 text. The file type is checked first, from the
+/// metadata: opening a FIFO would block until a writer comes, and a directory or a
+/// link loop deserves its own name rather than an OS error.
+fn read_scenario_file(path: &Path, arg: &str) -> Result<String, LoadError> {
+    let read_error = |source| LoadError::Read {
+        path: arg.to_owned(),
+        source,
+    };
+    let not_a_file = |what| LoadError::NotAFile {
+        path: arg.to_owned(),
+        what,
+    };
+    match std::fs::metadata(path) {
+        Ok(meta) => {
+            if let Some(what) = not_regular(&meta.file_type()) {
+                return Err(not_a_file(what));
+            }
+        }
+        Err(e) if e.raw_os_error() == Some(nix::libc::ELOOP) => {
+            return Err(not_a_file("a symbolic link that loops"));
+        }
+        Err(e) if path.symlink_metadata().is_ok() && e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(not_a_file("a symbolic link to nothing"));
+        }
+        Err(e) => return Err(read_error(e)),
+    }
+    let bytes = std::fs::read(path).map_err(read_error)?;
+    String::from_utf8(bytes).map_err(|e| {
+        let bytes = e.as_bytes();
+        let at = e.utf8_error().valid_up_to();
+        let (line, column) = position(&bytes[..at]);
+        LoadError::NotUtf8 {
+            path: arg.to_owned(),
+            line,
+            column,
+            byte: bytes[at],
+        }
+    })
+}
+
+/// What a file type is when it is not a regular file.
+fn not_regular(t: &std::fs::FileType) -> Option<&'static str> {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_file() {
+        None
+    } else if t.is_dir() {
+        Some("a directory")
+    } else if t.is_fifo() {
+        Some("a FIFO")
+    } else if t.is_socket() {
+        Some("a socket")
+    } else if t.is_block_device() || t.is_char_device() {
+        Some("a device")
+    } else {
+        Some("an unknown kind of file")
+    }
+}
+
+/// The 1-based (line, column) just after `valid`, the UTF-8 text before a bad byte.
+fn position(valid: &[u8]) -> (usize, usize) {
+    // `valid` is UTF-8 by construction (it is what came before the first bad byte)
+    let text = std::str::from_utf8(valid).unwrap_or_default();
+    let line = text.matches('\n').count() + 1;
+    let column = text.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
 }
 
 /// Fills in every robot's initial state that the file leaves out: at rest on its slot

@@ -379,7 +379,7 @@ value = 0.05
         VelocityCommand {
             tick,
             robot,
-            reserved: 0,
+            flags: 0,
             u_v,
             u_w: 0.0,
             sent_ns: 0,

@@ -16,8 +16,8 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING,
-    STARTED, TELEMETRY_STARTED, WATCHDOG,
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, COMMAND_INVALID,
+    LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -324,11 +324,17 @@ impl Robot {
                 };
             }
         }
+        let cmd = safe_command(k, self.id, cmd);
         let telemetry = RobotTelemetry {
             links_alive,
             tick: k,
             robot: self.id,
-            flags: if self.started { TELEMETRY_STARTED } else { 0 },
+            flags: if self.started { TELEMETRY_STARTED } else { 0 }
+                | if cmd.flags & COMMAND_INVALID != 0 {
+                    TELEMETRY_INVALID_COMMAND
+                } else {
+                    0
+                },
             clock_s: clock,
             tau_s: tau,
             lambda_s: ref_time,
@@ -337,20 +343,12 @@ impl Robot {
             theta_ref: track.theta,
             u_kv: uk.v,
             u_kw: uk.w,
-            u_v: cmd.v,
-            u_w: cmd.w,
+            u_v: cmd.u_v,
+            u_w: cmd.u_w,
             xi: run.xi.to_array(),
             slot: [own_slot.x, own_slot.y],
             rejected_messages: self.inbox.rejected(),
             links: self.inbox.stats(),
-        };
-        let cmd = VelocityCommand {
-            tick: k,
-            robot: self.id,
-            reserved: 0,
-            u_v: cmd.v,
-            u_w: cmd.w,
-            sent_ns: 0,
         };
 
         // 8. advance the integrators
@@ -419,7 +417,7 @@ impl Robot {
             cmd: VelocityCommand {
                 tick: state.tick,
                 robot: self.id,
-                reserved: 0,
+                flags: 0,
                 u_v: 0.0,
                 u_w: 0.0,
                 sent_ns: 0,
@@ -446,6 +444,23 @@ impl Robot {
                 links: self.inbox.stats(),
             },
         }
+    }
+}
+
+/// Robot `id`'s command of tick `k`: the controller's, or, when either value is not
+/// finite (an unstable gain, a model far from the base), a zero command marked
+/// [`COMMAND_INVALID`]. The plant refuses non-finite commands, and in lockstep it waits
+/// for every robot's command, so passing NaN on would stop the whole group; a zero
+/// command brakes this base, keeps the run going and is recorded as an event.
+pub fn safe_command(k: u64, id: u32, cmd: Command) -> VelocityCommand {
+    let finite = cmd.v.is_finite() && cmd.w.is_finite();
+    VelocityCommand {
+        tick: k,
+        robot: id,
+        flags: if finite { 0 } else { COMMAND_INVALID },
+        u_v: if finite { cmd.v } else { 0.0 },
+        u_w: if finite { cmd.w } else { 0.0 },
+        sent_ns: 0,
     }
 }
 

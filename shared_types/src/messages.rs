@@ -20,6 +20,12 @@ pub const GONE: u32 = 1 << 3;
 /// in time; the plant held its previous one.
 pub const NO_COMMAND: u32 = 1 << 4;
 
+/// `VelocityCommand::flags`: the controller's output for this tick was not finite (NaN
+/// or infinite, e.g. an unstable gain or a model far from the base); the robot sends
+/// u_v = u_ω = 0 instead, so the plant still gets a command it can apply and the run
+/// goes on (a refused command would leave the lockstep plant waiting for ever).
+pub const COMMAND_INVALID: u32 = 1 << 0;
+
 /// What the plant tells robot i at the start of tick k (service `state/i`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -54,8 +60,8 @@ pub struct VelocityCommand {
     pub tick: u64,
     /// Robot id (1-based).
     pub robot: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Bits: [`COMMAND_INVALID`].
+    pub flags: u32,
     /// Demanded linear velocity u_v, m/s (the base clamps it).
     pub u_v: f64,
     /// Demanded angular velocity u_ω, rad/s (the base clamps it).
@@ -168,6 +174,9 @@ pub struct LinkStats {
 
 /// `RobotTelemetry::flags`: the robot has started its reference.
 pub const TELEMETRY_STARTED: u32 = 1 << 0;
+/// `RobotTelemetry::flags`: this tick's command was [`COMMAND_INVALID`] (the controller
+/// yielded a non-finite value; the base got a zero command instead).
+pub const TELEMETRY_INVALID_COMMAND: u32 = 1 << 1;
 
 /// What robot i reports to the supervisor every tick (service `telemetry/robot/i`).
 /// Used for metrics and logs only, never for control.
@@ -179,7 +188,7 @@ pub struct RobotTelemetry {
     pub tick: u64,
     /// Robot id (1-based).
     pub robot: u32,
-    /// Bits: [`TELEMETRY_STARTED`].
+    /// Bits: [`TELEMETRY_STARTED`], [`TELEMETRY_INVALID_COMMAND`].
     pub flags: u32,
     /// Hardware clock c_i, s.
     pub clock_s: f64,

@@ -7,7 +7,7 @@
 //! own iceoryx2 domain (its own service prefix, see [`host_prefix`]); only the bridges
 //! connect them, over Zenoh (TCP endpoints, no multicast scouting).
 
-use crate::services::RunPrefix;
+use crate::services::{InvalidPrefix, RunPrefix};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 
@@ -161,9 +161,31 @@ impl Placement {
 
 /// The iceoryx2 prefix of host `index` of run `run`: `<run>h<index>_`. No host's prefix
 /// is the beginning of another's, so hosts that share `/dev/shm` (network namespaces of
-/// one machine) never open, list or remove each other's files.
+/// one machine) never open, list or remove each other's files. Fails when the suffix
+/// makes the prefix too long: a run name of up to [`MAX_RUN_LEN`] characters always
+/// leaves room (a launch request from the network can carry any run name).
+pub fn try_host_prefix(run: &RunPrefix, index: usize) -> Result<RunPrefix, InvalidPrefix> {
+    RunPrefix::new(&format!("{run}h{index}_")).map_err(|InvalidPrefix(prefix)| {
+        InvalidPrefix(format!(
+            "{prefix} (run name {run} is {} characters; with the host suffix it must stay within 40, so a run name has at most {MAX_RUN_LEN})",
+            run.as_str().len()
+        ))
+    })
+}
+
+/// The longest run name whose every host prefix ([`try_host_prefix`], hosts
+/// 0..[`MAX_HOSTS`]) is valid: 40 − len("h7_").
+pub const MAX_RUN_LEN: usize = 37;
+
+/// [`try_host_prefix`] for a run name the supervisor made itself
+/// ([`RunPrefix::unique`], at most 30 characters, so the suffix always fits).
+///
+/// # Panics
+///
+/// If `run` is longer than [`MAX_RUN_LEN`]: never for [`RunPrefix::unique`]; anything
+/// that takes a run name from outside must call [`try_host_prefix`].
 pub fn host_prefix(run: &RunPrefix, index: usize) -> RunPrefix {
-    RunPrefix::new(&format!("{run}h{index}_")).expect("a run prefix with a host suffix is valid")
+    try_host_prefix(run, index).expect("a unique run prefix leaves room for the host suffix")
 }
 
 #[cfg(test)]
@@ -234,5 +256,20 @@ mod tests {
         let b = host_prefix(&run, 10);
         assert!(!b.as_str().starts_with(a.as_str()));
         assert!(!a.as_str().starts_with(b.as_str()));
+    }
+
+    #[test]
+    fn a_run_name_too_long_for_the_host_suffix_is_an_error_not_a_panic() {
+        let longest = RunPrefix::new(&"r".repeat(MAX_RUN_LEN)).unwrap();
+        for index in 0..MAX_HOSTS {
+            assert!(try_host_prefix(&longest, index).is_ok(), "host {index}");
+        }
+        for len in MAX_RUN_LEN + 1..=40 {
+            let run = RunPrefix::new(&"r".repeat(len)).unwrap();
+            let e = try_host_prefix(&run, 1).unwrap_err().to_string();
+            assert!(e.contains(&format!("at most {MAX_RUN_LEN}")), "{e}");
+        }
+        let unique = RunPrefix::unique();
+        assert!(unique.as_str().len() <= MAX_RUN_LEN, "{unique}");
     }
 }

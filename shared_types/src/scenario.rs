@@ -641,8 +641,12 @@ impl Scenario {
         let Some(f) = self.formation.clone() else {
             return;
         };
+        // a count beyond the limit stays in place for `validate` to refuse (never cut)
+        if f.count.is_some_and(|c| c > MAX_ROBOTS as u32) {
+            return;
+        }
         if self.robots.is_empty() {
-            for id in 1..=f.count.unwrap_or(0).min(MAX_ROBOTS as u32) {
+            for id in 1..=f.count.unwrap_or(0) {
                 self.robots.push(RobotSpec {
                     id,
                     slot_m: None,
@@ -718,7 +722,14 @@ impl Scenario {
             duration.is_finite() && duration > 0.0 && duration <= 86_400.0,
             format!("duration_s = {duration}: must be within (0, 86400] s"),
         );
-        if self.dt_s.is_finite() && self.dt_s > 0.0 && duration.is_finite() {
+        if self.dt_s.is_finite() && self.dt_s > 0.0 && duration.is_finite() && duration > 0.0 {
+            check(
+                self.ticks() >= 1,
+                format!(
+                    "duration_s = {duration} with dt_s = {}: rounds to 0 ticks; a run needs at least one tick (duration ≥ dt/2)",
+                    self.dt_s
+                ),
+            );
             check(
                 duration / self.dt_s <= 1e8,
                 format!(
@@ -727,6 +738,7 @@ impl Scenario {
                 ),
             );
         }
+        validate_names(self, &mut check);
         validate_trajectory(&self.trajectory, &mut check);
         validate_gains(&self.gains, &mut check);
         validate_base("base", &self.base, &mut check);
@@ -836,6 +848,12 @@ impl Scenario {
             }
         }
         if let Some(f) = &self.formation {
+            if let Some(count) = f.count {
+                check(
+                    count <= MAX_ROBOTS as u32,
+                    format!("formation.count = {count}: a group has 1..={MAX_ROBOTS} robots"),
+                );
+            }
             check(
                 f.spacing_m.is_finite() && f.spacing_m >= 0.01 && f.spacing_m <= 1e3,
                 format!(
@@ -929,6 +947,9 @@ impl Scenario {
             }
         }
         self.validate_lifecycle(&mut check);
+        if self.dt_s.is_finite() && (1e-4..=0.1).contains(&self.dt_s) {
+            self.validate_loops(&mut check);
+        }
         if let Some(placement) = &self.placement {
             placement.validate(&ids, &mut check);
             for e in &self.events {
@@ -943,6 +964,76 @@ impl Scenario {
             }
         }
         p
+    }
+
+    /// The bounds where the discrete controllers and the plant's integration stay stable
+    /// at this tick (docs/scenarios.md, "Stability bounds", gives each one's reason).
+    /// Every update of the runtime is one explicit step of dt, so a gain is only
+    /// meaningful while gain × dt stays small: past it a value that should decay grows,
+    /// tick by tick, until it is no longer finite.
+    fn validate_loops(&self, check: &mut impl FnMut(bool, String)) {
+        let dt = self.dt_s;
+        let g = &self.gains;
+        let d_max = self.max_neighbours() as f64;
+        within_one_tick(
+            check,
+            g.gamma * dt,
+            format!("gains.gamma × dt_s = {} × {dt}", g.gamma),
+            "the estimator's pull must not overshoot the value it pulls towards",
+            1.0 / dt,
+            "gains.gamma",
+        );
+        if d_max > 0.0 || g.alpha > 0.0 {
+            let rate = g.alpha + g.k_ij * d_max;
+            within_one_tick(
+                check,
+                rate * dt,
+                format!(
+                    "(gains.alpha + gains.k_ij × {d_max} neighbours) × dt_s = ({} + {} × {d_max}) × {dt}",
+                    g.alpha, g.k_ij
+                ),
+                "the governor's restoring and coupling pull must not overshoot",
+                (1.0 / dt - g.alpha) / d_max.max(1.0),
+                "gains.k_ij",
+            );
+        }
+        if self.sync.enabled && d_max > 0.0 {
+            within_one_tick(
+                check,
+                self.sync.kappa_s * dt * d_max,
+                format!(
+                    "sync.kappa_s × dt_s × {d_max} neighbours = {} × {dt} × {d_max}",
+                    self.sync.kappa_s
+                ),
+                "each clock-consensus step must stay a weighted mean of the (delayed) clocks, or the corrections grow without bound",
+                1.0 / (dt * d_max),
+                "sync.kappa_s",
+            );
+        }
+        validate_base_loops("base", &self.base, g, dt, check);
+        for r in &self.robots {
+            if let Some(b) = &r.base {
+                validate_base_loops(&format!("robot {}: base", r.id), b, g, dt, check);
+            }
+        }
+        let longest = self
+            .robot_ids()
+            .iter()
+            .flat_map(|&to| self.neighbours(to).into_iter().map(move |from| (from, to)))
+            .map(|(from, to)| {
+                let l = self.link_model(from, to);
+                l.delay_ticks.saturating_add(l.jitter_ticks)
+            })
+            .max()
+            .unwrap_or(self.links.delay_ticks.saturating_add(self.links.jitter_ticks));
+        let oldest_s = f64::from(longest) * dt;
+        check(
+            !self.links.timeout_s.is_finite() || self.links.timeout_s > oldest_s,
+            format!(
+                "links.timeout_s = {}: must exceed the longest link delay, {longest} ticks = {oldest_s} s (delay compensation reaches back only timeout_s, and every message arrives that old)",
+                self.links.timeout_s
+            ),
+        );
     }
 
     /// Kills and restarts must alternate per robot, in time order, a tick apart at least.
@@ -1094,6 +1185,95 @@ impl Scenario {
     }
 }
 
+/// Checks that `product` (a rate × dt) is at most 1, the bound of an explicit step that
+/// never overshoots; `what` spells the product, `why` the reason, and the message says
+/// the largest value `field` may take at this tick.
+fn within_one_tick(
+    check: &mut impl FnMut(bool, String),
+    product: f64,
+    what: String,
+    why: &str,
+    largest: f64,
+    field: &str,
+) {
+    // a non-finite input is reported by its own range check
+    check(
+        !product.is_finite() || product <= 1.0,
+        format!("{what} = {product}: must be ≤ 1 ({why}); at this dt, {field} ≤ {largest:.4}"),
+    );
+}
+
+/// σ1, σ2 (time constants, s) and σ3, σ4 (dimensionless) of a meaningful base.
+const SIGMA_TIME_S: std::ops::RangeInclusive<f64> = 1e-3..=100.0;
+const SIGMA_GAIN: std::ops::RangeInclusive<f64> = 0.1..=10.0;
+
+/// RK4's stability interval on the negative real axis is [−2.785, 0]: the plant's own
+/// decay rates σ3/σ1 and σ4/σ2 times dt must stay inside it, with a margin.
+pub const RK4_RATE_DT_MAX: f64 = 2.5;
+
+/// The per-base bounds at tick `dt`: the plant's integration, the dynamic controller's
+/// velocity loops and the kinematic controller's gains at full speed.
+fn validate_base_loops(
+    what: &str,
+    b: &Base,
+    g: &Gains,
+    dt: f64,
+    check: &mut impl FnMut(bool, String),
+) {
+    let [s1, s2, s3, s4] = b.sigma;
+    let [h1, h2, h3, h4] = b.model();
+    for (name, rate) in [("σ3/σ1", s3 / s1), ("σ4/σ2", s4 / s2)] {
+        check(
+            !rate.is_finite() || rate * dt <= RK4_RATE_DT_MAX,
+            format!(
+                "{what}.sigma: {name} × dt_s = {} × {dt} = {}: must be ≤ {RK4_RATE_DT_MAX} (the plant's RK4 step is unstable for a base faster than the tick; lower dt_s or raise σ1, σ2)",
+                rate, rate * dt
+            ),
+        );
+    }
+    // closed-loop decay rate of the velocity error: (σ̂1 k_v + σ3 − σ̂3) / σ1
+    for (name, gain, own, model, time, model_time) in [
+        ("linear", g.k_v, s3, h3, s1, h1),
+        ("angular", g.k_w, s4, h4, s2, h2),
+    ] {
+        let rate = (model_time * gain + own - model) / time;
+        check(
+            !rate.is_finite() || (rate > 0.0 && rate * dt <= 1.0),
+            format!(
+                "{what}: the {name} velocity loop decays at (σ̂·k + σ − σ̂)/σ = {rate} s⁻¹; rate × dt_s = {} must be within (0, 1] (lower k_{}, or bring sigma_hat closer to sigma)",
+                rate * dt,
+                if name == "linear" { "v" } else { "w" }
+            ),
+        );
+    }
+    let k1 = 2.0 * g.zeta * g.g.sqrt() * b.v_max_mps;
+    check(
+        !k1.is_finite() || k1 * dt <= 1.0,
+        format!(
+            "{what}: the kinematic gain at full speed, 2·zeta·√g·v_max_mps = {k1} s⁻¹; × dt_s = {} must be ≤ 1 (the tracking correction of one tick must not overshoot; lower g or v_max_mps)",
+            k1 * dt
+        ),
+    );
+    check(
+        !b.w_max_radps.is_finite() || b.w_max_radps * dt <= 1.0,
+        format!(
+            "{what}.w_max_radps × dt_s = {}: must be ≤ 1 rad (a heading that turns further in one tick cannot be followed, its rate wraps)",
+            b.w_max_radps * dt
+        ),
+    );
+}
+
+/// Names reach terminals, CSV headers and SVG (XML) files: control characters (ESC,
+/// BEL, NUL, …) would garble the first and make the last invalid, so none are allowed.
+fn validate_names(s: &Scenario, check: &mut impl FnMut(bool, String)) {
+    for (field, text) in [("name", &s.name), ("description", &s.description)] {
+        check(
+            !text.chars().any(char::is_control),
+            format!("{field} = {text:?}: must not contain control characters"),
+        );
+    }
+}
+
 fn validate_trajectory(t: &Trajectory, check: &mut impl FnMut(bool, String)) {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite() && x.abs() <= 1e6);
     match t {
@@ -1229,18 +1409,25 @@ fn validate_gains(g: &Gains, check: &mut impl FnMut(bool, String)) {
 }
 
 fn validate_base(what: &str, b: &Base, check: &mut impl FnMut(bool, String)) {
-    let positive = |s: &[f64; 4]| s.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= 1e3);
+    let meaningful = |s: &[f64; 4]| {
+        SIGMA_TIME_S.contains(&s[0])
+            && SIGMA_TIME_S.contains(&s[1])
+            && SIGMA_GAIN.contains(&s[2])
+            && SIGMA_GAIN.contains(&s[3])
+    };
     check(
-        positive(&b.sigma),
+        meaningful(&b.sigma),
         format!(
-            "{what}.sigma = {:?}: every σ must be within (0, 1000]",
+            "{what}.sigma = {:?}: σ1, σ2 must be within 0.001..=100 s and σ3, σ4 within 0.1..=10",
             b.sigma
         ),
     );
     if let Some(s) = &b.sigma_hat {
         check(
-            positive(s),
-            format!("{what}.sigma_hat = {s:?}: every σ̂ must be within (0, 1000]"),
+            meaningful(s),
+            format!(
+                "{what}.sigma_hat = {s:?}: σ̂1, σ̂2 must be within 0.001..=100 s and σ̂3, σ̂4 within 0.1..=10"
+            ),
         );
     }
     check(

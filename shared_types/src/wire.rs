@@ -308,7 +308,7 @@ impl Fields for VelocityCommand {
     fn put(&self, w: &mut Writer) {
         w.u64(self.tick);
         w.u32(self.robot);
-        w.u32(self.reserved);
+        w.u32(self.flags);
         w.f64s(&[self.u_v, self.u_w]);
         w.u64(self.sent_ns);
     }
@@ -316,7 +316,7 @@ impl Fields for VelocityCommand {
         Self {
             tick: r.u64(),
             robot: r.u32(),
-            reserved: r.u32(),
+            flags: r.u32(),
             u_v: r.f64(),
             u_w: r.f64(),
             sent_ns: r.u64(),
@@ -331,8 +331,8 @@ impl Payload for VelocityCommand {
     }
     fn check(&self) -> Result<(), Reject> {
         finite("command", &[self.u_v, self.u_w])?;
-        if self.reserved != 0 {
-            return Err(Reject::Field("command reserved"));
+        if self.flags & !crate::messages::COMMAND_INVALID != 0 {
+            return Err(Reject::Field("command flags"));
         }
         Ok(())
     }
@@ -672,7 +672,7 @@ mod tests {
             VelocityCommand {
                 tick: 9,
                 robot: 1,
-                reserved: 0,
+                flags: 0,
                 u_v: 0.1,
                 u_w: 0.2,
                 sent_ns: 123,

@@ -424,7 +424,7 @@ impl Peer {
             cmd: shared_types::messages::VelocityCommand {
                 tick: 0,
                 robot: id,
-                reserved: 0,
+                flags: 0,
                 u_v: 0.0,
                 u_w: 0.0,
                 sent_ns: 0,

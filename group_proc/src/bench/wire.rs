@@ -63,7 +63,7 @@ mod tests {
             cmd: VelocityCommand {
                 tick: 9,
                 robot: 2,
-                reserved: 0,
+                flags: 0,
                 u_v: 0.2,
                 u_w: -0.4,
                 sent_ns: 99,
