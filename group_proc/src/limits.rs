@@ -8,31 +8,46 @@
 //! table of zeros; checked first, the limit is raised when the hard limit allows it
 //! (children inherit it), or the run is refused with what to raise it to.
 //!
-//! The estimate is measured, not derived: `ls /proc/PID/fd` of each process during runs
-//! of 3, 16 and 64 robots (see [`PER_ROBOT`]), with a margin.
+//! The estimate is measured, not derived: the most descriptors `ls /proc/PID/fd` showed
+//! for each process during lockstep runs of 3, 16 and 64 robots, ring and complete
+//! topologies (n robots, d neighbours each):
+//!
+//! | run | supervisor | plant | busiest robot |
+//! |---|---|---|---|
+//! | 3, ring (d = 2) | 39 | 53 | 68 |
+//! | 16, ring (d = 2) | 106 | 269 | 100 |
+//! | 16, complete (d = 15) | 106 | 269 | 178 |
+//! | 64, ring (d = 2) | 346 | 941 | 196 |
+//! | 64, complete (d = 63) | 346 | 941 | 562 |
+//!
+//! The plant grows by about 14 per robot, a robot by about 2 per robot of the group plus
+//! 6 per neighbour; the constants below round those up, with a base for the rest.
 
 use crate::cli::CliError;
 use nix::sys::resource::{getrlimit, setrlimit, Resource};
 use shared_types::scenario::Scenario;
 
-/// Descriptors of a process before it opens any port for a robot: the iceoryx2 node,
-/// the control and event services, stdio, the executable's own (measured: at most 40).
+/// Descriptors of a process before its per-robot ports: the iceoryx2 node, the control
+/// and event services, stdio (measured: about 45 in the plant, 56 in a robot).
 pub const BASE: u64 = 64;
 
-/// Descriptors per robot in the process that holds ports for every robot (the plant:
-/// state, command and event services per robot; the supervisor: telemetry per robot).
-/// Measured at most 10 per robot in the plant (64 robots: 0 of them unexplained).
-pub const PER_ROBOT: u64 = 12;
+/// Per robot of the group in the plant, which holds the state, command and event
+/// services of every robot (measured: 14; the supervisor needs fewer, about 5).
+pub const PLANT_PER_ROBOT: u64 = 16;
 
-/// Descriptors per neighbour in a robot process (one peer subscriber each).
-pub const PER_NEIGHBOUR: u64 = 6;
+/// Per robot of the group in a robot process (the run's shared services; measured: 2).
+pub const ROBOT_PER_ROBOT: u64 = 3;
 
-/// How many descriptors the busiest process of a multi-process run of `s` opens.
+/// Per neighbour in a robot process (its peer subscriber; measured: 6).
+pub const ROBOT_PER_NEIGHBOUR: u64 = 7;
+
+/// How many descriptors the busiest process of a multi-process run of `s` opens, with
+/// a margin (RLIMIT_NOFILE is per process, and every child inherits the supervisor's).
 pub fn descriptors_needed(s: &Scenario) -> u64 {
-    let robots = s.robots.len() as u64;
-    let hub = BASE + PER_ROBOT * robots;
-    let robot = BASE + PER_NEIGHBOUR * s.max_neighbours() as u64;
-    hub.max(robot)
+    let n = s.robots.len() as u64;
+    let plant = BASE + PLANT_PER_ROBOT * n;
+    let robot = BASE + ROBOT_PER_ROBOT * n + ROBOT_PER_NEIGHBOUR * s.max_neighbours() as u64;
+    plant.max(robot)
 }
 
 /// What to do about the descriptor limit.

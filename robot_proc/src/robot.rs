@@ -78,6 +78,24 @@ pub struct Robot {
     running: Option<Running>,
     /// The last tick stepped.
     last_tick: Option<u64>,
+    /// The tick at which the test hook [`POISON_VAR`] makes this robot's estimate NaN.
+    poison_at: Option<u64>,
+}
+
+/// A test hook: with `FORMATION_TEST_POISON=<robot>@<tick>` in the environment, that
+/// robot's estimate ξ becomes NaN at that tick, as a diverged controller's would. No
+/// valid scenario makes a controller diverge (the validator's stability bounds see to
+/// that), yet the runtime's answer to one — a zero command marked invalid, an event, the
+/// run going on — must be tested end to end, in process and as processes alike (the
+/// supervisor's environment reaches every child). Never set outside tests.
+pub const POISON_VAR: &str = "FORMATION_TEST_POISON";
+
+/// The tick [`POISON_VAR`] names for robot `id`, if any.
+fn poison_tick(id: u32) -> Option<u64> {
+    let value = std::env::var(POISON_VAR).ok()?;
+    let (robot, tick) = value.split_once('@')?;
+    (robot.trim().parse::<u32>().ok()? == id).then_some(())?;
+    tick.trim().parse().ok()
 }
 
 impl Robot {
@@ -142,6 +160,7 @@ impl Robot {
             started: false,
             running: None,
             last_tick: None,
+            poison_at: poison_tick(id),
         })
     }
 
@@ -236,6 +255,9 @@ impl Robot {
             }
         });
 
+        if self.poison_at == Some(k) {
+            run.xi = Xi::new(f64::NAN, f64::NAN, f64::NAN);
+        }
         let limited = state.flags & LIMITED_LINEAR != 0;
         // 5–7, by control mode
         let (own_slot, target, track, uk, cmd, xi_dot, e, u) = match self.mode {
