@@ -9,3 +9,4 @@ mod fidelity;
 mod hostile;
 mod hosts;
 mod processes;
+mod validation;
