@@ -207,9 +207,24 @@ fn a_diverged_controller_sends_zero_commands_and_the_run_goes_on_in_both_modes()
         csv_inside == csv_procs,
         "in process and as processes differ"
     );
+    // its own reference is NaN (honestly recorded), but its base, braked by the zero
+    // commands, stands still at a finite pose
     let text = String::from_utf8(csv_procs).unwrap();
-    let last = text.lines().last().unwrap();
-    assert!(!last.contains("NaN") && !last.contains("inf"), "{last}");
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let last: Vec<f64> = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let column = |name: &str| last[header.iter().position(|h| *h == name).unwrap()];
+    for name in ["x2", "y2", "theta2", "v2", "w2"] {
+        assert!(column(name).is_finite(), "{name} = {}", column(name));
+    }
+    assert!(column("x_ref2").is_nan(), "robot 2's reference is its NaN estimate");
+    assert!(column("v2").abs() < 1e-3, "braked: v2 = {}", column("v2"));
+    assert_eq!(column("alive2"), 1.0);
 }
 
 /// Numbers of the shipped scenarios (with `[gains]` and `[base]` spelled out, so their
@@ -519,13 +534,12 @@ fn control_characters_in_names_are_refused() {
     for (name, field) in [
         ("name = \"red\\u001b[31m\\u0007\"", "name = \"red\\u{1b}[31m\\u{7}\""),
         ("name = \"nul\\u0000\"", "name = \"nul\\0\""),
-        (
-            "name = \"ok\"\ndescription = \"bell\\u0007\"",
-            "description = \"bell\\u{7}\"",
-        ),
+        ("description = \"bell\\u0007\"", "description = \"bell\\u{7}\""),
     ] {
         let file = edited(&dir, "paper-circle", "names", |t| {
-            t.replace("name = \"paper-circle\"", name)
+            let key = if name.starts_with("name") { "name = " } else { "description = " };
+            let line = t.lines().find(|l| l.starts_with(key)).unwrap();
+            t.replace(line, name)
         });
         let (code, err) = exits_with(&["validate", path(&file)]);
         assert_eq!(code, 2, "{err}");
