@@ -459,6 +459,18 @@ value = 0.05
     }
 
     #[test]
+    fn a_zero_command_marked_invalid_is_taken_like_any_other() {
+        // a robot whose controller diverged sends this; refusing it would leave the
+        // lockstep plant waiting for that robot for ever
+        let mut p = Plant::new(&scenario()).unwrap();
+        let mut invalid = cmd(1, 0, 0.0);
+        invalid.flags = shared_types::messages::COMMAND_INVALID;
+        assert_eq!(p.command(&invalid), Ok(()));
+        assert!(p.has_command(1));
+        assert_eq!(p.rejected_commands(), 0);
+    }
+
+    #[test]
     fn malformed_commands_never_reach_a_base() {
         let mut p = Plant::new(&scenario()).unwrap();
         let mut nan = cmd(1, 0, 0.1);

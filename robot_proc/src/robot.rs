@@ -509,3 +509,29 @@ fn track_with(
     let cmd = run.dynamic.command(uk, state.v, state.omega, dt);
     (uk, cmd)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_command_becomes_a_zero_command_marked_invalid() {
+        let ok = safe_command(7, 2, Command { v: 0.1, w: -0.2 });
+        assert_eq!((ok.tick, ok.robot, ok.flags), (7, 2, 0));
+        assert_eq!((ok.u_v, ok.u_w), (0.1, -0.2));
+        for bad in [
+            Command {
+                v: f64::NAN,
+                w: 0.1,
+            },
+            Command {
+                v: 0.1,
+                w: f64::INFINITY,
+            },
+        ] {
+            let c = safe_command(7, 2, bad);
+            assert_eq!(c.flags, COMMAND_INVALID);
+            assert_eq!((c.u_v, c.u_w), (0.0, 0.0));
+        }
+    }
+}

@@ -1536,6 +1536,34 @@ slot_m = [0.0, 0.5]
     }
 
     #[test]
+    fn gains_are_bounded_by_the_tick_and_the_neighbours() {
+        let mut s = Scenario::from_toml(MINIMAL, "t").unwrap();
+        s.gains.gamma = 100.0;
+        assert!(s.validate().is_empty(), "γ·dt = 1 is the bound itself");
+        s.gains.gamma = 100.5;
+        assert!(s.validate().iter().any(|p| p.contains("gains.gamma ≤ 100")));
+        s.gains.gamma = 2.0;
+        // a complete graph of 64 at the default κ_s: 2 × 0.01 × 63 > 1
+        let text = MINIMAL.split("[[robots]]").next().unwrap().to_owned()
+            + "[formation]\nkind = \"grid\"\ncount = 64\n";
+        let big = Scenario::from_toml(&text, "big").unwrap_err().to_string();
+        assert!(big.contains("sync.kappa_s ≤ 1.5873"), "{big}");
+        assert!(big.contains("gains.k_ij ≤ 1.5857"), "{big}");
+        // the bounds scale with the tick
+        s.dt_s = 0.001;
+        s.gains.gamma = 1000.0;
+        assert!(s.validate().is_empty(), "{:?}", s.validate());
+    }
+
+    #[test]
+    fn a_formation_count_beyond_the_limit_is_refused_not_cut() {
+        let text = MINIMAL.split("[[robots]]").next().unwrap().to_owned()
+            + "[formation]\nkind = \"ring\"\ncount = 65\n";
+        let e = Scenario::from_toml(&text, "t").unwrap_err().to_string();
+        assert!(e.contains("formation.count = 65: a group has 1..=64"), "{e}");
+    }
+
+    #[test]
     fn writing_and_reading_back_is_exact() {
         let mut s = Scenario::from_toml(MINIMAL, "t").unwrap();
         s.gains.gamma = 0.1 + 0.2;
