@@ -222,7 +222,10 @@ fn a_diverged_controller_sends_zero_commands_and_the_run_goes_on_in_both_modes()
     for name in ["x2", "y2", "theta2", "v2", "w2"] {
         assert!(column(name).is_finite(), "{name} = {}", column(name));
     }
-    assert!(column("x_ref2").is_nan(), "robot 2's reference is its NaN estimate");
+    assert!(
+        column("x_ref2").is_nan(),
+        "robot 2's reference is its NaN estimate"
+    );
     assert!(column("v2").abs() < 1e-3, "braked: v2 = {}", column("v2"));
     assert_eq!(column("alive2"), 1.0);
 }
@@ -377,7 +380,9 @@ fn a_formation_count_beyond_the_limit_is_refused_not_cut() {
         let (code, err) = exits_with(&["validate", path(&file)]);
         assert_eq!(code, 2, "{err}");
         assert!(
-            err.contains(&format!("formation.count = {count}: a group has 1..=64 robots")),
+            err.contains(&format!(
+                "formation.count = {count}: a group has 1..=64 robots"
+            )),
             "{err}"
         );
     }
@@ -512,8 +517,7 @@ fn a_run_that_needs_more_descriptors_than_the_limit_is_refused_or_the_limit_rais
     );
     let (_, hard_limit) =
         nix::sys::resource::getrlimit(nix::sys::resource::Resource::RLIMIT_NOFILE).unwrap();
-    if hard_limit < group_proc::limits::descriptors_needed(&scenarios::load(path(&file)).unwrap())
-    {
+    if hard_limit < group_proc::limits::descriptors_needed(&scenarios::load(path(&file)).unwrap()) {
         eprintln!("hard limit {hard_limit}: the raise cannot be tested here");
         return;
     }
@@ -532,12 +536,22 @@ fn a_run_that_needs_more_descriptors_than_the_limit_is_refused_or_the_limit_rais
 fn control_characters_in_names_are_refused() {
     let dir = temp_dir("control-chars");
     for (name, field) in [
-        ("name = \"red\\u001b[31m\\u0007\"", "name = \"red\\u{1b}[31m\\u{7}\""),
+        (
+            "name = \"red\\u001b[31m\\u0007\"",
+            "name = \"red\\u{1b}[31m\\u{7}\"",
+        ),
         ("name = \"nul\\u0000\"", "name = \"nul\\0\""),
-        ("description = \"bell\\u0007\"", "description = \"bell\\u{7}\""),
+        (
+            "description = \"bell\\u0007\"",
+            "description = \"bell\\u{7}\"",
+        ),
     ] {
         let file = edited(&dir, "paper-circle", "names", |t| {
-            let key = if name.starts_with("name") { "name = " } else { "description = " };
+            let key = if name.starts_with("name") {
+                "name = "
+            } else {
+                "description = "
+            };
             let line = t.lines().find(|l| l.starts_with(key)).unwrap();
             t.replace(line, name)
         });
@@ -560,7 +574,14 @@ fn an_unusable_out_folder_is_bad_input_with_the_path_named() {
         (&file, "exists and is not a folder"),
         (&below, "cannot create the folder"),
     ] {
-        let (code, err) = exits_with(&["run", "--in-process", "--until-s", "0.1", "--out", path(out)]);
+        let (code, err) = exits_with(&[
+            "run",
+            "--in-process",
+            "--until-s",
+            "0.1",
+            "--out",
+            path(out),
+        ]);
         assert_eq!(code, 2, "{err}");
         assert!(
             err.contains(&format!("--out {}: {why}", path(out))),
@@ -606,9 +627,10 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     let placement = scenario.placement.as_ref().unwrap();
     for len in [38, 40] {
         let run = shared_types::services::RunPrefix::new(&"r".repeat(len)).unwrap();
-        let refused = group_proc::remote::Remote::launch(placement, &run, &toml, "block", 30, false)
-            .err()
-            .expect("the launch is refused");
+        let refused =
+            group_proc::remote::Remote::launch(placement, &run, &toml, "block", 30, false)
+                .err()
+                .expect("the launch is refused");
         let why = refused.to_string();
         assert!(
             why.contains("host b") && why.contains("a run name has at most 37"),

@@ -237,8 +237,7 @@ pub fn run(
     let host = placement
         .index_of(&host_name)
         .ok_or_else(|| BridgeError::Placement(format!("no host {host_name:?} in [placement]")))?;
-    let prefix =
-        try_host_prefix(run, host).map_err(|e| BridgeError::Placement(e.to_string()))?;
+    let prefix = try_host_prefix(run, host).map_err(|e| BridgeError::Placement(e.to_string()))?;
     if prefix != ctx.prefix {
         return Err(BridgeError::Placement(format!(
             "--prefix {} is not host {host_name}'s prefix {prefix} of run {run}",

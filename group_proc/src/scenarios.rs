@@ -69,7 +69,9 @@ pub enum LoadError {
         what: &'static str,
     },
     /// The file is not UTF-8 text; the position is the first bad byte's.
-    #[error("{path}:{line}:{column}: not UTF-8 text (byte 0x{byte:02x}); save the scenario as UTF-8")]
+    #[error(
+        "{path}:{line}:{column}: not UTF-8 text (byte 0x{byte:02x}); save the scenario as UTF-8"
+    )]
     NotUtf8 {
         /// The path given.
         path: String,

@@ -1025,7 +1025,11 @@ impl Scenario {
                 l.delay_ticks.saturating_add(l.jitter_ticks)
             })
             .max()
-            .unwrap_or(self.links.delay_ticks.saturating_add(self.links.jitter_ticks));
+            .unwrap_or(
+                self.links
+                    .delay_ticks
+                    .saturating_add(self.links.jitter_ticks),
+            );
         let oldest_s = f64::from(longest) * dt;
         check(
             !self.links.timeout_s.is_finite() || self.links.timeout_s > oldest_s,
@@ -1560,7 +1564,10 @@ slot_m = [0.0, 0.5]
         let text = MINIMAL.split("[[robots]]").next().unwrap().to_owned()
             + "[formation]\nkind = \"ring\"\ncount = 65\n";
         let e = Scenario::from_toml(&text, "t").unwrap_err().to_string();
-        assert!(e.contains("formation.count = 65: a group has 1..=64"), "{e}");
+        assert!(
+            e.contains("formation.count = 65: a group has 1..=64"),
+            "{e}"
+        );
     }
 
     #[test]
