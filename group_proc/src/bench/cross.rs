@@ -299,9 +299,12 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
 fn idle_bridges(scenario: &Path, in_ns: &dyn Fn(usize) -> Command) -> Result<[f64; 2], BenchError> {
     let err = |e: String| BenchError::Peer(e);
     let run = shared_types::services::RunPrefix::unique();
+    let prefixes = (0..2)
+        .map(|k| shared_types::placement::try_host_prefix(&run, k))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| err(e.to_string()))?;
     let mut bridges = Vec::new();
-    for (k, name) in ["a", "b"].into_iter().enumerate() {
-        let prefix = shared_types::placement::host_prefix(&run, k);
+    for (k, (prefix, name)) in prefixes.iter().zip(["a", "b"]).enumerate() {
         let child = in_ns(k)
             .args(["bridge", "--scenario"])
             .arg(scenario)
@@ -321,8 +324,8 @@ fn idle_bridges(scenario: &Path, in_ns: &dyn Fn(usize) -> Command) -> Result<[f6
         Duration::from_secs(3),
     );
     drop(bridges);
-    for k in 0..2 {
-        shared_types::transport::remove_run_files(&shared_types::placement::host_prefix(&run, k));
+    for prefix in &prefixes {
+        shared_types::transport::remove_run_files(prefix);
     }
     Ok(cpu)
 }
