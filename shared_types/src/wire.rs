@@ -10,7 +10,8 @@
 //! received frame is decoded field by field, never copied in as raw memory, and then
 //! checked: size, magic, version, type against the key, the robot against the key's
 //! (the bridge listens only on keys of the scenario's robots) and the payload's own,
-//! every float finite, flags and reserved fields in range; the bridge adds the tick's
+//! every float finite (but in the telemetry of a robot that reports its controller
+//! diverged), flags and reserved fields in range; the bridge adds the tick's
 //! range. A frame that fails any check is dropped and counted by the bridge.
 
 use crate::messages::{
@@ -489,6 +490,12 @@ impl Payload for RobotTelemetry {
         self.robot
     }
     fn check(&self) -> Result<(), Reject> {
+        // a robot whose controller diverged says so (its command went out as zero) and
+        // reports its non-finite values as they are: the supervisor records them, on
+        // one host and across hosts alike, rather than waiting for a row that never comes
+        if self.flags & crate::messages::TELEMETRY_INVALID_COMMAND != 0 {
+            return Ok(());
+        }
         finite(
             "telemetry",
             &[
@@ -716,6 +723,46 @@ mod tests {
             let err = decode::<PeerMessage>(&bytes, robot).expect_err(why);
             assert!(err.to_string().contains(why), "{err} should say {why:?}");
         }
+    }
+
+    #[test]
+    fn only_a_robot_that_reports_its_divergence_may_send_non_finite_telemetry() {
+        let mut t = RobotTelemetry {
+            tick: 3,
+            robot: 2,
+            flags: 0,
+            clock_s: 0.03,
+            tau_s: 0.03,
+            lambda_s: 0.03,
+            x_ref: f64::NAN,
+            y_ref: 0.0,
+            theta_ref: 0.0,
+            u_kv: 0.0,
+            u_kw: 0.0,
+            u_v: 0.0,
+            u_w: 0.0,
+            xi: [f64::NAN; 3],
+            slot: [0.0; 2],
+            rejected_messages: 0,
+            links_alive: 0,
+            links: [LinkStats::default(); crate::MAX_ROBOTS],
+        };
+        assert!(decode::<RobotTelemetry>(&encode(&t, 2, 0), 2).is_err());
+        t.flags = crate::messages::TELEMETRY_INVALID_COMMAND;
+        let (_, back) = decode::<RobotTelemetry>(&encode(&t, 2, 0), 2).expect("decodes");
+        assert!(back.x_ref.is_nan() && back.flags == t.flags);
+        // a command may carry its invalid mark, no other bit
+        let mut c = VelocityCommand {
+            tick: 3,
+            robot: 2,
+            flags: crate::messages::COMMAND_INVALID,
+            u_v: 0.0,
+            u_w: 0.0,
+            sent_ns: 0,
+        };
+        assert!(decode::<VelocityCommand>(&encode(&c, 2, 0), 2).is_ok());
+        c.flags = 1 << 1;
+        assert!(decode::<VelocityCommand>(&encode(&c, 2, 0), 2).is_err());
     }
 
     #[test]
