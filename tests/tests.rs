@@ -13,3 +13,4 @@ mod lossless;
 mod model_doc;
 mod processes;
 mod stale;
+mod validation;

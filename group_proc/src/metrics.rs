@@ -12,7 +12,9 @@ use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
 use serde::Serialize;
 use shared_types::geometry::{rotation, Vec2};
-use shared_types::messages::{PlantTelemetry, RobotTelemetry, GONE, TELEMETRY_STARTED, WATCHDOG};
+use shared_types::messages::{
+    PlantTelemetry, RobotTelemetry, GONE, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
+};
 use shared_types::scenario::Scenario;
 
 /// max |x| and the sum of squares of a series.
@@ -66,6 +68,9 @@ pub enum EventKind {
     Stall,
     /// Real time: the plant fell far behind its deadlines and re-anchored them.
     PlantStall,
+    /// A robot's controller yielded a non-finite command and sent zero instead (once
+    /// per onset).
+    InvalidCommand,
 }
 
 impl EventKind {
@@ -82,6 +87,7 @@ impl EventKind {
             EventKind::HostUp => "host-up",
             EventKind::Stall => "stall",
             EventKind::PlantStall => "plant-stall",
+            EventKind::InvalidCommand => "invalid-command",
         }
     }
 }
@@ -288,6 +294,8 @@ pub struct Metrics {
     /// The plant's stall count in the last row.
     plant_stalls: u32,
     watchdog: Vec<bool>,
+    /// Per robot: its last command was marked invalid (an event is its onset).
+    invalid_command: Vec<bool>,
     links_prev: Vec<Option<u64>>,
     links_down: Vec<u64>,
     hosts: Vec<HostSummary>,
@@ -357,6 +365,7 @@ impl Metrics {
             incarnation: vec![1; n],
             plant_stalls: 0,
             watchdog: vec![false; n],
+            invalid_command: vec![false; n],
             links_prev: vec![None; n],
             links_down: vec![0; n],
             ticks: s.ticks(),
@@ -468,6 +477,7 @@ impl Metrics {
             let Some(r) = r else { continue };
             self.rejected_robots[i] = r.rejected_messages;
             self.link_events(i, r);
+            self.invalid_command_event(i, r);
             self.clock_error[i] = r.tau_s - t;
             self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
             if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
@@ -606,6 +616,16 @@ impl Metrics {
             self.event(tick, EventKind::PlantStall, 0, None);
         }
         self.plant_stalls = plant.stalls;
+    }
+
+    /// `invalid-command` when robot i's controller starts yielding non-finite commands
+    /// (once per onset, as `watchdog`: a diverged controller stays diverged).
+    fn invalid_command_event(&mut self, i: usize, r: &RobotTelemetry) {
+        let invalid = r.flags & TELEMETRY_INVALID_COMMAND != 0;
+        if invalid && !self.invalid_command[i] {
+            self.event(r.tick, EventKind::InvalidCommand, r.robot, None);
+        }
+        self.invalid_command[i] = invalid;
     }
 
     /// Link-down and link-up as robot i sees its incoming links (a link's first coming

@@ -96,6 +96,9 @@ pub enum SupervisorError {
     /// Telemetry could not be taken.
     #[error(transparent)]
     Drain(#[from] DrainError),
+    /// The run's prefix cannot name a host's iceoryx2 files.
+    #[error(transparent)]
+    Prefix(#[from] shared_types::services::InvalidPrefix),
 }
 
 /// How a run ended.
@@ -237,7 +240,7 @@ pub fn run_processes(
     // across hosts, every host has its own iceoryx2 prefix; `run` names the whole run
     let run_prefix = RunPrefix::unique();
     let prefix = match placement {
-        Some(_) => shared_types::placement::host_prefix(&run_prefix, 0),
+        Some(_) => shared_types::placement::try_host_prefix(&run_prefix, 0)?,
         None => run_prefix.clone(),
     };
     let dir = std::env::temp_dir().join(format!("formation-{prefix}"));

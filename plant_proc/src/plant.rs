@@ -391,7 +391,7 @@ value = 0.05
         VelocityCommand {
             tick,
             robot,
-            reserved: 0,
+            flags: 0,
             u_v,
             u_w: 0.0,
             sent_ns: 0,
@@ -468,6 +468,18 @@ value = 0.05
             p.advance();
         }
         assert_eq!(barriers, vec![2, 4], "kill at 2, restart at 5");
+    }
+
+    #[test]
+    fn a_zero_command_marked_invalid_is_taken_like_any_other() {
+        // a robot whose controller diverged sends this; refusing it would leave the
+        // lockstep plant waiting for that robot for ever
+        let mut p = Plant::new(&scenario()).unwrap();
+        let mut invalid = cmd(1, 0, 0.0);
+        invalid.flags = shared_types::messages::COMMAND_INVALID;
+        assert_eq!(p.command(&invalid), Ok(()));
+        assert!(p.has_command(1));
+        assert_eq!(p.rejected_commands(), 0);
     }
 
     #[test]

@@ -16,8 +16,8 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, LIMITED_LINEAR, REJOINING,
-    STARTED, TELEMETRY_STARTED, WATCHDOG,
+    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, COMMAND_INVALID,
+    LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -78,6 +78,24 @@ pub struct Robot {
     running: Option<Running>,
     /// The last tick stepped.
     last_tick: Option<u64>,
+    /// The tick at which the test hook [`POISON_VAR`] makes this robot's estimate NaN.
+    poison_at: Option<u64>,
+}
+
+/// A test hook: with `FORMATION_TEST_POISON=<robot>@<tick>` in the environment, that
+/// robot's estimate ξ becomes NaN at that tick, as a diverged controller's would. No
+/// valid scenario makes a controller diverge (the validator's stability bounds see to
+/// that), yet the runtime's answer to one — a zero command marked invalid, an event, the
+/// run going on — must be tested end to end, in process and as processes alike (the
+/// supervisor's environment reaches every child). Never set outside tests.
+pub const POISON_VAR: &str = "FORMATION_TEST_POISON";
+
+/// The tick [`POISON_VAR`] names for robot `id`, if any.
+fn poison_tick(id: u32) -> Option<u64> {
+    let value = std::env::var(POISON_VAR).ok()?;
+    let (robot, tick) = value.split_once('@')?;
+    (robot.trim().parse::<u32>().ok()? == id).then_some(())?;
+    tick.trim().parse().ok()
 }
 
 impl Robot {
@@ -142,6 +160,7 @@ impl Robot {
             started: false,
             running: None,
             last_tick: None,
+            poison_at: poison_tick(id),
         })
     }
 
@@ -236,6 +255,9 @@ impl Robot {
             }
         });
 
+        if self.poison_at == Some(k) {
+            run.xi = Xi::new(f64::NAN, f64::NAN, f64::NAN);
+        }
         let limited = state.flags & LIMITED_LINEAR != 0;
         // 5–7, by control mode
         let (own_slot, target, track, uk, cmd, xi_dot, e, u) = match self.mode {
@@ -324,11 +346,17 @@ impl Robot {
                 };
             }
         }
+        let cmd = safe_command(k, self.id, cmd);
         let telemetry = RobotTelemetry {
             links_alive,
             tick: k,
             robot: self.id,
-            flags: if self.started { TELEMETRY_STARTED } else { 0 },
+            flags: if self.started { TELEMETRY_STARTED } else { 0 }
+                | if cmd.flags & COMMAND_INVALID != 0 {
+                    TELEMETRY_INVALID_COMMAND
+                } else {
+                    0
+                },
             clock_s: clock,
             tau_s: tau,
             lambda_s: ref_time,
@@ -337,20 +365,12 @@ impl Robot {
             theta_ref: track.theta,
             u_kv: uk.v,
             u_kw: uk.w,
-            u_v: cmd.v,
-            u_w: cmd.w,
+            u_v: cmd.u_v,
+            u_w: cmd.u_w,
             xi: run.xi.to_array(),
             slot: [own_slot.x, own_slot.y],
             rejected_messages: self.inbox.rejected(),
             links: self.inbox.stats(),
-        };
-        let cmd = VelocityCommand {
-            tick: k,
-            robot: self.id,
-            reserved: 0,
-            u_v: cmd.v,
-            u_w: cmd.w,
-            sent_ns: 0,
         };
 
         // 8. advance the integrators
@@ -419,7 +439,7 @@ impl Robot {
             cmd: VelocityCommand {
                 tick: state.tick,
                 robot: self.id,
-                reserved: 0,
+                flags: 0,
                 u_v: 0.0,
                 u_w: 0.0,
                 sent_ns: 0,
@@ -449,6 +469,23 @@ impl Robot {
     }
 }
 
+/// Robot `id`'s command of tick `k`: the controller's, or, when either value is not
+/// finite (an unstable gain, a model far from the base), a zero command marked
+/// [`COMMAND_INVALID`]. The plant refuses non-finite commands, and in lockstep it waits
+/// for every robot's command, so passing NaN on would stop the whole group; a zero
+/// command brakes this base, keeps the run going and is recorded as an event.
+pub fn safe_command(k: u64, id: u32, cmd: Command) -> VelocityCommand {
+    let finite = cmd.v.is_finite() && cmd.w.is_finite();
+    VelocityCommand {
+        tick: k,
+        robot: id,
+        flags: if finite { 0 } else { COMMAND_INVALID },
+        u_v: if finite { cmd.v } else { 0.0 },
+        u_w: if finite { cmd.w } else { 0.0 },
+        sent_ns: 0,
+    }
+}
+
 /// The slot and its rate from the reference alone (tracking-only, feed-forward).
 fn own_slot(r: &RefSample, f: &Vec2) -> (Vec2, Vec2) {
     (slot(&r.xi, f), slot_rate(&r.xi, &r.xi_dot, f))
@@ -471,4 +508,30 @@ fn track_with(
     let uk = kinematic.demand(pos, state.theta, target, track, &run.gains);
     let cmd = run.dynamic.command(uk, state.v, state.omega, dt);
     (uk, cmd)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_command_becomes_a_zero_command_marked_invalid() {
+        let ok = safe_command(7, 2, Command { v: 0.1, w: -0.2 });
+        assert_eq!((ok.tick, ok.robot, ok.flags), (7, 2, 0));
+        assert_eq!((ok.u_v, ok.u_w), (0.1, -0.2));
+        for bad in [
+            Command {
+                v: f64::NAN,
+                w: 0.1,
+            },
+            Command {
+                v: 0.1,
+                w: f64::INFINITY,
+            },
+        ] {
+            let c = safe_command(7, 2, bad);
+            assert_eq!(c.flags, COMMAND_INVALID);
+            assert_eq!((c.u_v, c.u_w), (0.0, 0.0));
+        }
+    }
 }
