@@ -306,7 +306,10 @@ impl Recorder {
                 break;
             }
             let has_plant = entry.get().plant.is_some();
-            if !force && !(overdue && has_plant) && !Self::complete(&self.ids, entry.get()) {
+            // written: at the end (forced), once complete, or overdue with the plant's
+            // record in (real time: a robot's record that never came)
+            let ready = force || (overdue && has_plant) || Self::complete(&self.ids, entry.get());
+            if !ready {
                 if overdue && !has_plant {
                     // robots' records of a tick whose plant record was lost
                     entry.remove();
