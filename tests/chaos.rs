@@ -21,6 +21,9 @@ use std::time::{Duration, Instant};
 /// How much later than its consequence a run may end (the promise).
 const ENDS_WITHIN: Duration = Duration::from_secs(2);
 
+/// The runs' `--stall-timeout-s`.
+const STALL_TIMEOUT_S: f64 = 0.25;
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Victim {
     Supervisor,
@@ -175,6 +178,8 @@ fn perform(case: &Case, deadline: Duration) -> Outcome {
     if case.on_failure {
         args.extend(["--restart-policy".into(), "on-failure".into()]);
     }
+    // short, so that a lockstep pause shows as a stall event
+    args.extend(["--stall-timeout-s".into(), STALL_TIMEOUT_S.to_string()]);
     let launched = Instant::now();
     let mut child: Child = group_proc()
         .args(&args)
@@ -408,8 +413,20 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
                 }
             }
         }
-        Fault::Pause(_) if !case.realtime && csv != base.csv => {
-            return Err("a paused lockstep run differs from the undisturbed one".into());
+        Fault::Pause(d) if !case.realtime && o.fault_done.is_some() => {
+            if csv != base.csv {
+                return Err("a paused lockstep run differs from the undisturbed one".into());
+            }
+            // a child paused for twice the stall timeout stalls the run: an event says so
+            // (a paused supervisor sees no stall of its own)
+            let child = matches!(
+                case.victim,
+                Victim::Plant | Victim::Robot(_) | Victim::TwoRobots
+            );
+            let stalled = events.iter().any(|(k, _)| k == "stall");
+            if child && d.as_secs_f64() >= 4.0 * STALL_TIMEOUT_S && !stalled {
+                return Err(format!("a {d:?} pause, no stall event: {events:?}"));
+            }
         }
         _ => {}
     }

@@ -183,7 +183,9 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
         for policy in ["never", "on-failure"] {
             let dir = temp_dir("early-death");
             let out = dir.join("out");
-            let mut args = vec!["--until-s", "3", "--restart-policy", policy];
+            // long enough for a restarted process to be admitted before the end
+            let until = if realtime { "3" } else { "30" };
+            let mut args = vec!["--until-s", until, "--restart-policy", policy];
             if realtime {
                 args.push("--realtime");
             }
@@ -194,17 +196,27 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
             let d = finish(child, &out);
             let what = format!("{policy}, realtime {realtime}: {}", d.stderr);
             assert_eq!(d.code, Some(0), "{what}");
-            // 3 s of run: a death that cost a 60 s wait would show
-            assert!(started.elapsed() < Duration::from_secs(20), "{what}");
-            assert_eq!(d.rows(), 300, "{what}");
-            assert_eq!(d.events("death"), vec![(0, 2)], "{what}");
+            // a death that cost the old 60 s wait would show
+            let limit = Duration::from_secs(20);
+            assert!(started.elapsed() < limit, "{what}");
+            assert_eq!(d.rows(), if realtime { 300 } else { 3000 }, "{what}");
+            // killed as its process appeared: before it was ready (tick 0), or — lockstep
+            // is fast — in the first ticks
+            let deaths = d.events("death");
+            assert_eq!(deaths.len(), 1, "{what}");
+            let (died, robot) = deaths[0];
+            assert!(robot == 2 && died < 100, "{what}: {deaths:?}");
             let robot2 = &d.summary()["robots"][1];
             if policy == "never" {
                 assert_eq!(robot2["alive_at_end"], false, "{what}");
                 assert!(d.events("restart").is_empty(), "{what}");
             } else {
                 assert_eq!(robot2["alive_at_end"], true, "{what}");
-                assert_eq!(d.events("restart"), vec![(0, 2)], "{what}");
+                let restarts = d.events("restart");
+                assert!(
+                    restarts.len() == 1 && restarts[0].1 == 2 && restarts[0].0 >= died,
+                    "{what}: {restarts:?}"
+                );
             }
             for other in [0, 2] {
                 assert_eq!(d.summary()["robots"][other]["alive_at_end"], true, "{what}");

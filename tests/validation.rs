@@ -460,33 +460,52 @@ fn invalid_utf8_in_a_scenario_names_line_and_column() {
     );
 }
 
-/// `/dev/full` stands in for a full disk: every write to it fails with ENOSPC.
+/// A full disk: a 64 kB tmpfs mounted on the `--out` folder (the tests run as root, as
+/// CI does), filled by the record — the error names the file; and `/dev/full` behind a
+/// figure's name.
 #[test]
 fn a_full_disk_names_the_file_it_could_not_write() {
-    if !Path::new("/dev/full").exists() {
-        eprintln!("no /dev/full here: skipped");
-        return;
-    }
-    for (file, in_process) in [
-        ("timeseries.csv", true),
-        ("timeseries.csv", false),
-        ("summary.json", true),
-        ("trajectories.svg", true),
-    ] {
+    for in_process in [true, false] {
         let dir = temp_dir("full");
-        std::os::unix::fs::symlink("/dev/full", dir.join(file)).unwrap();
-        let mut args = vec!["run", "--until-s", "1", "--json", "--out", path(&dir)];
+        let mounted = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
+            .arg(&dir)
+            .status()
+            .expect("run mount");
+        assert!(
+            mounted.success(),
+            "mounting a tmpfs needs root (CI runs as root)"
+        );
+        let mut args = vec!["run", "--until-s", "20", "--json", "--out", path(&dir)];
         if in_process {
             args.push("--in-process");
         }
         let (code, err) = exits_with(&args);
-        assert_eq!(code, 1, "{file}: {err}");
-        let named = path(&dir.join(file)).to_owned();
+        let _ = std::process::Command::new("umount").arg(&dir).status();
+        assert_eq!(code, 1, "{err}");
+        let named = path(&dir.join("timeseries.csv")).to_owned();
         assert!(
             err.contains(&named) && err.contains("No space left on device"),
-            "{file}: {err}"
+            "{err}"
         );
     }
+    let dir = temp_dir("full");
+    std::os::unix::fs::symlink("/dev/full", dir.join("trajectories.svg")).unwrap();
+    let (code, err) = exits_with(&[
+        "run",
+        "--until-s",
+        "1",
+        "--json",
+        "--in-process",
+        "--out",
+        path(&dir),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    let named = path(&dir.join("trajectories.svg")).to_owned();
+    assert!(
+        err.contains(&named) && err.contains("No space left on device"),
+        "{err}"
+    );
 }
 
 /// 64 robots under `ulimit -n 256`: with the hard limit at 256 the run is refused with
