@@ -13,13 +13,11 @@
 //! run).
 
 use crate::net::{self, AgentStatus, LaunchRequest, NetError};
-use crate::supervisor::{sibling, Proc, SupervisorError};
+use crate::procs::{HostPart, Role, BRIDGE_RESTARTS};
+use crate::supervisor::{sibling, SupervisorError};
 use shared_types::placement::try_host_prefix;
 use shared_types::scenario::Scenario;
 use shared_types::services::{keys, RunPrefix};
-use shared_types::transport;
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,10 +25,6 @@ use zenoh::Wait;
 
 /// How often the agent looks at its children and its queue.
 const TICK: Duration = Duration::from_millis(50);
-/// How long children get after SIGTERM before SIGKILL.
-const GRACE: Duration = Duration::from_secs(2);
-/// Times a dead bridge is started again within one run.
-const BRIDGE_RESTARTS: u32 = 10;
 
 /// What stops the agent.
 #[derive(Debug, thiserror::Error)]
@@ -160,41 +154,6 @@ fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
     })
 }
 
-/// The processes of one run on this host.
-struct Local {
-    dir: crate::stale::RunDir,
-    prefix: RunPrefix,
-    common: Vec<String>,
-    bridge: Option<Proc>,
-    robots: BTreeMap<u32, Proc>,
-}
-
-impl Local {
-    fn stop(&mut self) {
-        let all = || self.bridge.iter().chain(self.robots.values());
-        for p in all() {
-            p.signal(nix::sys::signal::Signal::SIGTERM);
-        }
-        let deadline = Instant::now() + GRACE;
-        while Instant::now() < deadline
-            && (self.bridge.iter_mut().chain(self.robots.values_mut())).any(|p| p.poll().is_none())
-        {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        for p in self.bridge.iter_mut().chain(self.robots.values_mut()) {
-            p.kill();
-        }
-        transport::remove_run_files(&self.prefix);
-        self.dir.remove();
-    }
-}
-
-impl Drop for Local {
-    fn drop(&mut self) {
-        self.stop();
-    }
-}
-
 /// Runs one launch to its end; returns whether the agent was interrupted.
 fn serve_run(
     session: &zenoh::Session,
@@ -207,14 +166,8 @@ fn serve_run(
         path: "current executable".into(),
         source,
     });
-    let spawn_bridge = |local: &Local, exe: &Path| {
-        let mut args = vec!["bridge".to_owned()];
-        args.extend(local.common.iter().cloned());
-        args.extend(["--run".to_owned(), p.run.to_string()]);
-        Proc::spawn(exe, "bridge", &args)
-    };
     // everything that can fail before the processes run is told to the supervisor
-    let started = (|| -> Result<(Local, PathBuf), SupervisorError> {
+    let started = (|| -> Result<HostPart, SupervisorError> {
         let exe = group_proc?;
         let robot_bin = sibling("robot_proc")?;
         let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
@@ -245,23 +198,19 @@ fn serve_run(
         if p.request.realtime {
             common.push("--realtime".into());
         }
-        let mut local = Local {
-            dir: run_dir,
-            prefix: p.prefix.clone(),
-            common,
-            bridge: None,
-            robots: BTreeMap::new(),
-        };
-        local.bridge = Some(spawn_bridge(&local, &exe)?);
+        let mut local = HostPart::new(p.prefix.clone(), run_dir);
+        let mut bridge = vec!["bridge".to_owned()];
+        bridge.extend(common.iter().cloned());
+        bridge.extend(["--run".to_owned(), p.run.to_string()]);
+        local.table.spawn(Role::Bridge, &exe, bridge)?;
         for &id in &p.robots {
-            let mut args = local.common.clone();
+            let mut args = common.clone();
             args.extend(["--robot".to_owned(), id.to_string()]);
-            let proc = Proc::spawn(&robot_bin, &format!("robot_proc {id}"), &args)?;
-            local.robots.insert(id, proc);
+            local.table.spawn(Role::Robot(id), &robot_bin, args)?;
         }
-        Ok((local, exe))
+        Ok(local)
     })();
-    let (mut local, group_proc) = match started {
+    let mut local = match started {
         Ok(s) => s,
         Err(e) => {
             refuse(
@@ -321,13 +270,8 @@ fn serve_run(
                 refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
             }
         }
-        let exited: Vec<(u32, std::process::ExitStatus)> = local
-            .robots
-            .iter_mut()
-            .filter_map(|(id, proc)| proc.poll().map(|s| (*id, s)))
-            .collect();
-        for (id, status) in exited {
-            local.robots.remove(&id);
+        for (id, status) in local.table.ended_robots() {
+            local.table.remove(Role::Robot(id));
             // 0: ran to the end; 3: stopped when asked
             let success = status.success() || status.code() == Some(3);
             if !success {
@@ -347,17 +291,17 @@ fn serve_run(
                 },
             );
         }
-        if local.robots.is_empty() {
+        if !local.table.has_robots() {
             break;
         }
-        if let Some(status) = local.bridge.as_mut().and_then(Proc::poll) {
+        if let Some(status) = local.table.poll(Role::Bridge) {
             if bridge_restarts < BRIDGE_RESTARTS {
                 bridge_restarts += 1;
                 eprintln!(
                     "group_proc host {}: the bridge died ({status}); starting it again",
                     opts.name
                 );
-                local.bridge = Some(spawn_bridge(&local, &group_proc)?);
+                local.table.restart(Role::Bridge)?;
             }
         }
         if opts.interrupt.load(Ordering::SeqCst) {

@@ -5,6 +5,7 @@
 //! whoever spawns, restarts or stops a process does it through the table, and dropping
 //! the table stops and reaps whatever still runs, on every path out.
 
+use shared_types::services::RunPrefix;
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -195,6 +196,11 @@ impl ProcessTable {
             .collect()
     }
 
+    /// Whether a robot's process is still in the table.
+    pub fn has_robots(&self) -> bool {
+        self.procs.keys().any(|r| matches!(r, Role::Robot(_)))
+    }
+
     /// Whether every process but the bridge has ended.
     pub fn all_exited(&mut self) -> bool {
         self.procs
@@ -245,6 +251,39 @@ impl Default for ProcessTable {
 impl Drop for ProcessTable {
     fn drop(&mut self) {
         self.stop_all(STOP_GRACE);
+    }
+}
+
+/// One host's part of a run: its processes, then its files — the run's iceoryx2 files
+/// and its folder (fields drop in order, so every child is stopped and reaped before
+/// the files go, on every path out). The supervisor and the host agent each keep one.
+pub struct HostPart {
+    /// The processes.
+    pub table: ProcessTable,
+    _files: RunFiles,
+}
+
+impl HostPart {
+    /// An empty part of run `prefix` whose folder is `dir`.
+    pub fn new(prefix: RunPrefix, dir: crate::stale::RunDir) -> Self {
+        Self {
+            table: ProcessTable::new(),
+            _files: RunFiles { prefix, dir },
+        }
+    }
+}
+
+struct RunFiles {
+    prefix: RunPrefix,
+    /// Created fresh and locked while the run lives (so a cleaner never takes it for a
+    /// dead run's leftovers).
+    dir: crate::stale::RunDir,
+}
+
+impl Drop for RunFiles {
+    fn drop(&mut self) {
+        shared_types::transport::remove_run_files(&self.prefix);
+        self.dir.remove();
     }
 }
 

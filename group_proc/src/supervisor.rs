@@ -25,8 +25,7 @@
 
 use crate::metrics::EventKind;
 use crate::node::{DrainError, SupervisorNode};
-pub(crate) use crate::procs::Proc;
-use crate::procs::{ProcessTable, Role, SpawnError, BRIDGE_RESTARTS, STOP_GRACE};
+use crate::procs::{HostPart, ProcessTable, Role, SpawnError, BRIDGE_RESTARTS, STOP_GRACE};
 use crate::record::Recorder;
 use shared_types::scenario::{Event, Scenario, ScenarioError};
 use shared_types::services::{event_ids, RunPrefix};
@@ -203,29 +202,6 @@ fn barriers(scenario: &Scenario) -> VecDeque<(u64, Vec<u32>, Vec<u32>)> {
         .collect()
 }
 
-/// The run's files: its folder (the scenario file) and its iceoryx2 files, removed when
-/// this is dropped — after the processes, which are declared before it in [`Run`].
-struct RunFiles {
-    prefix: RunPrefix,
-    /// Created fresh and locked while the run lives (so a cleaner never takes it for a
-    /// dead run's leftovers).
-    dir: crate::stale::RunDir,
-}
-
-impl Drop for RunFiles {
-    fn drop(&mut self) {
-        transport::remove_run_files(&self.prefix);
-        self.dir.remove();
-    }
-}
-
-/// This host's part of a run: its processes, then its files (fields drop in order, so
-/// every child is stopped and reaped before the files go, on every path out).
-struct Run {
-    table: ProcessTable,
-    _files: RunFiles,
-}
-
 /// Runs `scenario` as one plant process and one process per robot, recording into
 /// `recorder`. Returns how it ended; every child is reaped and the run's shared memory
 /// removed before it returns, on every path.
@@ -249,13 +225,7 @@ pub fn run_processes(
         move |source| SupervisorError::Io { path, source }
     };
     let run_dir = crate::stale::RunDir::create(&dir).map_err(io(&dir))?;
-    let mut run = Run {
-        table: ProcessTable::new(),
-        _files: RunFiles {
-            prefix: prefix.clone(),
-            dir: run_dir,
-        },
-    };
+    let mut run = HostPart::new(prefix.clone(), run_dir);
     let scenario_file = dir.join("scenario.toml");
     let common: Vec<String> = vec![
         "--scenario".to_owned(),
