@@ -15,6 +15,21 @@ pub fn die_with_parent(supervisor_pid: Option<u32>) {
     }
 }
 
+/// Asks the kernel to send SIGTERM when the parent dies (PR_SET_PDEATHSIG), and, if the
+/// parent is already gone, raises SIGTERM itself: a run's child held that signal back
+/// ([`hold_termination_signals`]) and gets it once it has joined the run, so it leaves
+/// the way a stopped child does — removing what the run left, as the last one out —
+/// instead of exiting with the run's files still there.
+pub fn tie_to_parent(supervisor_pid: Option<u32>) {
+    let Some(pid) = supervisor_pid else {
+        return;
+    };
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGTERM);
+    if std::os::unix::process::parent_id() != pid {
+        let _ = nix::sys::signal::raise(nix::sys::signal::Signal::SIGTERM);
+    }
+}
+
 /// The signals that end a child cleanly once iceoryx2's handler is installed.
 fn termination_signals() -> nix::sys::signal::SigSet {
     let mut set = nix::sys::signal::SigSet::empty();
@@ -123,13 +138,13 @@ pub enum ChildError {
 }
 
 impl ChildArgs {
-    /// Ties this process to its supervisor ([`die_with_parent`]), holds the termination
+    /// Ties this process to its supervisor ([`tie_to_parent`]), holds the termination
     /// signals until the process has joined the run ([`hold_termination_signals`]),
     /// reads the scenario and builds the run context.
     pub fn load(&self) -> Result<(crate::scenario::Scenario, RunContext), ChildError> {
         // (released by `Transport::join` once iceoryx2 handles them)
         hold_termination_signals();
-        die_with_parent(self.supervisor_pid);
+        tie_to_parent(self.supervisor_pid);
         let path = self.scenario.display().to_string();
         let text = std::fs::read_to_string(&self.scenario).map_err(|source| ChildError::Read {
             path: path.clone(),
