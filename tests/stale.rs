@@ -3,13 +3,13 @@
 //! Wall-clock bounds here are generous deadlines that fail clearly, not timings.
 
 use integration::{
-    alive, arg_of, children_of, group_proc, leftover_files, summary, temp_dir, wait_all_gone,
+    alive, arg_of, children_of, group_proc, leftover_files, succeeded, temp_dir, wait_all_gone,
     Progress,
 };
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -124,16 +124,6 @@ fn clean(dry_run: bool) -> String {
 
 fn csv(dir: &Path) -> Vec<u8> {
     std::fs::read(dir.join("timeseries.csv")).expect("timeseries.csv")
-}
-
-fn succeeded(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{:?}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    summary(&out.stdout)
 }
 
 /// Two runs are killed whole, files and run folder left behind: `clean --dry-run` lists

@@ -107,7 +107,11 @@ where
     I: IntoIterator<Item = S>,
     S: AsRef<std::ffi::OsStr>,
 {
-    let out = group_proc().args(args).output().expect("run group_proc");
+    succeeded(&group_proc().args(args).output().expect("run group_proc"))
+}
+
+/// Expects `out` (of `run --json`) to have succeeded, and parses its summary.
+pub fn succeeded(out: &std::process::Output) -> serde_json::Value {
     assert!(
         out.status.success(),
         "{:?}: {}",
