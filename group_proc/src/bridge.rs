@@ -311,24 +311,26 @@ pub fn run(
     let token = crate::net::token(session_ref, keys::alive(run, &me.name))?;
 
     let result = std::thread::scope(|scope| -> Result<(), BridgeError> {
-        let inbound = {
-            let (plan, session, counters, stop, sent) = (&plan, &session, &counters, &stop, &sent);
-            let resend = &resend;
-            let (placement, prefix) = (&placement, &ctx.prefix);
-            scope.spawn(move || {
-                let r = inbound_loop(
-                    plan, placement, scenario, run, prefix, session, rx, events_rx, counters, sent,
-                    stop, resend,
-                );
-                if r.is_err() {
-                    stop.store(true, Ordering::SeqCst);
-                }
-                r
-            })
+        let link = Link {
+            plan: &plan,
+            placement: &placement,
+            scenario,
+            run,
+            prefix: &ctx.prefix,
+            session: &session,
+            counters: &counters,
+            sent: &sent,
+            stop: &stop,
+            resend: &resend,
         };
-        let out = outbound_loop(
-            &plan, scenario, run, ctx, &t, &session, &counters, &sent, &stop, &resend,
-        );
+        let inbound = scope.spawn(move || {
+            let r = inbound_loop(&link, rx, events_rx);
+            if r.is_err() {
+                link.stop.store(true, Ordering::SeqCst);
+            }
+            r
+        });
+        let out = outbound_loop(&link, ctx, &t);
         stop.store(true, Ordering::SeqCst);
         let inbound = inbound.join().unwrap_or_else(|_| {
             Err(BridgeError::Placement(
@@ -354,19 +356,18 @@ pub fn run(
 /// of tick k, so states are taken first and sent last — every peer message a state
 /// was published after is then taken and sent before it, and a remote robot has its
 /// neighbours' messages of tick k before its state of tick k + 1, as on one host.
-#[allow(clippy::too_many_arguments)]
-fn outbound_loop(
-    plan: &Plan,
-    scenario: &Scenario,
-    run: &RunPrefix,
-    ctx: &RunContext,
-    t: &Transport,
-    session: &zenoh::Session,
-    counters: &Counters,
-    sent: &SentStates,
-    stop: &AtomicBool,
-    resend: &AtomicBool,
-) -> Result<(), BridgeError> {
+fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(), BridgeError> {
+    let Link {
+        plan,
+        scenario,
+        run,
+        session,
+        counters,
+        sent,
+        stop,
+        resend,
+        ..
+    } = *link;
     use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
     let prefix = &ctx.prefix;
     let qos_peer = Qos::peer(scenario.max_neighbours());
@@ -557,22 +558,45 @@ enum In {
     Ready,
 }
 
+/// What both threads of a bridge work with.
+#[derive(Clone, Copy)]
+struct Link<'a> {
+    /// What crosses from and to this host.
+    plan: &'a Plan,
+    placement: &'a Placement,
+    scenario: &'a Scenario,
+    /// The run's name (the Zenoh keys').
+    run: &'a RunPrefix,
+    /// This host's iceoryx2 prefix.
+    prefix: &'a RunPrefix,
+    session: &'a zenoh::Session,
+    counters: &'a Counters,
+    /// The newest state sent to each robot (for the closed-loop cycle).
+    sent: &'a SentStates,
+    /// Set when the bridge is to stop.
+    stop: &'a AtomicBool,
+    /// Set when a host came back: the last frames go again.
+    resend: &'a AtomicBool,
+}
+
 /// The `in` thread: Zenoh → checked → iceoryx2.
-#[allow(clippy::too_many_arguments)]
 fn inbound_loop(
-    plan: &Plan,
-    placement: &Placement,
-    scenario: &Scenario,
-    run: &RunPrefix,
-    prefix: &RunPrefix,
-    session: &zenoh::Session,
+    link: &Link<'_>,
     rx: mpsc::Receiver<Inbound>,
     events: mpsc::Receiver<Inbound>,
-    counters: &Counters,
-    sent: &SentStates,
-    stop: &AtomicBool,
-    resend: &AtomicBool,
 ) -> Result<(), BridgeError> {
+    let Link {
+        plan,
+        placement,
+        scenario,
+        run,
+        prefix,
+        session,
+        counters,
+        sent,
+        stop,
+        resend,
+    } = *link;
     let t = Transport::join(prefix, "bridge-in", false)?;
     let qos_peer = Qos::peer(scenario.max_neighbours());
     let mut ports = Vec::new();
@@ -668,18 +692,18 @@ fn inbound_loop(
                 let (route, port, last_tick) = &mut ports[*k];
                 let now = transport::monotonic_ns();
                 let r = deliver(
-                    *route,
-                    port,
-                    last_tick,
+                    (*route, port, last_tick),
                     bytes,
-                    prefix,
-                    &tick,
-                    &cmd_event,
-                    now,
-                    &mut oneway,
-                    &mut cycle,
-                    sent,
-                    ticks,
+                    &mut Delivering {
+                        prefix,
+                        tick: &tick,
+                        cmd_event: &cmd_event,
+                        now,
+                        oneway: &mut oneway,
+                        cycle: &mut cycle,
+                        sent,
+                        ticks,
+                    },
                 );
                 match r {
                     Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
@@ -757,22 +781,31 @@ impl From<wire::Reject> for Delivery {
     }
 }
 
-/// Checks one frame and publishes it; Ok(false): valid but stale (dropped).
-#[allow(clippy::too_many_arguments)]
-fn deliver(
-    route: Route,
-    port: &In,
-    last: &mut Option<u64>,
-    bytes: &[u8],
-    prefix: &RunPrefix,
-    tick: &Notify,
-    cmd_event: &Notify,
+/// What delivering a frame into this host's domain needs besides the frame.
+struct Delivering<'a> {
+    prefix: &'a RunPrefix,
+    tick: &'a Notify,
+    cmd_event: &'a Notify,
+    /// When the frame came, CLOCK_MONOTONIC ns.
     now: u64,
-    oneway: &mut Percentiles,
-    cycle: &mut Percentiles,
-    sent: &SentStates,
+    oneway: &'a mut Percentiles,
+    cycle: &'a mut Percentiles,
+    sent: &'a SentStates,
+    /// The run's length: a frame for a tick past it is refused.
     ticks: u64,
+}
+
+/// Checks one frame for `(route, port, the route's last tick)` and publishes it;
+/// Ok(false): valid but stale (dropped).
+fn deliver(
+    (route, port, last): (Route, &In, &mut Option<u64>),
+    bytes: &[u8],
+    d: &mut Delivering<'_>,
 ) -> Result<bool, Delivery> {
+    let (prefix, tick, cmd_event, now, sent, ticks) =
+        (d.prefix, d.tick, d.cmd_event, d.now, d.sent, d.ticks);
+    let oneway = &mut *d.oneway;
+    let cycle = &mut *d.cycle;
     let id = route.robot();
     // a tick outside the run is refused (one forged frame with a huge tick would
     // otherwise make every genuine one look stale); a tick this route already forwarded
