@@ -123,6 +123,11 @@ pub struct Recorder {
     written: u64,
     lost: u64,
     incomplete: u64,
+    /// The newest plant record taken.
+    newest_plant: Option<u64>,
+    /// Per robot: rows up to this tick are not held back for its record (its process
+    /// died).
+    excused: Vec<Option<u64>>,
 }
 
 impl Recorder {
@@ -130,6 +135,7 @@ impl Recorder {
     pub fn new(scenario: &Scenario, csv: Option<&Path>) -> io::Result<Self> {
         let metrics = Metrics::new(scenario);
         let ids = scenario.robot_ids();
+        let n = ids.len();
         let csv = match csv {
             Some(path) => {
                 let mut w = BufWriter::new(File::create(path)?);
@@ -161,6 +167,8 @@ impl Recorder {
             written: 0,
             lost: 0,
             incomplete: 0,
+            newest_plant: None,
+            excused: vec![None; n],
         })
     }
 
@@ -259,10 +267,10 @@ impl Recorder {
 
     /// A row is complete once the plant's record is in (it comes after the tick's
     /// commands) and every robot that took part in the tick has reported.
-    fn complete(ids: &[u32], p: &Pending) -> bool {
+    fn complete(ids: &[u32], excused: &[Option<u64>], p: &Pending) -> bool {
         p.plant
             .as_ref()
-            .is_some_and(|plant| Self::reported(ids, plant, &p.robots))
+            .is_some_and(|plant| Self::reported(ids, excused, plant, &p.robots))
     }
 
     /// Real time: the plant's records come in tick order, so ticks before the oldest
@@ -285,10 +293,45 @@ impl Recorder {
     }
 
     /// Whether every robot that took part in `plant`'s tick has its record in `robots`.
-    fn reported(ids: &[u32], plant: &PlantTelemetry, robots: &[Option<RobotTelemetry>]) -> bool {
-        ids.iter().zip(robots).all(|(id, r)| {
-            r.is_some() || plant.records[*id as usize - 1].flags & (GONE | NO_COMMAND) != 0
-        })
+    /// The robots (by index) that took part in `plant`'s tick and whose record is not
+    /// in `robots`.
+    fn missing<'r>(
+        ids: &'r [u32],
+        plant: &'r PlantTelemetry,
+        robots: &'r [Option<RobotTelemetry>],
+    ) -> impl Iterator<Item = usize> + 'r {
+        ids.iter()
+            .zip(robots)
+            .enumerate()
+            .filter_map(|(i, (id, r))| {
+                let took_part = plant.records[*id as usize - 1].flags & (GONE | NO_COMMAND) == 0;
+                (r.is_none() && took_part).then_some(i)
+            })
+    }
+
+    /// Whether every record the row waits for is in. A robot whose process died is not
+    /// waited for in the ticks it may have taken part in (see [`Recorder::robot_died`]).
+    fn reported(
+        ids: &[u32],
+        excused: &[Option<u64>],
+        plant: &PlantTelemetry,
+        robots: &[Option<RobotTelemetry>],
+    ) -> bool {
+        Self::missing(ids, plant, robots)
+            .all(|i| excused[i].is_some_and(|through| plant.tick <= through))
+    }
+
+    /// Robot `id`'s process died: the records it did not send (or that went with it,
+    /// published before the recorder ever connected to it) will not come, so the rows of
+    /// the ticks it may have taken part in — up to one past the newest plant record —
+    /// are written without them, counted as incomplete.
+    pub fn robot_died(&mut self, id: u32) -> io::Result<()> {
+        let Some(i) = self.ids.iter().position(|&r| r == id) else {
+            return Ok(());
+        };
+        let through = self.newest_plant.map_or(0, |k| k + 1);
+        self.excused[i] = Some(self.excused[i].map_or(through, |t| t.max(through)));
+        self.write_ready(false)
     }
 
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
@@ -308,7 +351,9 @@ impl Recorder {
             let has_plant = entry.get().plant.is_some();
             // written: at the end (forced), once complete, or overdue with the plant's
             // record in (real time: a robot's record that never came)
-            let ready = force || (overdue && has_plant) || Self::complete(&self.ids, entry.get());
+            let ready = force
+                || (overdue && has_plant)
+                || Self::complete(&self.ids, &self.excused, entry.get());
             if !ready {
                 if overdue && !has_plant {
                     // robots' records of a tick whose plant record was lost
@@ -323,7 +368,10 @@ impl Recorder {
             let Some(plant) = row.plant else { continue };
             self.lost += tick - self.next_tick;
             self.next_tick = tick + 1;
-            if !Self::reported(&self.ids, &plant, &row.robots) {
+            if Self::missing(&self.ids, &plant, &row.robots)
+                .next()
+                .is_some()
+            {
                 self.incomplete += 1;
             }
             self.write_row(&plant, &row.robots)?;
@@ -395,6 +443,7 @@ impl Recorder {
 
 impl TelemetrySink for Recorder {
     fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
+        self.newest_plant = Some(self.newest_plant.map_or(t.tick, |k| k.max(t.tick)));
         self.slot(t.tick).plant = Some(*t);
         self.write_ready(false)
     }
@@ -515,6 +564,34 @@ mod tests {
         r.robot(&of(0, 2)).unwrap();
         assert_eq!(r.rows(), 1);
         assert_eq!(r.written(), 1);
+    }
+
+    #[test]
+    fn rows_waiting_for_a_dead_robots_record_are_written_without_it() {
+        let s = scenario(10);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap();
+        for tick in 0..5u64 {
+            for x in t.robots.iter().filter(|x| x.tick == tick && x.robot != 2) {
+                r.robot(x).unwrap();
+            }
+            r.plant(&t.plant[tick as usize]).unwrap();
+        }
+        // robot 2's records never came: every row waits for them
+        assert_eq!(r.rows(), 0);
+        r.robot_died(2).unwrap();
+        assert_eq!(r.rows(), 5);
+        // later ticks are waited for again (a fresh process would report them)
+        for tick in [5, 6] {
+            for x in t.robots.iter().filter(|x| x.tick == tick && x.robot != 2) {
+                r.robot(x).unwrap();
+            }
+            r.plant(&t.plant[tick as usize]).unwrap();
+        }
+        // tick 5 was within one of the newest plant record when robot 2 died, tick 6 not
+        assert_eq!(r.rows(), 6);
+        let done = r.finish().unwrap();
+        assert_eq!(done.incomplete_rows, 7);
     }
 
     #[test]

@@ -425,6 +425,7 @@ impl Supervision<'_> {
                 describe(status)
             );
             self.deaths.push((id, describe(status)));
+            recorder.robot_died(id).map_err(DrainError::Record)?;
             self.node.cleanup_dead_nodes();
             let n = self.restarts.entry(id).or_insert(0);
             if self.opts.restart_policy == RestartPolicy::OnFailure
@@ -490,6 +491,7 @@ impl Supervision<'_> {
                     recorder.rows()
                 );
                 self.deaths.push((robot, status));
+                recorder.robot_died(robot).map_err(DrainError::Record)?;
             }
             // a robot that ended before its last tick (died, or stopped) is not
             // waited for any more
