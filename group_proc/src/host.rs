@@ -178,26 +178,16 @@ fn serve_run(
         let run_dir = crate::stale::RunDir::create(&dir).map_err(io)?;
         let file = dir.join("scenario.toml");
         std::fs::write(&file, &p.request.scenario).map_err(io)?;
-        let mut common: Vec<String> = [
-            "--scenario",
-            &file.display().to_string(),
-            "--prefix",
-            p.prefix.as_str(),
-            "--supervisor-pid",
-            &std::process::id().to_string(),
-            "--wait",
-            &p.request.wait,
-            "--spin-us",
-            &p.request.spin_us.to_string(),
-            "--host",
-            &opts.name,
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        if p.request.realtime {
-            common.push("--realtime".into());
+        let common = shared_types::child::ChildArgs {
+            scenario: file.clone(),
+            prefix: p.prefix.to_string(),
+            supervisor_pid: Some(std::process::id()),
+            wait: p.request.wait.clone(),
+            spin_us: p.request.spin_us,
+            realtime: p.request.realtime,
+            host: Some(opts.name.clone()),
         }
+        .to_args();
         let mut local = HostPart::new(p.prefix.clone(), run_dir);
         let mut bridge = vec!["bridge".to_owned()];
         bridge.extend(common.iter().cloned());

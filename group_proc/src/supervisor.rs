@@ -227,26 +227,16 @@ pub fn run_processes(
     let run_dir = crate::stale::RunDir::create(&dir).map_err(io(&dir))?;
     let mut run = HostPart::new(prefix.clone(), run_dir);
     let scenario_file = dir.join("scenario.toml");
-    let common: Vec<String> = vec![
-        "--scenario".to_owned(),
-        scenario_file.display().to_string(),
-        "--prefix".to_owned(),
-        prefix.to_string(),
-        "--supervisor-pid".to_owned(),
-        std::process::id().to_string(),
-        "--wait".to_owned(),
-        opts.waiter.strategy.as_str().to_owned(),
-        "--spin-us".to_owned(),
-        opts.waiter.spin.as_micros().to_string(),
-    ]
-    .into_iter()
-    .chain(opts.realtime.then(|| "--realtime".to_owned()))
-    .chain(
-        placement
-            .into_iter()
-            .flat_map(|p| ["--host".to_owned(), p.first().name.clone()]),
-    )
-    .collect();
+    let common = shared_types::child::ChildArgs {
+        scenario: scenario_file.clone(),
+        prefix: prefix.to_string(),
+        supervisor_pid: Some(std::process::id()),
+        wait: opts.waiter.strategy.as_str().to_owned(),
+        spin_us: opts.waiter.spin.as_micros() as u64,
+        realtime: opts.realtime,
+        host: placement.map(|p| p.first().name.clone()),
+    }
+    .to_args();
     std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
 
     let ids = scenario.robot_ids();

@@ -86,7 +86,7 @@ impl RunContext {
 }
 
 /// The command line every child process of a run takes from the supervisor.
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct ChildArgs {
     /// The resolved scenario file the supervisor wrote for this run.
     #[arg(long)]
@@ -138,6 +138,33 @@ pub enum ChildError {
 }
 
 impl ChildArgs {
+    /// The command line that parses back into these arguments: what a parent (the
+    /// supervisor, a host agent) passes to the children it starts.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--scenario".to_owned(),
+            self.scenario.display().to_string(),
+            "--prefix".to_owned(),
+            self.prefix.clone(),
+        ];
+        if let Some(pid) = self.supervisor_pid {
+            a.extend(["--supervisor-pid".to_owned(), pid.to_string()]);
+        }
+        a.extend([
+            "--wait".to_owned(),
+            self.wait.clone(),
+            "--spin-us".to_owned(),
+            self.spin_us.to_string(),
+        ]);
+        if self.realtime {
+            a.push("--realtime".to_owned());
+        }
+        if let Some(h) = &self.host {
+            a.extend(["--host".to_owned(), h.clone()]);
+        }
+        a
+    }
+
     /// Ties this process to its supervisor ([`tie_to_parent`]), holds the termination
     /// signals until the process has joined the run ([`hold_termination_signals`]),
     /// reads the scenario and builds the run context.
@@ -193,6 +220,36 @@ impl Outcome {
         match self {
             Outcome::Finished => std::process::ExitCode::SUCCESS,
             Outcome::Stopped => std::process::ExitCode::from(3),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        child: ChildArgs,
+    }
+
+    #[test]
+    fn a_childs_command_line_parses_back_into_its_arguments() {
+        for (pid, realtime, host) in [(None, false, None), (Some(42), true, Some("b"))] {
+            let args = ChildArgs {
+                scenario: "/tmp/formation-x/scenario.toml".into(),
+                prefix: "fm_1_2_3_".into(),
+                supervisor_pid: pid,
+                wait: "spin-then-block".into(),
+                spin_us: 17,
+                realtime,
+                host: host.map(str::to_owned),
+            };
+            let line = std::iter::once("robot_proc".to_owned()).chain(args.to_args());
+            let back = Wrapper::try_parse_from(line).unwrap().child;
+            assert_eq!(back, args);
         }
     }
 }
