@@ -243,8 +243,12 @@ fn await_last_rows(
     let mut acked = 0;
     loop {
         transport::drain(&ports.ack, &ports.name_ack, |a| acked = acked.max(a.rows))?;
+        // a signal now is still one (the supervisor reports the process ended by it);
+        // a stop request or the end of the wait is the run's normal end
+        if t.termination_requested() {
+            return Ok(Outcome::Stopped);
+        }
         if acked >= ticks
-            || t.termination_requested()
             || ports.stop_requested()?
             || (ctx.realtime && started.elapsed() > Duration::from_secs(2))
         {
