@@ -184,7 +184,7 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
             let dir = temp_dir("early-death");
             let out = dir.join("out");
             // long enough for a restarted process to be admitted before the end
-            let until = if realtime { "3" } else { "30" };
+            let until = if realtime { "3" } else { "200" };
             let mut args = vec!["--until-s", until, "--restart-policy", policy];
             if realtime {
                 args.push("--realtime");
@@ -199,7 +199,7 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
             // a death that cost the old 60 s wait would show
             let limit = Duration::from_secs(20);
             assert!(started.elapsed() < limit, "{what}");
-            assert_eq!(d.rows(), if realtime { 300 } else { 3000 }, "{what}");
+            assert_eq!(d.rows(), if realtime { 300 } else { 20000 }, "{what}");
             // killed as its process appeared: before it was ready (tick 0), or — lockstep
             // is fast — in the first ticks
             let deaths = d.events("death");
