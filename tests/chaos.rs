@@ -315,7 +315,9 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
             if !early {
                 return Err(format!("files left: {:?}", files_of(o.pids[0])));
             }
-            remove(&files_of(o.pids[0]));
+            for p in files_of(o.pids[0]) {
+                shared_types::transport::remove_path(&p);
+            }
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -419,16 +421,6 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
         _ => {}
     }
     Ok(())
-}
-
-fn remove(paths: &[PathBuf]) {
-    for p in paths {
-        if p.is_dir() {
-            let _ = std::fs::remove_dir_all(p);
-        } else {
-            let _ = std::fs::remove_file(p);
-        }
-    }
 }
 
 fn env_u64(name: &str, default: u64) -> u64 {

@@ -505,15 +505,12 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     }
     crate::limits::ensure_descriptors(&s, args.in_process)?;
     let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
-    let csv_name = csv
-        .as_deref()
-        .unwrap_or(std::path::Path::new("timeseries.csv"))
-        .display()
-        .to_string();
-    let mut recorder = Recorder::new(&s, csv.as_deref()).map_err(out_err(
-        csv.as_deref()
-            .unwrap_or(std::path::Path::new("timeseries.csv")),
-    ))?;
+    // the file errors name (without --out the recorder writes none)
+    let csv_path = csv
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("timeseries.csv"));
+    let csv_name = csv_path.display().to_string();
+    let mut recorder = Recorder::new(&s, csv.as_deref()).map_err(out_err(&csv_path))?;
     if args.out.is_some() {
         recorder = recorder.with_trace();
     }
@@ -572,10 +569,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
-    let recorded = recorder.finish().map_err(out_err(
-        csv.as_deref()
-            .unwrap_or(std::path::Path::new("timeseries.csv")),
-    ))?;
+    let recorded = recorder.finish().map_err(out_err(&csv_path))?;
     let facts = RunFacts {
         in_process: args.in_process,
         realtime: args.realtime,

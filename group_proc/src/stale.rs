@@ -187,10 +187,7 @@ fn creator(run: &str) -> Option<u32> {
 
 /// Whether process `pid` exists and has not exited (a zombie has).
 fn process_alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
-        s.rfind(')')
-            .is_some_and(|i| !s[i + 1..].trim_start().starts_with('Z'))
-    })
+    !matches!(crate::procs::process_state(pid), "zombie" | "gone")
 }
 
 /// The values of `--prefix` and `--run` on the command lines of every live process.
@@ -220,12 +217,14 @@ fn prefixes_in_use() -> BTreeSet<String> {
     out
 }
 
+/// The iceoryx2 configuration of prefix `prefix`, if it is one.
+fn config_of(prefix: &str) -> Option<Config> {
+    transport::config(&RunPrefix::new(prefix).ok()?).ok()
+}
+
 /// Whether a node of iceoryx2 prefix `prefix` is alive, or cannot be told dead.
 fn nodes_alive(prefix: &str) -> bool {
-    let Ok(config) = RunPrefix::new(prefix)
-        .map_err(|_| ())
-        .and_then(|p| transport::config(&p).map_err(|_| ()))
-    else {
+    let Some(config) = config_of(prefix) else {
         return false;
     };
     let mut alive = false;
@@ -241,10 +240,7 @@ fn nodes_alive(prefix: &str) -> bool {
 /// Removes the resources of every dead iceoryx2 node of prefix `prefix` with
 /// iceoryx2's own cleanup.
 fn remove_dead_nodes(prefix: &str) {
-    let Ok(config) = RunPrefix::new(prefix)
-        .map_err(|_| ())
-        .and_then(|p| transport::config(&p).map_err(|_| ()))
-    else {
+    let Some(config) = config_of(prefix) else {
         return;
     };
     let _ = Node::<Ipc>::list(&config, |state| {
@@ -438,19 +434,6 @@ impl Report {
     }
 }
 
-fn remove_path(path: &Path) {
-    match std::fs::symlink_metadata(path) {
-        // a link is removed, never followed
-        Ok(m) if m.is_dir() => {
-            let _ = std::fs::remove_dir_all(path);
-        }
-        Ok(_) => {
-            let _ = std::fs::remove_file(path);
-        }
-        Err(_) => {}
-    }
-}
-
 fn clean_in(roots: &Roots, dry_run: bool) -> Report {
     let scan = scan_in(roots);
     let mut report = Report {
@@ -470,7 +453,7 @@ fn clean_in(roots: &Roots, dry_run: bool) -> Report {
             remove_dead_nodes(p);
         }
         for p in &s.paths {
-            remove_path(p);
+            transport::remove_path(p);
         }
         let gone: Vec<PathBuf> = s
             .paths

@@ -700,14 +700,18 @@ pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
 pub fn remove_run_files(prefix: &RunPrefix) -> usize {
     run_files(prefix.as_str())
         .iter()
-        .filter(|p| {
-            if p.is_dir() {
-                std::fs::remove_dir_all(p).is_ok()
-            } else {
-                std::fs::remove_file(p).is_ok()
-            }
-        })
+        .filter(|p| remove_path(p))
         .count()
+}
+
+/// Removes a file, or a folder with what it holds; a link is removed, never followed.
+/// Returns whether something was removed.
+pub fn remove_path(path: &std::path::Path) -> bool {
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.is_dir() => std::fs::remove_dir_all(path).is_ok(),
+        Ok(_) => std::fs::remove_file(path).is_ok(),
+        Err(_) => false,
+    }
 }
 
 /// CLOCK_MONOTONIC, ns: one clock for every process of this machine.
