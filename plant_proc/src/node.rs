@@ -241,8 +241,6 @@ struct Heard {
     acked: u64,
     /// The `acked` at which the supervisor was last asked to drain (asked once per ack).
     hinted: Option<u64>,
-    /// Past start-up.
-    ticking: bool,
     /// Ticks whose record was sent and not yet acknowledged, oldest first.
     in_flight: std::collections::VecDeque<u64>,
 }
@@ -272,14 +270,10 @@ impl Heard {
             |id| ids.push(id),
         )?;
         self.take_acks(ports)?;
-        // the supervisor notifies after each control message; a timeout looks anyway,
-        // and so does every wake before the first tick (what the supervisor said before
-        // this listener existed comes with the control service's history, unnotified)
-        if woke && self.ticking && !ids.contains(&event_ids::CONTROL) {
-            self.ready
-                .extend(ids.into_iter().filter_map(event_ids::ready_robot));
-            return Ok(woke);
-        }
+        // Control is looked at on every wake, notified or not: what the supervisor said
+        // before this subscriber existed arrives later through the control service's
+        // history, with no notification (a look at an empty subscriber is a read of
+        // shared memory, no system call)
         transport::drain(&ports.control, &ports.control_name, |m| match m.kind {
             control_kind::STOP => self.stop = true,
             control_kind::ROBOT_GONE => {
@@ -405,7 +399,6 @@ fn run_ticks(
     if await_ready(plant, &mut heard, &all)? {
         return Ok(Outcome::Stopped);
     }
-    heard.ticking = true;
     transport::notify(
         &ports.supervisor,
         event_ids::STARTED,
