@@ -56,12 +56,16 @@ fn a_missing_sibling_binary_says_how_to_build_it() {
     std::fs::copy(bin_dir().join("group_proc"), &lonely).unwrap();
     let out = std::process::Command::new(&lonely)
         .args(["run"])
+        // an installed plant_proc on PATH would be found (and used)
+        .env("PATH", "/nonexistent")
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
-        err.contains("plant_proc not found") && err.contains("cargo build --release"),
+        err.contains("plant_proc not found")
+            && err.contains("cargo build --release")
+            && err.contains("cargo install --path plant_proc"),
         "{err}"
     );
 }

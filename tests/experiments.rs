@@ -1,7 +1,7 @@
 //! The paper's experiments side by side with ours (`group_proc paper`), time sync, the
 //! link model and the estimator's delay compensation.
 
-use group_proc::scenarios;
+use group_proc::running::scenarios;
 use integration::{capture, group_proc, run_json, summary, temp_dir};
 use robot_proc::reference::Reference;
 use serde_json::Value;

@@ -1,7 +1,7 @@
 //! The in-process runs against the golden traces of an independent implementation of
 //! the same model (`docs/model.md`; the traces are in `fixtures/golden/`).
 
-use group_proc::scenarios;
+use group_proc::running::scenarios;
 use integration::capture;
 use shared_types::scenario::ControlMode;
 

@@ -2,7 +2,7 @@
 //! validator or the runtime; malformed messages injected into a live run are refused,
 //! counted, and change nothing.
 
-use group_proc::scenarios::{self, EMBEDDED};
+use group_proc::running::scenarios::{self, EMBEDDED};
 use integration::{arg_of, children_of, group_proc, summary, temp_dir, Progress};
 use proptest::prelude::*;
 use shared_types::messages::{PeerMessage, VelocityCommand};
@@ -24,7 +24,7 @@ fn take(text: &str) {
             assert!(s.validate().is_empty());
             let s = scenarios::resolve(s);
             let mut sink = integration::Capture::default();
-            let _ = group_proc::engine::run(&s, Some(s.ticks().min(30)), &mut sink);
+            let _ = group_proc::running::engine::run(&s, Some(s.ticks().min(30)), &mut sink);
         }
     }
 }

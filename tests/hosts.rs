@@ -55,8 +55,8 @@ fn on_loopback(dir: &Path, name: &str) -> (std::path::PathBuf, [String; 3]) {
 }
 
 /// The namespaces, or None (with a message) where they cannot be made outside CI.
-fn netns() -> Option<group_proc::netns::Netns> {
-    match group_proc::netns::Netns::create() {
+fn netns() -> Option<group_proc::hosts::netns::Netns> {
+    match group_proc::hosts::netns::Netns::create() {
         Ok(ns) => Some(ns),
         Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
             panic!("CI=true: the cross-host tests need network namespaces (root, iproute2): {e}")
@@ -231,7 +231,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     let mut agent = agent(group_proc(), &g);
     // the injector: a Zenoh peer of its own, connected to both bridges (it keeps trying
     // until they listen)
-    let injector = group_proc::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
+    let injector = group_proc::hosts::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
     let across = dir.join("across");
     let mut sup = group_proc()
         .args(["run", "--json", "--progress", "lines", "--scenario"])
@@ -291,7 +291,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
 /// Starts paper-lab in real time across the namespaces: robots 1-2 with the
 /// supervisor and the plant in a, robot 3 in b (agent started here, in b).
 fn realtime_across(
-    ns: &group_proc::netns::Netns,
+    ns: &group_proc::hosts::netns::Netns,
     dir: &Path,
     until_s: &str,
 ) -> (Reaped, Child, Progress) {

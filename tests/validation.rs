@@ -2,7 +2,7 @@
 //! reason), what the runtime does with a controller that diverges anyway, and the
 //! smaller inputs that used to be cut, hang, panic or fail without saying why.
 
-use group_proc::scenarios::{self, EMBEDDED};
+use group_proc::running::scenarios::{self, EMBEDDED};
 use integration::{group_proc, summary, temp_dir};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
@@ -536,7 +536,9 @@ fn a_run_that_needs_more_descriptors_than_the_limit_is_refused_or_the_limit_rais
     );
     let (_, hard_limit) =
         nix::sys::resource::getrlimit(nix::sys::resource::Resource::RLIMIT_NOFILE).unwrap();
-    if hard_limit < group_proc::limits::descriptors_needed(&scenarios::load(path(&file)).unwrap()) {
+    if hard_limit
+        < group_proc::running::limits::descriptors_needed(&scenarios::load(path(&file)).unwrap())
+    {
         eprintln!("hard limit {hard_limit}: the raise cannot be tested here");
         return;
     }
@@ -614,7 +616,10 @@ fn bench_refuses_group_sizes_it_cannot_run() {
     for robots in ["0", "65", "1,65"] {
         let (code, err) = exits_with(&["bench", "--latency-only", "--robots", robots]);
         assert_eq!(code, 2, "{robots}: {err}");
-        assert!(err.contains("a group has 1..=64 robots"), "{err}");
+        assert!(
+            err.contains("--robots") && err.contains("not in 1..=64"),
+            "{err}"
+        );
     }
 }
 
@@ -646,10 +651,16 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     let placement = scenario.placement.as_ref().unwrap();
     for len in [38, 40] {
         let run = shared_types::services::RunPrefix::new(&"r".repeat(len)).unwrap();
-        let refused =
-            group_proc::remote::Remote::launch(placement, &run, &toml, "block", 30, false)
-                .err()
-                .expect("the launch is refused");
+        let refused = group_proc::hosts::remote::Remote::launch(
+            placement,
+            &run,
+            &toml,
+            shared_types::transport::WaitStrategy::Block,
+            30,
+            false,
+        )
+        .err()
+        .expect("the launch is refused");
         let why = refused.to_string();
         assert!(
             why.contains("host b") && why.contains("a run name has at most 37"),

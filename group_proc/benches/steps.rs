@@ -2,7 +2,7 @@
 //! tick of the plant for a group of three. `cargo bench -p group_proc`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use group_proc::scenarios;
+use group_proc::running::scenarios;
 use plant_proc::plant::Plant;
 use robot_proc::robot::Robot;
 use std::hint::black_box;

@@ -1,40 +1,16 @@
-//! The supervisor of the formation runtime.
+//! The supervisor of the formation runtime, grouped by what it is for:
 //!
+//! * [`running`] — a run: its request, the embedded scenarios, the process table and
+//!   supervision, the in-process engine, the recorder, run folders and leftovers
+//! * [`reporting`] — what a run tells: metrics (model.md §11), the summary and its table,
+//!   the SVG figures, the paper's experiments beside ours
+//! * [`hosts`] — runs across hosts: the Zenoh bridge, the host agent, the supervisor's
+//!   side of the other hosts, network namespaces for tests
 //! * [`bench`] — latency and throughput, iceoryx2 against sockets and in process
-//! * [`cli`] — the command line (`run`, `scenarios`, `validate`)
-//! * [`scenarios`] — embedded scenarios, loading and resolving
-//! * [`supervisor`] — spawning, watching, reaping and cleaning up the processes of a run
-//! * [`procs`] — the process table: spawn, reap, stop with a grace, restart
-//! * [`engine`] — the in-process lockstep engine
-//! * [`record`] — rows of `timeseries.csv`
-//! * [`metrics`] — model.md §11
-//! * [`paper`] — the paper's experiments side by side with ours
-//! * [`plot`] — the SVG figures of a run
-//! * [`summary`] — the JSON contract and the printed table
-//! * [`node`] — the supervisor's iceoryx2 ports
-//! * [`bridge`] — `group_proc bridge`: a host's iceoryx2 domain ↔ Zenoh
-//! * [`host`] — `group_proc host`: the agent that starts a host's part of a run
-//! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
-//! * [`netns`] — two hosts on one machine, for tests and benchmarks
-//! * [`remote`] — the supervisor's side of the other hosts
-//! * [`stale`] — run folders and their locks, dead runs' leftovers, `--out` locks
+//! * [`cli`] — the command line, one module per subcommand; nothing else depends on it
 
 pub mod bench;
-pub mod bridge;
 pub mod cli;
-pub mod engine;
-pub mod host;
-pub mod limits;
-pub mod metrics;
-pub mod net;
-pub mod netns;
-pub mod node;
-pub mod paper;
-pub mod plot;
-pub mod procs;
-pub mod record;
-pub mod remote;
-pub mod scenarios;
-pub mod stale;
-pub mod summary;
-pub mod supervisor;
+pub mod hosts;
+pub mod reporting;
+pub mod running;

@@ -25,7 +25,7 @@ fn main() -> ExitCode {
     match outcome {
         Ok(o) => o.exit_code(),
         Err(e) => {
-            eprintln!("plant_proc: {e:#}");
+            eprintln!("plant_proc: {}", shared_types::child::explain(e.as_ref()));
             ExitCode::FAILURE
         }
     }

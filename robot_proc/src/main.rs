@@ -28,7 +28,11 @@ fn main() -> ExitCode {
     match outcome {
         Ok(o) => o.exit_code(),
         Err(e) => {
-            eprintln!("robot_proc {}: {e:#}", args.robot);
+            eprintln!(
+                "robot_proc {}: {}",
+                args.robot,
+                shared_types::child::explain(e.as_ref())
+            );
             ExitCode::FAILURE
         }
     }

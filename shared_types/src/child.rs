@@ -85,6 +85,22 @@ impl RunContext {
     }
 }
 
+/// An error and its causes for a person, each said once: our messages already name
+/// their cause ("cannot read x.toml: No such file or directory"), and printing the
+/// whole chain would say it twice.
+pub fn explain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let said = c.to_string();
+        if !text.contains(&said) {
+            text = format!("{text}: {said}");
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// The command line every child process of a run takes from the supervisor.
 #[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct ChildArgs {
@@ -97,9 +113,9 @@ pub struct ChildArgs {
     /// Exit when this process (the supervisor) is no longer our parent.
     #[arg(long)]
     pub supervisor_pid: Option<u32>,
-    /// How to wait for messages: block, spin-then-block, poll.
-    #[arg(long, default_value = "block")]
-    pub wait: String,
+    /// How to wait for messages.
+    #[arg(long, value_enum, default_value_t = crate::transport::WaitStrategy::Block)]
+    pub wait: crate::transport::WaitStrategy,
     /// Spin budget of spin-then-block, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
@@ -132,9 +148,6 @@ pub enum ChildError {
     /// `--host` names no host of the placement, or the scenario has none.
     #[error("--host {0:?}: the scenario's [placement] has no such host")]
     Host(String),
-    /// Unknown wait strategy.
-    #[error("unknown wait strategy {0:?}: use block, spin-then-block or poll")]
-    Wait(String),
 }
 
 impl ChildArgs {
@@ -152,7 +165,7 @@ impl ChildArgs {
         }
         a.extend([
             "--wait".to_owned(),
-            self.wait.clone(),
+            self.wait.as_str().to_owned(),
             "--spin-us".to_owned(),
             self.spin_us.to_string(),
         ]);
@@ -178,14 +191,12 @@ impl ChildArgs {
             source,
         })?;
         let scenario = crate::scenario::Scenario::from_toml(&text, &path)?;
-        let strategy = crate::transport::WaitStrategy::parse(&self.wait)
-            .ok_or_else(|| ChildError::Wait(self.wait.clone()))?;
         let ctx = RunContext {
             prefix: crate::services::RunPrefix::new(&self.prefix)?,
             supervisor_pid: self.supervisor_pid,
             run_dir: self.scenario.parent().map(std::path::Path::to_path_buf),
             waiter: crate::transport::Waiter {
-                strategy,
+                strategy: self.wait,
                 spin: std::time::Duration::from_micros(self.spin_us),
             },
             realtime: self.realtime,
@@ -227,6 +238,17 @@ impl Outcome {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let read = ChildError::Read {
+            path: "x.toml".into(),
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        };
+        let text = explain(&read);
+        assert_eq!(text.matches("not found").count(), 1, "{text}");
+        assert!(text.starts_with("cannot read x.toml"), "{text}");
+    }
     use clap::Parser;
 
     #[derive(Parser)]
@@ -242,7 +264,7 @@ mod tests {
                 scenario: "/tmp/formation-x/scenario.toml".into(),
                 prefix: "fm_1_2_3_".into(),
                 supervisor_pid: pid,
-                wait: "spin-then-block".into(),
+                wait: crate::transport::WaitStrategy::SpinThenBlock,
                 spin_us: 17,
                 realtime,
                 host: host.map(str::to_owned),

@@ -42,8 +42,8 @@ pub enum ScenarioError {
     Write(String),
 }
 
-/// Which layers of control run (model.md §7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+/// Which layers of control run (model.md §7; `--control`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControlMode {
     /// L1 (estimator + extended consensus) over L2 (kinematic + dynamic): the paper's "with".

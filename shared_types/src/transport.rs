@@ -522,7 +522,18 @@ pub fn wait_ids(
 }
 
 /// How a process waits for its next message (`--wait`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum WaitStrategy {
     /// Block on the event at once (the default: no CPU while waiting).
     #[default]
@@ -541,16 +552,6 @@ impl WaitStrategy {
             WaitStrategy::Block => "block",
             WaitStrategy::SpinThenBlock => "spin-then-block",
             WaitStrategy::Poll => "poll",
-        }
-    }
-
-    /// Parses a command-line name.
-    pub fn parse(name: &str) -> Option<Self> {
-        match name {
-            "block" => Some(WaitStrategy::Block),
-            "spin-then-block" => Some(WaitStrategy::SpinThenBlock),
-            "poll" => Some(WaitStrategy::Poll),
-            _ => None,
         }
     }
 }

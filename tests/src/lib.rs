@@ -140,7 +140,7 @@ pub struct Capture {
     pub robots: std::collections::BTreeMap<(u64, u32), shared_types::messages::RobotTelemetry>,
 }
 
-impl group_proc::record::TelemetrySink for Capture {
+impl group_proc::running::record::TelemetrySink for Capture {
     fn plant(&mut self, t: &shared_types::messages::PlantTelemetry) -> std::io::Result<()> {
         self.plant.insert(t.tick, *t);
         Ok(())
@@ -154,13 +154,13 @@ impl group_proc::record::TelemetrySink for Capture {
 /// Runs `scenario` in process and keeps everything.
 pub fn capture(scenario: &shared_types::scenario::Scenario) -> Capture {
     let mut cap = Capture::default();
-    group_proc::engine::run(scenario, None, &mut cap).expect("in-process run");
+    group_proc::running::engine::run(scenario, None, &mut cap).expect("in-process run");
     cap
 }
 
 /// Writes an embedded scenario, renamed `name`, with `extra` TOML appended (events, say).
 pub fn scenario_file(dir: &Path, base: &str, name: &str, extra: &str) -> PathBuf {
-    let text = group_proc::scenarios::EMBEDDED
+    let text = group_proc::running::scenarios::EMBEDDED
         .iter()
         .find(|e| e.name == base)
         .expect("embedded scenario")

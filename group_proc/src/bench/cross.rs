@@ -10,7 +10,7 @@
 //! under paper-lab at 100 Hz.
 
 use super::BenchError;
-use crate::netns::Netns;
+use crate::hosts::netns::Netns;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -143,7 +143,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
         format!("tcp/{}:{}", addrs[1], ports[1]),
         format!("tcp/{}:{}", addrs[1], ports[2]),
     );
-    let lab = crate::scenarios::load("paper-lab").map_err(|e| err(e.to_string()))?;
+    let lab = crate::running::scenarios::load("paper-lab").map_err(|e| err(e.to_string()))?;
     let mut across = lab.clone();
     across.placement = Some(shared_types::placement::Placement {
         hosts: vec![

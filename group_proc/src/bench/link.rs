@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// Which transport.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Kind {
     /// iceoryx2 publish/subscribe + events.
     Iceoryx2,
@@ -35,13 +35,6 @@ impl Kind {
             Kind::Udp => "udp",
             Kind::Uds => "uds",
         }
-    }
-
-    /// Parses a name.
-    pub fn parse(s: &str) -> Option<Self> {
-        [Kind::Iceoryx2, Kind::Udp, Kind::Uds]
-            .into_iter()
-            .find(|k| k.as_str() == s)
     }
 }
 

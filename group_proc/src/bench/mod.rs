@@ -19,7 +19,7 @@ pub use link::Kind;
 pub mod cross;
 use link::{now_ns, Driver, Peer};
 
-use crate::cli::{CliError, WaitArg};
+use crate::running::RunError;
 use hdrhistogram::Histogram;
 use robot_proc::robot::Robot;
 use serde::Serialize;
@@ -177,19 +177,11 @@ pub fn bench_scenario(n: u32) -> Scenario {
         if n > 2 { "ring" } else { "complete" }
     );
     let s = Scenario::from_toml(&text, "bench").expect("the bench scenario is valid");
-    crate::scenarios::resolve(s)
+    crate::running::scenarios::resolve(s)
 }
 
 fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
-}
-
-fn wait_arg(w: WaitStrategy) -> WaitArg {
-    match w {
-        WaitStrategy::Block => WaitArg::Block,
-        WaitStrategy::SpinThenBlock => WaitArg::SpinThenBlock,
-        WaitStrategy::Poll => WaitArg::Poll,
-    }
 }
 
 /// A benchmark run failed.
@@ -203,7 +195,7 @@ pub enum BenchError {
     Peer(String),
     /// A whole-runtime run failed.
     #[error(transparent)]
-    Run(#[from] Box<CliError>),
+    Run(#[from] Box<RunError>),
 }
 
 /// The plant's side of one (transport, wait, N) measurement, robots as processes.
@@ -409,7 +401,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
                         opts.lockstep_s
                     };
                     r.lockstep_ticks_per_s = Some(
-                        throughput::lockstep_ticks_per_s(&file, sim_s, wait_arg(w), false)
+                        throughput::lockstep_ticks_per_s(&file, sim_s, w, false)
                             .map_err(Box::new)?,
                     );
                 }
@@ -420,7 +412,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         let mut r = measure_in_process(n, opts);
         if opts.lockstep_s > 0.0 {
             r.lockstep_ticks_per_s = Some(
-                throughput::lockstep_ticks_per_s(&file, opts.lockstep_s, WaitArg::Block, true)
+                throughput::lockstep_ticks_per_s(&file, opts.lockstep_s, WaitStrategy::Block, true)
                     .map_err(Box::new)?,
             );
         }
@@ -430,20 +422,17 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
     let (rt_n, rt_s) = opts.realtime;
     if rt_s > 0.0 {
         let file = scenario_file(rt_n)?;
-        for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
-            progress(&format!(
-                "real time, {rt_n} robots, {}",
-                WaitStrategy::from(w).as_str()
-            ));
+        for w in [WaitStrategy::Block, WaitStrategy::SpinThenBlock] {
+            progress(&format!("real time, {rt_n} robots, {}", w.as_str()));
             realtime_cost.push(throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?);
         }
     }
     let mut default_wait = Vec::new();
     if opts.lockstep_s > 0.0 {
-        let paper = crate::scenarios::EMBEDDED[0].name;
+        let paper = crate::running::scenarios::EMBEDDED[0].name;
         let file = dir.join("paper-circle.toml");
-        let text = crate::scenarios::load(paper)
-            .map_err(|e| Box::new(CliError::from(e)))?
+        let text = crate::running::scenarios::load(paper)
+            .map_err(|e| Box::new(RunError::from(e)))?
             .to_toml()
             .map_err(|e| BenchError::Peer(e.to_string()))?;
         std::fs::write(&file, text).map_err(|e| BenchError::Peer(e.to_string()))?;
@@ -453,13 +442,10 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         } else {
             opts.lockstep_s
         };
-        for w in [WaitArg::Block, WaitArg::SpinThenBlock] {
-            progress(&format!(
-                "paper-circle lockstep, {}",
-                WaitStrategy::from(w).as_str()
-            ));
+        for w in [WaitStrategy::Block, WaitStrategy::SpinThenBlock] {
+            progress(&format!("paper-circle lockstep, {}", w.as_str()));
             let tps = throughput::lockstep_ticks_per_s(&file, sim_s, w, false).map_err(Box::new)?;
-            default_wait.push((WaitStrategy::from(w).as_str().to_owned(), tps));
+            default_wait.push((w.as_str().to_owned(), tps));
         }
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -1,7 +1,8 @@
 //! Whole-runtime figures: lockstep throughput (ticks per second) of a scenario with a
 //! given wait strategy, multi-process or in process, and the CPU a real-time run takes.
 
-use crate::cli::{self, CliError, ProgressArg, RunArgs, WaitArg};
+use crate::running::{self, RunError, RunRequest};
+use shared_types::transport::WaitStrategy;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -49,29 +50,25 @@ fn family_cpu_s() -> f64 {
     total
 }
 
-fn args(scenario: &Path, until_s: f64, wait: WaitArg) -> RunArgs {
-    RunArgs {
-        scenario: scenario.display().to_string(),
-        json: true,
-        until_s: Some(until_s),
-        wait,
-        progress: ProgressArg::Off,
-        ..RunArgs::default()
-    }
+fn request(scenario: &Path, until_s: f64, wait: WaitStrategy) -> RunRequest {
+    let mut r = RunRequest::quiet(scenario.display().to_string());
+    r.overrides.until_s = Some(until_s);
+    r.waiter.strategy = wait;
+    r
 }
 
 /// Lockstep ticks per second of `scenario` for `until_s` of simulated time.
 pub fn lockstep_ticks_per_s(
     scenario: &Path,
     until_s: f64,
-    wait: WaitArg,
+    wait: WaitStrategy,
     in_process: bool,
-) -> Result<f64, CliError> {
-    let a = RunArgs {
+) -> Result<f64, RunError> {
+    let a = RunRequest {
         in_process,
-        ..args(scenario, until_s, wait)
+        ..request(scenario, until_s, wait)
     };
-    let o = cli::run(&a, Arc::new(AtomicBool::new(false)))?;
+    let o = running::run(&a, Arc::new(AtomicBool::new(false)))?;
     Ok(o.summary.ticks as f64 / o.summary.wall_time_s.max(1e-9))
 }
 
@@ -103,11 +100,11 @@ pub fn realtime_cost(
     scenario: &Path,
     robots: u32,
     until_s: f64,
-    wait: WaitArg,
-) -> Result<RealtimeCost, CliError> {
-    let a = RunArgs {
+    wait: WaitStrategy,
+) -> Result<RealtimeCost, RunError> {
+    let a = RunRequest {
         realtime: true,
-        ..args(scenario, until_s, wait)
+        ..request(scenario, until_s, wait)
     };
     let (cpu0, t0) = (cpu_time_s(), Instant::now());
     // The run's processes are this process's children: sample them from /proc once
@@ -124,7 +121,7 @@ pub fn realtime_cost(
         std::thread::sleep(std::time::Duration::from_secs_f64(window));
         Some((family_cpu_s() - a.0) / a.1.elapsed().as_secs_f64())
     });
-    let o = cli::run(&a, Arc::new(AtomicBool::new(false)))?;
+    let o = running::run(&a, Arc::new(AtomicBool::new(false)))?;
     let (cpu, wall) = (cpu_time_s() - cpu0, t0.elapsed().as_secs_f64());
     let steady = sampler
         .join()
@@ -133,11 +130,7 @@ pub fn realtime_cost(
         .filter(|v| v.is_finite() && *v >= 0.0);
     Ok(RealtimeCost {
         robots,
-        wait: if wait == WaitArg::Block {
-            "block"
-        } else {
-            "spin-then-block"
-        },
+        wait: wait.as_str(),
         run_s: until_s,
         wall_time_s: wall,
         cpu_time_s: cpu,

@@ -6,7 +6,7 @@
 //! processes once it has been gone for their orphan timeout (30 s by default), so no
 //! robot outlives its supervisor on any host by more than that.
 
-use crate::net::{self, AgentStatus, LaunchRequest, NetError};
+use crate::hosts::net::{self, AgentStatus, LaunchRequest, NetError};
 use shared_types::placement::Placement;
 use shared_types::services::{keys, RunPrefix};
 use std::sync::mpsc;
@@ -53,7 +53,7 @@ impl Remote {
         placement: &Placement,
         run: &RunPrefix,
         scenario_toml: &str,
-        wait: &str,
+        wait: shared_types::transport::WaitStrategy,
         spin_us: u64,
         realtime: bool,
     ) -> Result<Remote, RemoteError> {
@@ -82,7 +82,7 @@ impl Remote {
                 run: run.to_string(),
                 host: h.name.clone(),
                 scenario: scenario_toml.to_owned(),
-                wait: wait.to_owned(),
+                wait,
                 spin_us,
                 realtime,
             };

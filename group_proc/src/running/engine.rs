@@ -8,7 +8,7 @@
 //! processes' barrier protocol: a killed robot takes no part from its kill tick on; a
 //! restarted one is a fresh [`Robot`] that hears only what is sent from its first tick.
 
-use crate::record::TelemetrySink;
+use crate::running::record::TelemetrySink;
 use plant_proc::plant::{Lifecycle, Plant, PlantError};
 use robot_proc::robot::{Robot, RobotError};
 use shared_types::messages::PeerMessage;

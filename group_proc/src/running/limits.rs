@@ -23,7 +23,7 @@
 //! The plant grows by about 14 per robot, a robot by about 2 per robot of the group plus
 //! 6 per neighbour; the constants below round those up, with a base for the rest.
 
-use crate::cli::CliError;
+use super::RunError;
 use nix::sys::resource::{getrlimit, setrlimit, Resource};
 use shared_types::scenario::Scenario;
 
@@ -82,22 +82,22 @@ pub fn verdict(needed: u64, soft: u64, hard: u64) -> Verdict {
 /// more and the hard limit allows it; refuses the run (exit 1: the machine's limit, not
 /// the input, is wrong) with what to raise it to when it does not. In process, a run
 /// opens no ports, so nothing is checked.
-pub fn ensure_descriptors(s: &Scenario, in_process: bool) -> Result<(), CliError> {
+pub fn ensure_descriptors(s: &Scenario, in_process: bool) -> Result<(), RunError> {
     if in_process {
         return Ok(());
     }
     let needed = descriptors_needed(s);
     let (soft, hard) = getrlimit(Resource::RLIMIT_NOFILE)
-        .map_err(|e| CliError::Runtime(format!("cannot read RLIMIT_NOFILE: {e}")))?;
+        .map_err(|e| RunError::Limits(format!("cannot read RLIMIT_NOFILE: {e}")))?;
     match verdict(needed, soft, hard) {
         Verdict::Enough => Ok(()),
         Verdict::Raise(to) => setrlimit(Resource::RLIMIT_NOFILE, to, hard).map_err(|e| {
-            CliError::Runtime(format!(
+            RunError::Limits(format!(
                 "a run of {} robots needs about {needed} file descriptors per process; the limit (RLIMIT_NOFILE) is {soft} and raising it to {to} failed: {e}",
                 s.robots.len()
             ))
         }),
-        Verdict::Refuse { needed, hard } => Err(CliError::Runtime(format!(
+        Verdict::Refuse { needed, hard } => Err(RunError::Limits(format!(
             "a run of {} robots needs about {needed} file descriptors per process, but the hard limit (RLIMIT_NOFILE) is {hard} (soft {soft}): raise it to at least {needed} (e.g. `ulimit -Hn {needed}` as root, or LimitNOFILE= in a systemd unit)",
             s.robots.len()
         ))),

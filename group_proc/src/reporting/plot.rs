@@ -3,7 +3,7 @@
 //! (Figs. 7, 10, 13, 16), the linear velocities (Figs. 8, 11, 14, 17), and the clock
 //! sync error over time.
 
-use crate::record::Trace;
+use crate::running::record::Trace;
 use plotters::prelude::*;
 use robot_proc::reference::Reference;
 use robot_proc::structure::slot;

@@ -54,7 +54,7 @@ pub enum BridgeError {
     Ipc(#[from] IpcError),
     /// Zenoh failed.
     #[error(transparent)]
-    Net(#[from] crate::net::NetError),
+    Net(#[from] crate::hosts::net::NetError),
     /// The process that started this bridge is gone.
     #[error("bridge of host {0}: the process that started it is gone")]
     ParentGone(String),
@@ -201,7 +201,7 @@ fn publisher(
     session: &zenoh::Session,
     key: String,
     reliable_block: bool,
-) -> Result<zenoh::pubsub::Publisher<'static>, crate::net::NetError> {
+) -> Result<zenoh::pubsub::Publisher<'static>, crate::hosts::net::NetError> {
     use zenoh::qos::CongestionControl;
     session
         .declare_publisher(key.clone())
@@ -214,7 +214,7 @@ fn publisher(
         })
         .express(true)
         .wait()
-        .map_err(|e| crate::net::NetError::Key {
+        .map_err(|e| crate::hosts::net::NetError::Key {
             what: "declare publisher",
             key,
             detail: e.to_string(),
@@ -251,7 +251,7 @@ pub fn run(
         .iter()
         .map(|h| h.bridge.clone())
         .collect();
-    let session = crate::net::open(
+    let session = crate::hosts::net::open(
         std::slice::from_ref(&me.bridge),
         &connect,
         placement.lease_ms,
@@ -277,7 +277,7 @@ pub fn run(
     for (k, route) in plan.inbound.iter().enumerate() {
         let tx = tx.clone();
         let c = counters.clone();
-        subscribers.push(crate::net::subscribe(
+        subscribers.push(crate::hosts::net::subscribe(
             session_ref,
             route.key(run),
             move |b| {
@@ -291,7 +291,7 @@ pub fn run(
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
             let tx = events_tx.clone();
             let key = keys::stats(run, &h.name);
-            subscribers.push(crate::net::subscribe(session_ref, key, move |b| {
+            subscribers.push(crate::hosts::net::subscribe(session_ref, key, move |b| {
                 let _ = tx.send(Inbound::Stats(k, b));
             })?);
         }
@@ -300,7 +300,7 @@ pub fn run(
     let alive_key = format!("{}/alive/*", keys::run(run));
     let liveliness = {
         let tx = events_tx;
-        crate::net::watch(session_ref, alive_key, move |key, up| {
+        crate::hosts::net::watch(session_ref, alive_key, move |key, up| {
             let name = key.rsplit('/').next().unwrap_or("");
             if let Some(k) = names.iter().position(|n| n == name) {
                 let _ = tx.send(Inbound::Host(k, up));
@@ -308,7 +308,7 @@ pub fn run(
         })?
     };
     drop(tx);
-    let token = crate::net::token(session_ref, keys::alive(run, &me.name))?;
+    let token = crate::hosts::net::token(session_ref, keys::alive(run, &me.name))?;
 
     let result = std::thread::scope(|scope| -> Result<(), BridgeError> {
         let link = Link {
@@ -891,7 +891,7 @@ mod tests {
     use super::*;
 
     fn lab_across_two_hosts() -> Scenario {
-        let mut s = crate::scenarios::load("paper-lab").expect("paper-lab");
+        let mut s = crate::running::scenarios::load("paper-lab").expect("paper-lab");
         s.placement = Some(Placement {
             hosts: vec![
                 shared_types::placement::Host {

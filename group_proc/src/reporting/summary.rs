@@ -1,8 +1,8 @@
 //! The summary of a run: the JSON contract of `run --json` and `summary.json`, and the
 //! table `run` prints, with the paper's figures beside ours where the paper has them.
 
-use crate::metrics::Figures;
-use crate::supervisor::Ending;
+use crate::reporting::metrics::Figures;
+use crate::running::supervisor::Ending;
 use serde::Serialize;
 use shared_types::scenario::{ControlMode, Scenario};
 use std::fmt::Write;
@@ -13,9 +13,9 @@ pub struct Summary {
     /// Scenario name.
     pub scenario: String,
     /// `lockstep` (the plant is the clock) or `realtime` (the wall clock is).
-    pub mode: &'static str,
+    pub mode: Mode,
     /// `full`, `tracking-only` or `feedforward`.
-    pub control: &'static str,
+    pub control: ControlMode,
     /// The control variant: the control mode, or `full-kappa` with formation feedback.
     pub variant: &'static str,
     /// Whether the run used the in-process engine (no IPC).
@@ -46,14 +46,73 @@ pub struct Summary {
     pub formation_feedback_kappa: f64,
     /// Whether the run was interrupted (Ctrl-C) before its end.
     pub interrupted: bool,
-    /// How the run ended: `completed`, `interrupted`, `plant-died`.
-    pub ended: &'static str,
+    /// How the run ended: `completed`, `interrupted`, `plant-died`, `host-lost`.
+    pub ended: Ended,
+    /// Stopped (`--until-s`) before the scenario's own end: the paper's figures, which
+    /// are for whole runs, are not shown beside it.
+    pub shortened: bool,
     /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
     /// empty in process.
     pub service_prefix: String,
     /// The figures.
     #[serde(flatten)]
     pub figures: Figures,
+}
+
+/// Who keeps the time of a run (model.md §13).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// The plant is the clock: a tick ends when every command is in.
+    Lockstep,
+    /// The wall clock is: the plant ticks at 1/dt whatever arrived.
+    Realtime,
+}
+
+/// How a run ended, as the summary says it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ended {
+    /// Every process ran to the end.
+    Completed,
+    /// Ctrl-C or SIGTERM; what was recorded is kept.
+    Interrupted,
+    /// The plant process died.
+    PlantDied,
+    /// Lockstep across hosts: a host stayed unreachable.
+    HostLost,
+}
+
+impl From<Ending> for Ended {
+    fn from(e: Ending) -> Self {
+        match e {
+            Ending::Completed => Ended::Completed,
+            Ending::Interrupted => Ended::Interrupted,
+            Ending::PlantDied(_) => Ended::PlantDied,
+            Ending::HostLost => Ended::HostLost,
+        }
+    }
+}
+
+impl Ended {
+    /// The name in the JSON.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Ended::Completed => "completed",
+            Ended::Interrupted => "interrupted",
+            Ended::PlantDied => "plant-died",
+            Ended::HostLost => "host-lost",
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        })
+    }
 }
 
 /// How a run went, besides its figures.
@@ -75,6 +134,8 @@ pub struct RunFacts {
     pub ending: Ending,
     /// The run's iceoryx2 prefix (empty in process).
     pub service_prefix: String,
+    /// Stopped before the scenario's own end.
+    pub shortened: bool,
 }
 
 impl Summary {
@@ -89,11 +150,16 @@ impl Summary {
             wall_time_s,
             ending,
             service_prefix,
+            shortened,
         } = run;
         Self {
             scenario: scenario.name.clone(),
-            mode: if realtime { "realtime" } else { "lockstep" },
-            control: scenario.control.as_str(),
+            mode: if realtime {
+                Mode::Realtime
+            } else {
+                Mode::Lockstep
+            },
+            control: scenario.control,
             variant: variant(scenario),
             in_process,
             dt_s: scenario.dt_s,
@@ -112,12 +178,8 @@ impl Summary {
             delay_compensation: scenario.links.compensation,
             formation_feedback_kappa: scenario.gains.kappa,
             interrupted: ending == Ending::Interrupted,
-            ended: match ending {
-                Ending::Completed => "completed",
-                Ending::Interrupted => "interrupted",
-                Ending::PlantDied(_) => "plant-died",
-                Ending::HostLost => "host-lost",
-            },
+            ended: ending.into(),
+            shortened,
             service_prefix,
             figures,
         }
@@ -162,24 +224,55 @@ pub fn paper_figures(scenario: &str) -> Option<PaperFigures> {
     }
 }
 
-/// The table `run` prints.
+/// The table `run` prints: a heading, the pairs, the robots, then what else the run
+/// has to say (real-time latency, hosts, events) and a footer line.
 pub fn table(s: &Summary) -> String {
     let mut out = String::new();
+    heading(&mut out, s);
+    // the paper's figures are for whole runs
+    let paper = paper_figures(&s.scenario).filter(|_| !s.shortened);
+    pairs(&mut out, s, paper.as_ref());
+    robots(&mut out, s, paper.as_ref());
+    if s.shortened && paper_figures(&s.scenario).is_some() {
+        let _ = writeln!(
+            out,
+            "(stopped at {:.2} s: the paper's figures, for the whole run, are left out)",
+            s.sim_time_s
+        );
+    }
+    if s.mode == Mode::Realtime {
+        realtime(&mut out, s);
+    }
+    hosts(&mut out, s);
+    events(&mut out, s);
+    let f = &s.figures;
+    let _ = writeln!(
+        out,
+        "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
+        f.start_skew_s,
+        f.start_skew_ticks,
+        f.sync_error_max_s * 1e3,
+        f.sync_error_final_s * 1e3,
+        f.rejected_messages
+    );
+    out
+}
+
+/// What ran, how it ended, and how fast.
+fn heading(out: &mut String, s: &Summary) {
     let how = if s.in_process {
         "in one process".to_owned()
     } else {
         format!("{} robot processes + plant", s.robot_processes)
     };
+    let ended = match s.ended {
+        Ended::Completed => String::new(),
+        other => format!(" · {}", other.as_str().to_uppercase()),
+    };
     let _ = writeln!(
         out,
-        "{} · control {} · {} · {how}{}",
-        s.scenario,
-        s.control,
-        s.mode,
-        match s.ended {
-            "completed" => String::new(),
-            other => format!(" · {}", other.to_uppercase()),
-        }
+        "{} · control {} · {} · {how}{ended}",
+        s.scenario, s.control, s.mode,
     );
     let _ = writeln!(
         out,
@@ -189,7 +282,10 @@ pub fn table(s: &Summary) -> String {
         s.wall_time_s,
         s.ticks as f64 / s.wall_time_s.max(1e-9)
     );
-    let paper = paper_figures(&s.scenario);
+}
+
+/// One line per pair: distance and shape errors, the paper's beside them.
+fn pairs(out: &mut String, s: &Summary, paper: Option<&PaperFigures>) {
     let pair_index = |i: u32, j: u32| match (i, j) {
         (1, 2) => Some(0),
         (1, 3) => Some(1),
@@ -201,7 +297,7 @@ pub fn table(s: &Summary) -> String {
         "pair   max|e_d| mm  final mm   rms mm   max e_s mm  cruise e_s mm   paper with  paper without"
     );
     for p in &s.figures.pairs {
-        let (with, without) = match (&paper, pair_index(p.i, p.j)) {
+        let (with, without) = match (paper, pair_index(p.i, p.j)) {
             (Some(f), Some(k)) => (
                 format!("{:.1}", f.with_ed_mm[k]),
                 format!("{:.1}", f.without_ed_mm[k]),
@@ -221,12 +317,16 @@ pub fn table(s: &Summary) -> String {
             without
         );
     }
+}
+
+/// One line per robot: tracking error and command, the paper's beside them.
+fn robots(out: &mut String, s: &Summary, paper: Option<&PaperFigures>) {
     let _ = writeln!(
         out,
         "\nrobot  max e_R m  rms e_R m  max u_kv m/s   paper with"
     );
     for r in &s.figures.robots {
-        let with = match (&paper, r.id) {
+        let with = match (paper, r.id) {
             (Some(f), 1..=3) => format!("{:.3}", f.with_er_m[r.id as usize - 1]),
             _ => "—".to_owned(),
         };
@@ -236,20 +336,26 @@ pub fn table(s: &Summary) -> String {
             r.id, r.tracking_error_max_m, r.tracking_error_rms_m, r.u_kv_max_mps, with
         );
     }
+}
+
+/// Deadline misses and cycle latency of a real-time run.
+fn realtime(out: &mut String, s: &Summary) {
     let f = &s.figures;
-    if s.mode == "realtime" {
-        let _ = writeln!(
-            out,
-            "\nreal time at {:.0} Hz: {} deadline misses ({:.3} %) · cycle latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
-            1.0 / s.dt_s,
-            f.deadline_misses,
-            f.deadline_miss_fraction * 100.0,
-            f.cycle_latency_us.p50,
-            f.cycle_latency_us.p99,
-            f.cycle_latency_us.max
-        );
-    }
-    for h in &f.hosts {
+    let _ = writeln!(
+        out,
+        "\nreal time at {:.0} Hz: {} deadline misses ({:.3} %) · cycle latency p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+        1.0 / s.dt_s,
+        f.deadline_misses,
+        f.deadline_miss_fraction * 100.0,
+        f.cycle_latency_us.p50,
+        f.cycle_latency_us.p99,
+        f.cycle_latency_us.max
+    );
+}
+
+/// One line per other host of a run across hosts.
+fn hosts(out: &mut String, s: &Summary) {
+    for h in &s.figures.hosts {
         let _ = writeln!(
             out,
             "host {} (robots {:?}): {} frames in, {} out, {} refused, {} stale · went down {} times · one-way p50 {:.0} µs{}",
@@ -268,36 +374,51 @@ pub fn table(s: &Summary) -> String {
             }
         );
     }
-    if !f.events.is_empty() {
-        let shown: Vec<String> = f
-            .events
-            .iter()
-            .take(12)
-            .map(|e| {
-                let who = match (e.from, e.to, &e.host) {
-                    (Some(a), Some(b), _) => format!("{a}→{b}"),
-                    (_, _, Some(h)) => format!("host {h}"),
-                    _ if e.robot == 0 => "plant".to_owned(),
-                    _ => format!("robot {}", e.robot),
-                };
-                format!("{} {who} at {:.2} s", e.kind, e.t_s)
-            })
-            .collect();
-        let more = f.events.len().saturating_sub(shown.len());
-        let _ = write!(out, "\nevents: {}", shown.join(", "));
-        if more > 0 {
-            let _ = write!(out, ", and {more} more (see --json)");
-        }
-        let _ = writeln!(out);
+}
+
+/// The first dozen events, and how many more the JSON has.
+fn events(out: &mut String, s: &Summary) {
+    let all = &s.figures.events;
+    if all.is_empty() {
+        return;
     }
-    let _ = writeln!(
-        out,
-        "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
-        f.start_skew_s,
-        f.start_skew_ticks,
-        f.sync_error_max_s * 1e3,
-        f.sync_error_final_s * 1e3,
-        f.rejected_messages
-    );
-    out
+    let shown: Vec<String> = all
+        .iter()
+        .take(12)
+        .map(|e| {
+            let who = match (e.from, e.to, &e.host) {
+                (Some(a), Some(b), _) => format!("{a}→{b}"),
+                (_, _, Some(h)) => format!("host {h}"),
+                _ if e.robot == 0 => "plant".to_owned(),
+                _ => format!("robot {}", e.robot),
+            };
+            format!("{} {who} at {:.2} s", e.kind, e.t_s)
+        })
+        .collect();
+    let _ = write!(out, "\nevents: {}", shown.join(", "));
+    let more = all.len().saturating_sub(shown.len());
+    if more > 0 {
+        let _ = write!(out, ", and {more} more (see --json)");
+    }
+    let _ = writeln!(out);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_names_in_the_table_are_the_names_in_the_json() {
+        for e in [
+            Ended::Completed,
+            Ended::Interrupted,
+            Ended::PlantDied,
+            Ended::HostLost,
+        ] {
+            assert_eq!(serde_json::to_value(e).unwrap(), e.as_str());
+        }
+        for m in [Mode::Lockstep, Mode::Realtime] {
+            assert_eq!(serde_json::to_value(m).unwrap(), m.to_string());
+        }
+    }
 }

@@ -187,7 +187,7 @@ fn creator(run: &str) -> Option<u32> {
 
 /// Whether process `pid` exists and has not exited (a zombie has).
 fn process_alive(pid: u32) -> bool {
-    !matches!(crate::procs::process_state(pid), "zombie" | "gone")
+    !matches!(crate::running::procs::process_state(pid), "zombie" | "gone")
 }
 
 /// The values of `--prefix` and `--run` on the command lines of every live process.

@@ -6,7 +6,7 @@
 //! and every robot's). Numbers are written in Rust's shortest round-trip form, so two
 //! files are byte-identical exactly when the runs were identical to the bit.
 
-use crate::metrics::{Figures, Metrics};
+use crate::reporting::metrics::{Figures, Metrics};
 use shared_types::messages::{BridgeStatus, PlantTelemetry, RobotTelemetry, GONE, NO_COMMAND};
 use shared_types::scenario::Scenario;
 use std::collections::BTreeMap;
@@ -236,7 +236,7 @@ impl Recorder {
     }
 
     /// Records an event the supervisor saw (a stall, say) at the next row's tick.
-    pub fn event(&mut self, kind: crate::metrics::EventKind, robot: u32) {
+    pub fn event(&mut self, kind: crate::reporting::metrics::EventKind, robot: u32) {
         let tick = self.next_tick;
         self.metrics.note(tick, kind, robot);
     }
@@ -402,7 +402,7 @@ impl Recorder {
                 tr.e_d_mm[k].push(e * 1e3);
             }
             tr.sync_error_ms
-                .push(crate::metrics::sync_spread(robots).map_or(0.0, |s| s * 1e3));
+                .push(crate::reporting::metrics::sync_spread(robots).map_or(0.0, |s| s * 1e3));
         }
         let Some(w) = self.csv.as_mut() else {
             return Ok(());
@@ -490,14 +490,14 @@ mod tests {
     }
 
     fn scenario(ticks: u64) -> Scenario {
-        let mut s = crate::scenarios::load("paper-circle").unwrap();
+        let mut s = crate::running::scenarios::load("paper-circle").unwrap();
         s.duration_s = Some(ticks as f64 * s.dt_s);
         s
     }
 
     fn tape(s: &Scenario) -> Tape {
         let mut t = Tape::default();
-        crate::engine::run(s, None, &mut t).unwrap();
+        crate::running::engine::run(s, None, &mut t).unwrap();
         t
     }
 

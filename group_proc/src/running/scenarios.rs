@@ -22,23 +22,23 @@ pub struct Embedded {
 pub const EMBEDDED: &[Embedded] = &[
     Embedded {
         name: "paper-circle",
-        text: include_str!("../../scenarios/paper-circle.toml"),
+        text: include_str!("../../../scenarios/paper-circle.toml"),
     },
     Embedded {
         name: "paper-lab",
-        text: include_str!("../../scenarios/paper-lab.toml"),
+        text: include_str!("../../../scenarios/paper-lab.toml"),
     },
     Embedded {
         name: "kill-restart",
-        text: include_str!("../../scenarios/kill-restart.toml"),
+        text: include_str!("../../../scenarios/kill-restart.toml"),
     },
     Embedded {
         name: "ring-16",
-        text: include_str!("../../scenarios/ring-16.toml"),
+        text: include_str!("../../../scenarios/ring-16.toml"),
     },
     Embedded {
         name: "saturation",
-        text: include_str!("../../scenarios/saturation.toml"),
+        text: include_str!("../../../scenarios/saturation.toml"),
     },
 ];
 
@@ -49,7 +49,7 @@ pub const DEFAULT: &str = "paper-circle";
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     /// Neither an embedded scenario nor a file; `group_proc scenarios` lists the names.
-    #[error("unknown scenario {0:?}: not an embedded scenario ({names}) and no such file", names = names())]
+    #[error("unknown scenario {0:?}: {hint}not an embedded scenario ({names}) and no such file", hint = did_you_mean(.0), names = names())]
     Unknown(String),
     /// The file exists but cannot be read.
     #[error("cannot read scenario file {path}: {source}")]
@@ -109,6 +109,20 @@ pub fn load(arg: &str) -> Result<Scenario, LoadError> {
         return Ok(resolve(s));
     }
     Err(LoadError::Unknown(arg.to_owned()))
+}
+
+/// "did you mean paper-lab? " when `arg` is a near miss of an embedded scenario's name
+/// (or of its file name), else nothing.
+fn did_you_mean(arg: &str) -> String {
+    let stem = arg.strip_suffix(".toml").unwrap_or(arg);
+    let stem = stem.rsplit('/').next().unwrap_or(stem);
+    EMBEDDED
+        .iter()
+        .map(|e| (strsim::jaro_winkler(stem, e.name), e.name))
+        .filter(|(score, _)| *score > 0.8)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, name)| format!("did you mean {name}? "))
+        .unwrap_or_default()
 }
 
 /// Reads a scenario file as UTF-8 text. The file type is checked first, from the

@@ -1,8 +1,9 @@
 //! `group_proc paper`: the paper's two experiments and our saturation case, every variant
 //! as a real multi-process run, in one table with the paper's figures beside ours.
 
-use crate::cli::{self, CliError, Control, RunArgs};
-use crate::summary::Summary;
+use crate::reporting::summary::Summary;
+use crate::running::{self, RunError, RunRequest};
+use shared_types::scenario::ControlMode;
 use std::fmt::Write;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -14,7 +15,7 @@ pub struct PaperRun {
     /// Embedded scenario.
     pub scenario: &'static str,
     /// Control mode.
-    pub control: Control,
+    pub control: ControlMode,
     /// Clock synchronization (off: hardware clocks).
     pub sync: bool,
     /// Delay compensation.
@@ -23,7 +24,7 @@ pub struct PaperRun {
     pub kappa: f64,
 }
 
-const fn variant(scenario: &'static str, control: Control, sync: bool, kappa: f64) -> PaperRun {
+const fn variant(scenario: &'static str, control: ControlMode, sync: bool, kappa: f64) -> PaperRun {
     PaperRun {
         scenario,
         control,
@@ -35,14 +36,14 @@ const fn variant(scenario: &'static str, control: Control, sync: bool, kappa: f6
 
 /// Every run of the comparison, in table order.
 pub const RUNS: [PaperRun; 8] = [
-    variant("paper-circle", Control::Feedforward, true, 0.0),
-    variant("paper-circle", Control::TrackingOnly, true, 0.0),
-    variant("paper-circle", Control::Full, true, 0.0),
-    variant("paper-lab", Control::TrackingOnly, false, 0.0),
-    variant("paper-lab", Control::Full, true, 0.0),
-    variant("saturation", Control::TrackingOnly, true, 0.0),
-    variant("saturation", Control::Full, true, 0.0),
-    variant("saturation", Control::Full, true, 20.0),
+    variant("paper-circle", ControlMode::Feedforward, true, 0.0),
+    variant("paper-circle", ControlMode::TrackingOnly, true, 0.0),
+    variant("paper-circle", ControlMode::Full, true, 0.0),
+    variant("paper-lab", ControlMode::TrackingOnly, false, 0.0),
+    variant("paper-lab", ControlMode::Full, true, 0.0),
+    variant("saturation", ControlMode::TrackingOnly, true, 0.0),
+    variant("saturation", ControlMode::Full, true, 0.0),
+    variant("saturation", ControlMode::Full, true, 20.0),
 ];
 
 /// The paper's rows (max |e_dij| mm per pair 12/13/23, max e_Ri m per robot, start).
@@ -97,25 +98,21 @@ const PAPER: [PaperRow; 4] = [
 pub fn run_all(
     out: Option<&Path>,
     mut progress: impl FnMut(&str),
-) -> Result<Vec<Summary>, CliError> {
+) -> Result<Vec<Summary>, RunError> {
     let mut summaries = Vec::new();
     for r in RUNS {
-        let mut args = RunArgs {
-            scenario: r.scenario.to_owned(),
-            control: Some(r.control),
-            json: true,
-            kappa: Some(r.kappa),
-            no_sync: !r.sync,
-            no_compensation: !r.compensation,
-            ..RunArgs::default()
-        };
-        let s = cli::scenario_for(&args)?;
-        let name = format!("{}--{}", s.name, crate::summary::variant(&s));
+        let mut args = RunRequest::quiet(r.scenario);
+        args.overrides.control = Some(r.control);
+        args.overrides.kappa = Some(r.kappa);
+        args.overrides.no_sync = !r.sync;
+        args.overrides.no_compensation = !r.compensation;
+        let s = args.scenario()?;
+        let name = format!("{}--{}", s.name, crate::reporting::summary::variant(&s));
         progress(&name);
         args.out = out.map(|d| d.join(&name));
         // the subfolders are this command's own: an earlier `paper`'s results are replaced
         args.force = true;
-        summaries.push(cli::run(&args, Arc::new(AtomicBool::new(false)))?.summary);
+        summaries.push(running::run(&args, Arc::new(AtomicBool::new(false)))?.summary);
     }
     Ok(summaries)
 }

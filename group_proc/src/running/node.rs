@@ -5,7 +5,7 @@
 //! so nothing is published before it listens), publishes `control`, and listens on the
 //! supervisor event. It never takes part in control: telemetry is for the record only.
 
-use crate::record::TelemetrySink;
+use crate::running::record::TelemetrySink;
 use shared_types::messages::{
     control_kind, BridgeStatus, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
     RobotTelemetry, VelocityCommand,

@@ -99,8 +99,8 @@ pub struct LaunchRequest {
     pub host: String,
     /// The resolved scenario, TOML.
     pub scenario: String,
-    /// `--wait` of every process.
-    pub wait: String,
+    /// `--wait` of every process (an unknown name fails the request's parse).
+    pub wait: shared_types::transport::WaitStrategy,
     /// `--spin-us`.
     pub spin_us: u64,
     /// Real-time mode.

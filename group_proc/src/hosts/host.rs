@@ -12,9 +12,9 @@
 //! the host's shared memory. A bridge that dies is started again (up to 10 times a
 //! run).
 
-use crate::net::{self, AgentStatus, LaunchRequest, NetError};
-use crate::procs::{HostPart, Role, BRIDGE_RESTARTS};
-use crate::supervisor::{sibling, SupervisorError};
+use crate::hosts::net::{self, AgentStatus, LaunchRequest, NetError};
+use crate::running::procs::{HostPart, Role, BRIDGE_RESTARTS};
+use crate::running::supervisor::{sibling, SupervisorError};
 use shared_types::placement::try_host_prefix;
 use shared_types::scenario::Scenario;
 use shared_types::services::{keys, RunPrefix};
@@ -37,7 +37,7 @@ pub enum AgentError {
     Supervisor(#[from] SupervisorError),
     /// A process could not be started.
     #[error(transparent)]
-    Spawn(#[from] crate::procs::SpawnError),
+    Spawn(#[from] crate::running::procs::SpawnError),
 }
 
 /// Options of `group_proc host`.
@@ -143,9 +143,6 @@ fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
         format!("the scenario's [placement] has no host {name:?} after the first")
     })?;
     let run = RunPrefix::new(&request.run).map_err(|e| e.to_string())?;
-    if shared_types::transport::WaitStrategy::parse(&request.wait).is_none() {
-        return Err(format!("unknown wait strategy {:?}", request.wait));
-    }
     Ok(Prepared {
         prefix: try_host_prefix(&run, index).map_err(|e| e.to_string())?,
         robots: placement.hosts[index].robots.clone(),
@@ -175,14 +172,14 @@ fn serve_run(
             path: dir.display().to_string(),
             source,
         };
-        let run_dir = crate::stale::RunDir::create(&dir).map_err(io)?;
+        let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io)?;
         let file = dir.join("scenario.toml");
         std::fs::write(&file, &p.request.scenario).map_err(io)?;
         let common = shared_types::child::ChildArgs {
             scenario: file.clone(),
             prefix: p.prefix.to_string(),
             supervisor_pid: Some(std::process::id()),
-            wait: p.request.wait.clone(),
+            wait: p.request.wait,
             spin_us: p.request.spin_us,
             realtime: p.request.realtime,
             host: Some(opts.name.clone()),

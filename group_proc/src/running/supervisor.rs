@@ -23,10 +23,12 @@
 //! dead plant ends the run: what was recorded is kept, and the exit code says so. A run
 //! that makes no progress for the stall timeout says what the plant waits for.
 
-use crate::metrics::EventKind;
-use crate::node::{DrainError, SupervisorNode};
-use crate::procs::{HostPart, ProcessTable, Role, SpawnError, BRIDGE_RESTARTS, STOP_GRACE};
-use crate::record::Recorder;
+use crate::reporting::metrics::EventKind;
+use crate::running::node::{DrainError, SupervisorNode};
+use crate::running::procs::{
+    HostPart, ProcessTable, Role, SpawnError, BRIDGE_RESTARTS, STOP_GRACE,
+};
+use crate::running::record::Recorder;
 use shared_types::scenario::{Event, Scenario, ScenarioError};
 use shared_types::services::{event_ids, RunPrefix};
 use shared_types::transport::{self, IpcError};
@@ -56,8 +58,8 @@ pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(5);
 /// What can go wrong while running the processes of a run.
 #[derive(Debug, thiserror::Error)]
 pub enum SupervisorError {
-    /// A sibling binary is missing: build every binary of the workspace first.
-    #[error("{name} not found next to group_proc (looked in {dir}); build every binary first: `cargo build --release`, then run ./target/release/group_proc")]
+    /// A sibling binary is missing: build (or install) every binary of the workspace.
+    #[error("{name} not found next to group_proc (looked in {dir}) nor on PATH; in a checkout build every binary first: `cargo build --release`, then run ./target/release/group_proc; to install the runtime: `cargo install --path plant_proc && cargo install --path robot_proc && cargo install --path group_proc`")]
     MissingBinary {
         /// The binary's name.
         name: &'static str,
@@ -91,7 +93,7 @@ pub enum SupervisorError {
     Ipc(#[from] IpcError),
     /// Another host's part of the run could not be started.
     #[error(transparent)]
-    Remote(#[from] crate::remote::RemoteError),
+    Remote(#[from] crate::hosts::remote::RemoteError),
     /// Telemetry could not be taken.
     #[error(transparent)]
     Drain(#[from] DrainError),
@@ -125,40 +127,50 @@ pub struct Finished {
     pub deaths: Vec<(u32, String)>,
 }
 
-/// What the supervisor does when a robot process dies unplanned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// What the supervisor does when a robot process dies unplanned (`--restart-policy`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum RestartPolicy {
-    /// The run goes on without it.
+    /// The run goes on without the dead robot.
     #[default]
     Never,
-    /// A fresh process takes over, at most `max_restarts` times per robot.
+    /// A fresh process rejoins (at most --max-restarts times per robot).
     OnFailure,
 }
 
-/// The directory group_proc's binary is in, where its siblings are.
+/// Where a sibling binary (plant_proc, robot_proc) is: next to our own executable first (a checkout's target/release, or an install of all
+/// three binaries into one folder), then on PATH: `cargo install --path group_proc`
+/// alone puts only group_proc into ~/.cargo/bin, and a user may have installed the
+/// others elsewhere on PATH.
 pub(crate) fn sibling(name: &'static str) -> Result<PathBuf, SupervisorError> {
-    let dir = crate::procs::sibling_dir();
-    let path = dir.join(name);
-    if path.is_file() {
-        Ok(path)
+    let dir = crate::running::procs::sibling_dir();
+    let beside = dir.join(name);
+    let on_path = || {
+        std::env::var_os("PATH").and_then(|paths| {
+            std::env::split_paths(&paths)
+                .map(|d| d.join(name))
+                .find(|p| p.is_file())
+        })
+    };
+    if beside.is_file() {
+        Ok(beside)
     } else {
-        Err(SupervisorError::MissingBinary {
+        on_path().ok_or_else(|| SupervisorError::MissingBinary {
             name,
             dir: dir.display().to_string(),
         })
     }
 }
 
-/// How `run` shows its progress on stderr.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// How `run` shows its progress on stderr (`--progress`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Progress {
-    /// Nothing.
+    /// An updating line when stderr is a terminal (not with --json).
     #[default]
-    Off,
-    /// One updating line, when stderr is a terminal.
-    Terminal,
-    /// A line `tick K of N` whenever rows were recorded (for scripts and tests).
+    Auto,
+    /// `tick K of N` lines whenever rows were recorded (for scripts and tests).
     Lines,
+    /// Nothing.
+    Off,
 }
 
 /// Options of a multi-process run.
@@ -224,14 +236,14 @@ pub fn run_processes(
         let path = path.display().to_string();
         move |source| SupervisorError::Io { path, source }
     };
-    let run_dir = crate::stale::RunDir::create(&dir).map_err(io(&dir))?;
+    let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io(&dir))?;
     let mut run = HostPart::new(prefix.clone(), run_dir);
     let scenario_file = dir.join("scenario.toml");
     let common = shared_types::child::ChildArgs {
         scenario: scenario_file.clone(),
         prefix: prefix.to_string(),
         supervisor_pid: Some(std::process::id()),
-        wait: opts.waiter.strategy.as_str().to_owned(),
+        wait: opts.waiter.strategy,
         spin_us: opts.waiter.spin.as_micros() as u64,
         realtime: opts.realtime,
         host: placement.map(|p| p.first().name.clone()),
@@ -258,11 +270,11 @@ pub fn run_processes(
         args.extend(common.iter().cloned());
         args.extend(["--run".to_owned(), run_prefix.to_string()]);
         run.table.spawn(Role::Bridge, &exe, args)?;
-        remote = Some(crate::remote::Remote::launch(
+        remote = Some(crate::hosts::remote::Remote::launch(
             p,
             &run_prefix,
             &scenario.to_toml()?,
-            opts.waiter.strategy.as_str(),
+            opts.waiter.strategy,
             opts.waiter.spin.as_micros() as u64,
             opts.realtime,
         )?);
@@ -317,7 +329,7 @@ struct Supervision<'a> {
     opts: &'a ProcessOptions,
     node: &'a SupervisorNode,
     table: &'a mut ProcessTable,
-    remote: Option<&'a mut crate::remote::Remote>,
+    remote: Option<&'a mut crate::hosts::remote::Remote>,
     barriers: VecDeque<(u64, Vec<u32>, Vec<u32>)>,
     restarts: BTreeMap<u32, u32>,
     bridge_restarts: u32,
@@ -465,7 +477,7 @@ impl Supervision<'_> {
             return Ok(());
         };
         for (host, status) in r.poll() {
-            let crate::net::AgentStatus::RobotExited {
+            let crate::hosts::net::AgentStatus::RobotExited {
                 robot,
                 success,
                 finished,
@@ -707,7 +719,7 @@ struct ProgressView {
 
 impl ProgressView {
     fn new(progress: Progress, total: u64) -> Self {
-        let terminal = progress == Progress::Terminal && std::io::stderr().is_terminal();
+        let terminal = progress == Progress::Auto && std::io::stderr().is_terminal();
         let bar = terminal.then(|| {
             let bar = indicatif::ProgressBar::new(total);
             bar.set_style(
@@ -784,7 +796,7 @@ mod tests {
 
     #[test]
     fn barriers_kill_after_the_tick_and_start_before_the_restart() {
-        let mut s = crate::scenarios::load("kill-restart").unwrap();
+        let mut s = crate::running::scenarios::load("kill-restart").unwrap();
         s.dt_s = 0.01;
         let b = barriers(&s);
         assert!(!b.is_empty());

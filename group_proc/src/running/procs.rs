@@ -265,7 +265,7 @@ pub struct HostPart {
 
 impl HostPart {
     /// An empty part of run `prefix` whose folder is `dir`.
-    pub fn new(prefix: RunPrefix, dir: crate::stale::RunDir) -> Self {
+    pub fn new(prefix: RunPrefix, dir: crate::running::stale::RunDir) -> Self {
         Self {
             table: ProcessTable::new(),
             _files: RunFiles { prefix, dir },
@@ -277,7 +277,7 @@ struct RunFiles {
     prefix: RunPrefix,
     /// Created fresh and locked while the run lives (so a cleaner never takes it for a
     /// dead run's leftovers).
-    dir: crate::stale::RunDir,
+    dir: crate::running::stale::RunDir,
 }
 
 impl Drop for RunFiles {
