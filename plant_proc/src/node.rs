@@ -12,7 +12,7 @@ use crate::plant::{Lifecycle, Plant, PlantError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    control_kind, ControlMessage, PlantState, PlantTelemetry, RecordAck, VelocityCommand,
+    ControlKind, ControlMessage, PlantState, PlantTelemetry, RecordAck, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -274,9 +274,9 @@ impl Heard {
         // before this subscriber existed arrives later through the control service's
         // history, with no notification (a look at an empty subscriber is a read of
         // shared memory, no system call)
-        transport::drain(&ports.control, &ports.control_name, |m| match m.kind {
-            control_kind::STOP => self.stop = true,
-            control_kind::ROBOT_GONE => {
+        transport::drain(&ports.control, &ports.control_name, |m| match m.kind() {
+            Ok(ControlKind::Stop) => self.stop = true,
+            Ok(ControlKind::RobotGone) => {
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.back.remove(&m.robot);
@@ -284,14 +284,14 @@ impl Heard {
             }
             // the old process died and a fresh one is starting (one message, so a
             // death before the first tick never lets the plant start without it)
-            control_kind::ROBOT_BACK => {
+            Ok(ControlKind::RobotBack) => {
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.dead.remove(&m.robot);
                 self.back.insert(m.robot);
             }
-            control_kind::RELEASE => self.released = Some(m.tick),
-            _ => {}
+            Ok(ControlKind::Release) => self.released = Some(m.tick),
+            Err(code) => eprintln!("plant_proc: ignored a control message of unknown kind {code}"),
         })?;
         self.ready
             .extend(ids.into_iter().filter_map(event_ids::ready_robot));

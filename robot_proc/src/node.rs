@@ -13,7 +13,7 @@ use crate::robot::{Robot, RobotError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    control_kind, ControlMessage, PeerMessage, PlantState, RecordAck, RobotTelemetry,
+    ControlKind, ControlMessage, PeerMessage, PlantState, RecordAck, RobotTelemetry,
     VelocityCommand,
 };
 use shared_types::scenario::Scenario;
@@ -116,7 +116,8 @@ impl Ports {
     fn stop_requested(&self) -> Result<bool, IpcError> {
         let mut stop = false;
         transport::drain(&self.control, &self.name_control, |m| {
-            stop |= m.kind == control_kind::STOP;
+            // the other kinds are for the plant
+            stop |= m.kind() == Ok(ControlKind::Stop);
         })?;
         Ok(stop)
     }

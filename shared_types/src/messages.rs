@@ -310,17 +310,34 @@ pub struct PlantTelemetry {
     pub records: [PlantRobotRecord; MAX_ROBOTS],
 }
 
-/// What a [`ControlMessage`] asks for.
-pub mod control_kind {
+/// What a [`ControlMessage`] asks for; on the wire its `kind` is the code (1..=4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlKind {
     /// The run is over: finish the current tick and exit cleanly.
-    pub const STOP: u32 = 1;
+    Stop = 1,
     /// Robot `robot` died (its process is gone): do not wait for it any more.
-    pub const ROBOT_GONE: u32 = 2;
+    RobotGone = 2,
     /// Robot `robot`'s process died and a fresh one was started: do not wait for the
     /// dead one; take the new one back once it is ready.
-    pub const ROBOT_BACK: u32 = 3;
+    RobotBack = 3,
     /// The supervisor releases the barrier of tick `tick`.
-    pub const RELEASE: u32 = 4;
+    Release = 4,
+}
+
+impl ControlKind {
+    /// Every kind, in code order.
+    pub const ALL: [ControlKind; 4] = [
+        ControlKind::Stop,
+        ControlKind::RobotGone,
+        ControlKind::RobotBack,
+        ControlKind::Release,
+    ];
+
+    /// The kind a wire code names, if any.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| *k as u32 == code)
+    }
 }
 
 /// Supervisor → the plant and the robots (service `record/ack`): every row up to (not
@@ -347,12 +364,29 @@ pub struct RecordAck {
     type_name("formation::ControlMessage")
 )]
 pub struct ControlMessage {
-    /// One of [`control_kind`].
+    /// A [`ControlKind`]'s code (read it with [`ControlMessage::kind`]).
     pub kind: u32,
     /// The robot concerned (1-based), 0 for all.
     pub robot: u32,
     /// The tick it applies from.
     pub tick: u64,
+}
+
+impl ControlMessage {
+    /// A message of `kind` about `robot` (0: everyone) from tick `tick`.
+    pub fn new(kind: ControlKind, robot: u32, tick: u64) -> Self {
+        Self {
+            kind: kind as u32,
+            robot,
+            tick,
+        }
+    }
+
+    /// What the message asks for; `Err(code)` for a code no kind has (a newer sender,
+    /// or a corrupt message): the receiver says so rather than ignoring it silently.
+    pub fn kind(&self) -> Result<ControlKind, u32> {
+        ControlKind::from_code(self.kind).ok_or(self.kind)
+    }
 }
 
 /// `group_proc bench`: a plant state stamped when it was sent (service `bench/state/i`).
@@ -441,4 +475,22 @@ pub struct BridgeStatus {
     pub reserved: u32,
     /// Entry k is host k of the placement.
     pub entries: [BridgeHostStatus; crate::placement::MAX_HOSTS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_kinds_round_trip_through_their_codes_and_unknown_codes_are_named() {
+        for k in ControlKind::ALL {
+            assert_eq!(ControlMessage::new(k, 2, 7).kind(), Ok(k));
+        }
+        let odd = ControlMessage {
+            kind: 77,
+            robot: 0,
+            tick: 0,
+        };
+        assert_eq!(odd.kind(), Err(77));
+    }
 }

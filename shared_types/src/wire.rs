@@ -543,7 +543,7 @@ impl Payload for ControlMessage {
         0
     }
     fn check(&self) -> Result<(), Reject> {
-        if (1..=4).contains(&self.kind) && self.robot as usize <= MAX_ROBOTS {
+        if self.kind().is_ok() && self.robot as usize <= MAX_ROBOTS {
             Ok(())
         } else {
             Err(Reject::Field("control kind or robot"))

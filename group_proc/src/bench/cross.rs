@@ -117,6 +117,12 @@ fn p(v: &serde_json::Value, p50: &str, p99: &str) -> P50P99 {
 }
 
 /// Runs the cross-host benchmark: real-time runs of `run_s` seconds.
+///
+/// Long on purpose: it is the measurement protocol, read top to bottom — set up the
+/// two hosts, one-host run, two-host run with the bridges' CPU sampled in its steady
+/// part, idle bridges — and each step's figures feed the next step's report fields;
+/// split, the order of the protocol would be spread over functions that only make
+/// sense in this order.
 pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport, BenchError> {
     let err = |e: String| BenchError::Peer(e);
     let exe = std::env::current_exe().map_err(|e| err(e.to_string()))?;

@@ -199,6 +199,9 @@ pub enum BenchError {
 }
 
 /// The plant's side of one (transport, wait, N) measurement, robots as processes.
+///
+/// Start the peers, time `samples` closed-loop exchanges, stop and reap: one function
+/// (88 lines) because the timed loop and the clean-up share the peers' handles.
 fn measure_processes(
     kind: Kind,
     waiter: Waiter,
@@ -366,6 +369,11 @@ fn machine() -> String {
 }
 
 /// Runs the benchmark; `progress` gets a line per measurement.
+///
+/// The benchmark's protocol in the order it runs (latency per group size, transport and
+/// wait strategy; lockstep throughput; real-time CPU; the default run) — a little over
+/// 80 lines, kept together so the order of the measurements, which matters on a noisy
+/// 2-core machine, reads in one place.
 pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchReport, BenchError> {
     let (t0, cpu0) = (Instant::now(), throughput::cpu_time_s());
     let dir =

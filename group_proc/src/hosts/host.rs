@@ -159,45 +159,8 @@ fn serve_run(
     p: Prepared,
     opts: &AgentOptions,
 ) -> Result<bool, AgentError> {
-    let group_proc = std::env::current_exe().map_err(|source| SupervisorError::Io {
-        path: "current executable".into(),
-        source,
-    });
     // everything that can fail before the processes run is told to the supervisor
-    let started = (|| -> Result<HostPart, SupervisorError> {
-        let exe = group_proc?;
-        let robot_bin = sibling("robot_proc")?;
-        let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
-        let io = |source| SupervisorError::Io {
-            path: dir.display().to_string(),
-            source,
-        };
-        let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io)?;
-        let file = dir.join("scenario.toml");
-        std::fs::write(&file, &p.request.scenario).map_err(io)?;
-        let common = shared_types::child::ChildArgs {
-            scenario: file.clone(),
-            prefix: p.prefix.to_string(),
-            supervisor_pid: Some(std::process::id()),
-            wait: p.request.wait,
-            spin_us: p.request.spin_us,
-            realtime: p.request.realtime,
-            host: Some(opts.name.clone()),
-        }
-        .to_args();
-        let mut local = HostPart::new(p.prefix.clone(), run_dir);
-        let mut bridge = vec!["bridge".to_owned()];
-        bridge.extend(common.iter().cloned());
-        bridge.extend(["--run".to_owned(), p.run.to_string()]);
-        local.table.spawn(Role::Bridge, &exe, bridge)?;
-        for &id in &p.robots {
-            let mut args = common.clone();
-            args.extend(["--robot".to_owned(), id.to_string()]);
-            local.table.spawn(Role::Robot(id), &robot_bin, args)?;
-        }
-        Ok(local)
-    })();
-    let mut local = match started {
+    let mut local = match start_part(&p, opts) {
         Ok(s) => s,
         Err(e) => {
             refuse(
@@ -213,73 +176,15 @@ fn serve_run(
         "group_proc host {}: run {} started: bridge and robots {:?}",
         opts.name, p.run, p.robots
     );
-
-    // what ends the run early: the supervisor's stop, or its token's disappearance
-    let stop = Arc::new(AtomicBool::new(false));
+    let watch = SupervisorWatch::open(session, &p, opts)?;
     let status_key = keys::agent_status(&p.run, &opts.name);
-    let stop_key = keys::agent_stop(&p.run, &opts.name);
-    let flag = stop.clone();
-    let _stop_sub = net::subscribe(session, stop_key, move |_| {
-        flag.store(true, Ordering::SeqCst)
-    })?;
-    let supervisor_key = keys::supervisor(&p.run);
-    // the token goes with the supervisor, but also with the link to it: only a token
-    // gone for longer than the orphan timeout stops the run (a cut link may come back)
-    // (counted from now until the token is first seen: a supervisor that died before
-    // it was looked for is an orphaning too)
-    let lost: Arc<std::sync::Mutex<Option<Instant>>> =
-        Arc::new(std::sync::Mutex::new(Some(Instant::now())));
-    let flag = lost.clone();
-    let _supervisor = net::watch(session, supervisor_key, move |_, alive| {
-        if let Ok(mut lost) = flag.lock() {
-            if alive {
-                *lost = None;
-            } else {
-                lost.get_or_insert_with(Instant::now);
-            }
-        }
-    })?;
     net::put_json(session, &status_key, &AgentStatus::Started)?;
-
     let mut bridge_restarts = 0;
-    let mut interrupted = false;
-    loop {
-        // one run at a time: another supervisor's request is refused while this one runs
-        if let Ok(Some(q)) = queryable.recv_timeout(TICK) {
-            // the same supervisor asking again (its first answer was slow) is told again
-            let same = q
-                .payload()
-                .and_then(|b| serde_json::from_slice::<LaunchRequest>(&b.to_bytes()).ok())
-                .is_some_and(|r| r.run == p.request.run && r.host == p.request.host);
-            if same {
-                let _ = q.reply(q.key_expr().clone(), "started").wait();
-            } else {
-                refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
-            }
-        }
-        for (id, status) in local.table.ended_robots() {
-            local.table.remove(Role::Robot(id));
-            // 0: ran to the end; 3: stopped when asked
-            let success = status.success() || status.code() == Some(3);
-            if !success {
-                eprintln!(
-                    "group_proc host {}: robot_proc {id} died ({status})",
-                    opts.name
-                );
-            }
-            let _ = net::put_json(
-                session,
-                &status_key,
-                &AgentStatus::RobotExited {
-                    robot: id,
-                    success,
-                    finished: status.success(),
-                    status: status.to_string(),
-                },
-            );
-        }
+    let interrupted = loop {
+        answer_while_busy(queryable, &p, opts);
+        report_ended_robots(session, &status_key, &mut local, opts);
         if !local.table.has_robots() {
-            break;
+            break false;
         }
         if let Some(status) = local.table.poll(Role::Bridge) {
             if bridge_restarts < BRIDGE_RESTARTS {
@@ -292,31 +197,171 @@ fn serve_run(
             }
         }
         if opts.interrupt.load(Ordering::SeqCst) {
-            interrupted = true;
-            break;
+            break true;
         }
-        if stop.load(Ordering::SeqCst) {
-            eprintln!(
-                "group_proc host {}: the supervisor stopped run {}",
-                opts.name, p.run
-            );
-            break;
+        if let Some(why) = watch.ended(opts) {
+            eprintln!("group_proc host {}: {why}", opts.name);
+            break false;
         }
-        let orphaned = lost
-            .lock()
-            .ok()
-            .and_then(|l| *l)
-            .is_some_and(|at| at.elapsed() > opts.orphan_timeout);
-        if orphaned {
-            eprintln!(
-                "group_proc host {}: the supervisor of run {} has not been heard for {:?}; stopping its processes",
-                opts.name, p.run, opts.orphan_timeout
-            );
-            break;
-        }
-    }
+    };
     drop(local);
     let _ = net::put_json(session, &status_key, &AgentStatus::Done);
     eprintln!("group_proc host {}: run {} ended", opts.name, p.run);
     Ok(interrupted)
+}
+
+/// Writes the run's scenario into a fresh private run folder and starts this host's
+/// bridge and robots.
+fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorError> {
+    let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
+        path: "current executable".into(),
+        source,
+    })?;
+    let robot_bin = sibling("robot_proc")?;
+    let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
+    let io = |source| SupervisorError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io)?;
+    let file = dir.join("scenario.toml");
+    std::fs::write(&file, &p.request.scenario).map_err(io)?;
+    let common = shared_types::child::ChildArgs {
+        scenario: file.clone(),
+        prefix: p.prefix.to_string(),
+        supervisor_pid: Some(std::process::id()),
+        wait: p.request.wait,
+        spin_us: p.request.spin_us,
+        realtime: p.request.realtime,
+        host: Some(opts.name.clone()),
+    }
+    .to_args();
+    let mut local = HostPart::new(p.prefix.clone(), run_dir);
+    let mut bridge = vec!["bridge".to_owned()];
+    bridge.extend(common.iter().cloned());
+    bridge.extend(["--run".to_owned(), p.run.to_string()]);
+    local.table.spawn(Role::Bridge, &exe, bridge)?;
+    for &id in &p.robots {
+        let mut args = common.clone();
+        args.extend(["--robot".to_owned(), id.to_string()]);
+        local.table.spawn(Role::Robot(id), &robot_bin, args)?;
+    }
+    Ok(local)
+}
+
+/// One run at a time: while this one runs, the same supervisor asking again (its first
+/// answer was slow) is told "started" again, any other request is refused.
+fn answer_while_busy(
+    queryable: &zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    p: &Prepared,
+    opts: &AgentOptions,
+) {
+    let Ok(Some(q)) = queryable.recv_timeout(TICK) else {
+        return;
+    };
+    let same = q
+        .payload()
+        .and_then(|b| serde_json::from_slice::<LaunchRequest>(&b.to_bytes()).ok())
+        .is_some_and(|r| r.run == p.request.run && r.host == p.request.host);
+    if same {
+        let _ = q.reply(q.key_expr().clone(), "started").wait();
+    } else {
+        refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
+    }
+}
+
+/// Tells the supervisor of every robot process that ended, and forgets it.
+fn report_ended_robots(
+    session: &zenoh::Session,
+    status_key: &str,
+    local: &mut HostPart,
+    opts: &AgentOptions,
+) {
+    for (id, status) in local.table.ended_robots() {
+        local.table.remove(Role::Robot(id));
+        // 0: ran to the end; 3: stopped when asked
+        let success = status.success() || status.code() == Some(3);
+        if !success {
+            eprintln!(
+                "group_proc host {}: robot_proc {id} died ({status})",
+                opts.name
+            );
+        }
+        let _ = net::put_json(
+            session,
+            status_key,
+            &AgentStatus::RobotExited {
+                robot: id,
+                success,
+                finished: status.success(),
+                status: status.to_string(),
+            },
+        );
+    }
+}
+
+/// What ends a run early from the supervisor's side: its stop, or its liveliness
+/// token gone for longer than the orphan timeout.
+struct SupervisorWatch {
+    run: String,
+    stop: Arc<AtomicBool>,
+    /// Since when the token has been missing (None: it is there).
+    lost: Arc<std::sync::Mutex<Option<Instant>>>,
+    _stop_sub: zenoh::pubsub::Subscriber<()>,
+    _token: zenoh::pubsub::Subscriber<()>,
+}
+
+impl SupervisorWatch {
+    fn open(
+        session: &zenoh::Session,
+        p: &Prepared,
+        opts: &AgentOptions,
+    ) -> Result<Self, AgentError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let stop_sub = net::subscribe(session, keys::agent_stop(&p.run, &opts.name), move |_| {
+            flag.store(true, Ordering::SeqCst)
+        })?;
+        // the token goes with the supervisor, but also with the link to it: only a token
+        // gone for longer than the orphan timeout stops the run (a cut link may come
+        // back) — counted from now until the token is first seen: a supervisor that
+        // died before it was looked for is an orphaning too
+        let lost = Arc::new(std::sync::Mutex::new(Some(Instant::now())));
+        let flag = lost.clone();
+        let token = net::watch(session, keys::supervisor(&p.run), move |_, alive| {
+            if let Ok(mut lost) = flag.lock() {
+                if alive {
+                    *lost = None;
+                } else {
+                    lost.get_or_insert_with(Instant::now);
+                }
+            }
+        })?;
+        Ok(Self {
+            run: p.run.to_string(),
+            stop,
+            lost,
+            _stop_sub: stop_sub,
+            _token: token,
+        })
+    }
+
+    /// Why the run ends now, if it does.
+    fn ended(&self, opts: &AgentOptions) -> Option<String> {
+        if self.stop.load(Ordering::SeqCst) {
+            return Some(format!("the supervisor stopped run {}", self.run));
+        }
+        let orphaned = self
+            .lost
+            .lock()
+            .ok()
+            .and_then(|l| *l)
+            .is_some_and(|at| at.elapsed() > opts.orphan_timeout);
+        orphaned.then(|| {
+            format!(
+                "the supervisor of run {} has not been heard for {:?}; stopping its processes",
+                self.run, opts.orphan_timeout
+            )
+        })
+    }
 }

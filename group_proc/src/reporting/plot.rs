@@ -110,6 +110,10 @@ fn time_plot(
 }
 
 /// The robots' paths and their reference slots in the plane.
+///
+/// Over 80 lines because plotters builds a figure as one chain of calls on the same
+/// chart (axes, then each robot's path, slot trail, start and end markers, the legend);
+/// pieces of it would each need the chart's full generic type in their signature.
 fn path_plot(
     path: &Path,
     title: &str,

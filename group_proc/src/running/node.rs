@@ -7,7 +7,7 @@
 
 use crate::running::record::TelemetrySink;
 use shared_types::messages::{
-    control_kind, BridgeStatus, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
+    BridgeStatus, ControlKind, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
     RobotTelemetry, VelocityCommand,
 };
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -147,8 +147,8 @@ impl SupervisorNode {
         Ok(ids)
     }
 
-    fn control(&self, kind: u32, robot: u32, tick: u64) -> Result<(), IpcError> {
-        let msg = ControlMessage { kind, robot, tick };
+    fn control(&self, kind: ControlKind, robot: u32, tick: u64) -> Result<(), IpcError> {
+        let msg = ControlMessage::new(kind, robot, tick);
         transport::send(&self.control, msg, &self.control_name)?;
         transport::notify(
             &self.plant_event,
@@ -177,22 +177,22 @@ impl SupervisorNode {
 
     /// Tells every process to stop after its current tick.
     pub fn stop_all(&self) -> Result<(), IpcError> {
-        self.control(control_kind::STOP, 0, 0)
+        self.control(ControlKind::Stop, 0, 0)
     }
 
     /// Releases the plant from the barrier after tick `tick`.
     pub fn release(&self, tick: u64) -> Result<(), IpcError> {
-        self.control(control_kind::RELEASE, 0, tick)
+        self.control(ControlKind::Release, 0, tick)
     }
 
     /// Tells the plant that robot `robot`'s process died: stop waiting for it.
     pub fn robot_gone(&self, robot: u32) -> Result<(), IpcError> {
-        self.control(control_kind::ROBOT_GONE, robot, 0)
+        self.control(ControlKind::RobotGone, robot, 0)
     }
 
     /// Tells the plant that robot `robot`'s process died and a fresh one is starting.
     pub fn robot_back(&self, robot: u32) -> Result<(), IpcError> {
-        self.control(control_kind::ROBOT_BACK, robot, 0)
+        self.control(ControlKind::RobotBack, robot, 0)
     }
 
     /// Removes the resources of the run's dead nodes (killed children).

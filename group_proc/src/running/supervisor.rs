@@ -224,64 +224,23 @@ pub fn run_processes(
 ) -> Result<Finished, SupervisorError> {
     let plant_bin = sibling("plant_proc")?;
     let robot_bin = sibling("robot_proc")?;
-    let placement = scenario.placement.as_ref();
     // across hosts, every host has its own iceoryx2 prefix; `run` names the whole run
     let run_prefix = RunPrefix::unique();
-    let prefix = match placement {
+    let prefix = match scenario.placement {
         Some(_) => shared_types::placement::try_host_prefix(&run_prefix, 0)?,
         None => run_prefix.clone(),
     };
-    let dir = std::env::temp_dir().join(format!("formation-{prefix}"));
-    let io = |path: &Path| {
-        let path = path.display().to_string();
-        move |source| SupervisorError::Io { path, source }
-    };
-    let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io(&dir))?;
-    let mut run = HostPart::new(prefix.clone(), run_dir);
-    let scenario_file = dir.join("scenario.toml");
-    let common = shared_types::child::ChildArgs {
-        scenario: scenario_file.clone(),
-        prefix: prefix.to_string(),
-        supervisor_pid: Some(std::process::id()),
-        wait: opts.waiter.strategy,
-        spin_us: opts.waiter.spin.as_micros() as u64,
-        realtime: opts.realtime,
-        host: placement.map(|p| p.first().name.clone()),
-    }
-    .to_args();
-    std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
-
-    let ids = scenario.robot_ids();
+    let (mut run, common) = run_folder(scenario, opts, &prefix)?;
     let node = SupervisorNode::open(
         &prefix,
-        &ids,
+        &scenario.robot_ids(),
         scenario.max_neighbours(),
-        placement.is_some(),
+        scenario.placement.is_some(),
     )?;
-    // Across hosts: this host's bridge first (the others connect to it), then the other
-    // hosts' parts through their agents; the plant waits for every robot to be ready.
-    let mut remote = None;
-    if let Some(p) = placement {
-        let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
-            path: "current executable".into(),
-            source,
-        })?;
-        let mut args = vec!["bridge".to_owned()];
-        args.extend(common.iter().cloned());
-        args.extend(["--run".to_owned(), run_prefix.to_string()]);
-        run.table.spawn(Role::Bridge, &exe, args)?;
-        remote = Some(crate::hosts::remote::Remote::launch(
-            p,
-            &run_prefix,
-            &scenario.to_toml()?,
-            opts.waiter.strategy,
-            opts.waiter.spin.as_micros() as u64,
-            opts.realtime,
-        )?);
-    }
+    let mut remote = start_other_hosts(&mut run, scenario, opts, &common, &run_prefix)?;
     run.table.spawn(Role::Plant, &plant_bin, common.clone())?;
-    let here = |id: &u32| placement.is_none_or(|p| p.host_of(*id) == Some(0));
-    for &id in ids.iter().filter(|id| here(id)) {
+    let here = |id: &u32| (scenario.placement.as_ref()).is_none_or(|p| p.host_of(*id) == Some(0));
+    for id in scenario.robot_ids().into_iter().filter(here) {
         let mut args = common.clone();
         args.extend(["--robot".to_owned(), id.to_string()]);
         run.table.spawn(Role::Robot(id), &robot_bin, args)?;
@@ -321,6 +280,67 @@ pub fn run_processes(
         prefix: run_prefix,
         deaths,
     })
+}
+
+/// Makes this host's private run folder, writes the resolved scenario into it (every
+/// child reads that file) and returns the table for the run's processes with the
+/// command line they share.
+fn run_folder(
+    scenario: &Scenario,
+    opts: &ProcessOptions,
+    prefix: &RunPrefix,
+) -> Result<(HostPart, Vec<String>), SupervisorError> {
+    let dir = std::env::temp_dir().join(format!("formation-{prefix}"));
+    let io = |path: &Path| {
+        let path = path.display().to_string();
+        move |source| SupervisorError::Io { path, source }
+    };
+    let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io(&dir))?;
+    let run = HostPart::new(prefix.clone(), run_dir);
+    let scenario_file = dir.join("scenario.toml");
+    let common = shared_types::child::ChildArgs {
+        scenario: scenario_file.clone(),
+        prefix: prefix.to_string(),
+        supervisor_pid: Some(std::process::id()),
+        wait: opts.waiter.strategy,
+        spin_us: opts.waiter.spin.as_micros() as u64,
+        realtime: opts.realtime,
+        host: scenario.placement.as_ref().map(|p| p.first().name.clone()),
+    }
+    .to_args();
+    std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
+    Ok((run, common))
+}
+
+/// Across hosts: this host's bridge first (the others connect to it), then the other
+/// hosts' parts through their agents; the plant then waits for every robot to be ready.
+/// Nothing (None) on one host.
+fn start_other_hosts(
+    run: &mut HostPart,
+    scenario: &Scenario,
+    opts: &ProcessOptions,
+    common: &[String],
+    run_prefix: &RunPrefix,
+) -> Result<Option<crate::hosts::remote::Remote>, SupervisorError> {
+    let Some(p) = &scenario.placement else {
+        return Ok(None);
+    };
+    let exe = std::env::current_exe().map_err(|source| SupervisorError::Io {
+        path: "current executable".into(),
+        source,
+    })?;
+    let mut args = vec!["bridge".to_owned()];
+    args.extend(common.iter().cloned());
+    args.extend(["--run".to_owned(), run_prefix.to_string()]);
+    run.table.spawn(Role::Bridge, &exe, args)?;
+    Ok(Some(crate::hosts::remote::Remote::launch(
+        p,
+        run_prefix,
+        &scenario.to_toml()?,
+        opts.waiter.strategy,
+        opts.waiter.spin.as_micros() as u64,
+        opts.realtime,
+    )?))
 }
 
 /// The supervisor's view of a run while it goes.

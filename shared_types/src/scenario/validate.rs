@@ -519,6 +519,9 @@ fn validate_names(s: &Scenario, check: &mut impl FnMut(bool, String)) {
     }
 }
 
+/// The trajectory's own values, one match arm per kind (line, circle, lemniscate,
+/// waypoints): long because each kind has its own fields, and one arm per kind keeps a
+/// kind's checks next to each other.
 fn validate_trajectory(t: &Trajectory, check: &mut impl FnMut(bool, String)) {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite() && x.abs() <= 1e6);
     match t {
