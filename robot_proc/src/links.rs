@@ -84,32 +84,6 @@ pub fn link_seed(seed: u64, from: u32, to: u32) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Whether every number a controller might read from `msg` is finite.
-pub fn is_finite(msg: &PeerMessage) -> bool {
-    let scalars = [
-        msg.clock_s,
-        msg.tau_s,
-        msg.offset_s,
-        msg.lambda_s,
-        msg.lambda_dot,
-    ];
-    scalars.iter().all(|v| v.is_finite())
-        && msg
-            .xi
-            .iter()
-            .chain(&msg.xi_dot)
-            .chain(&msg.e)
-            .all(|v| v.is_finite())
-        && msg
-            .echoes
-            .iter()
-            .all(|e| e.sent_clock_s.is_finite() && e.received_clock_s.is_finite())
-        && msg
-            .errors
-            .iter()
-            .all(|e| e.stamp_s.is_finite() && e.error_m.is_finite())
-}
-
 /// Robot i's incoming links.
 #[derive(Debug, Clone)]
 pub struct Inbox {
@@ -177,7 +151,8 @@ impl Inbox {
         if !self.links.iter().any(|l| l.from == msg.from) {
             return Err(Rejection::UnknownSender(msg.from));
         }
-        if !is_finite(msg) {
+        // every float of the message: the wire's own description of it
+        if !shared_types::wire::all_finite(msg) {
             return Err(Rejection::NotFinite(msg.from));
         }
         if msg.tick > now_tick {

@@ -29,7 +29,7 @@ pub const COMMAND_INVALID: u32 = 1 << 0;
 
 /// What the plant tells robot i at the start of tick k (service `state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -58,7 +58,7 @@ pub struct PlantState {
 
 /// The velocity command robot i sends to its base for tick k (service `cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -247,6 +247,32 @@ pub struct RobotTelemetry {
     pub links: [LinkStats; MAX_ROBOTS],
 }
 
+impl RobotTelemetry {
+    /// An all-zero record of robot `robot` (the starting point for filling one in).
+    pub fn empty(robot: u32) -> Self {
+        Self {
+            tick: 0,
+            robot,
+            flags: 0,
+            clock_s: 0.0,
+            tau_s: 0.0,
+            lambda_s: 0.0,
+            x_ref: 0.0,
+            y_ref: 0.0,
+            theta_ref: 0.0,
+            u_kv: 0.0,
+            u_kw: 0.0,
+            u_v: 0.0,
+            u_w: 0.0,
+            xi: [0.0; 3],
+            slot: [0.0; 2],
+            rejected_messages: 0,
+            links_alive: 0,
+            links: [LinkStats::default(); MAX_ROBOTS],
+        }
+    }
+}
+
 /// One robot's row inside [`PlantTelemetry`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -340,7 +366,7 @@ pub struct RecordAck {
 
 /// Supervisor → every process (service `control`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -357,7 +383,7 @@ pub struct ControlMessage {
 
 /// `group_proc bench`: a plant state stamped when it was sent (service `bench/state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -375,7 +401,7 @@ pub struct BenchState {
 /// `group_proc bench`: the answer, stamped when the state arrived (service
 /// `bench/cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),

@@ -13,6 +13,9 @@
 //! every float finite (but in the telemetry of a robot that reports its controller
 //! diverged), flags and reserved fields in range; the bridge adds the tick's
 //! range. A frame that fails any check is dropped and counted by the bridge.
+//!
+//! Each payload is described once, as the list of its fields with the rule each must
+//! keep ([`Fields`]); writing, reading and checking all walk that list.
 
 use crate::messages::{
     BenchCmd, BenchState, BridgeHostStatus, ControlMessage, Echo, ErrorEntry, LinkStats,
@@ -85,26 +88,128 @@ pub enum Reject {
     Field(&'static str),
 }
 
-/// A payload's fields, little-endian, in declaration order: exactly as many bytes as
-/// the `#[repr(C)]` struct (it has no padding).
-pub trait Fields: Sized {
-    /// Appends the fields.
-    fn put(&self, w: &mut Writer);
-    /// Reads the fields back (the length was checked before).
-    fn get(r: &mut Reader<'_>) -> Self;
+/// How a field's value is checked once decoded ([`Payload::check`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rule {
+    /// Any value (ticks, counters, time stamps; a robot id is checked against the key).
+    Any,
+    /// A finite float (not NaN, not infinite).
+    Finite,
+    /// A finite float that is not negative.
+    NonNegative,
+    /// An integer no larger than this.
+    AtMost(u64),
+    /// An integer within these bounds, both included.
+    Within(u64, u64),
+    /// An integer with no bit set but these.
+    Bits(u64),
+}
+
+impl Rule {
+    fn admits_int(self, v: u64) -> bool {
+        match self {
+            Rule::AtMost(max) => v <= max,
+            Rule::Within(lo, hi) => (lo..=hi).contains(&v),
+            Rule::Bits(allowed) => v & !allowed == 0,
+            Rule::Any | Rule::Finite | Rule::NonNegative => true,
+        }
+    }
+
+    fn admits_float(self, v: f64) -> bool {
+        match self {
+            Rule::Any => true,
+            Rule::NonNegative => v.is_finite() && v >= 0.0,
+            // an integer rule on a float would be a slip in a field list: such a
+            // field is held to the float's own rule, finite
+            Rule::Finite | Rule::AtMost(_) | Rule::Within(..) | Rule::Bits(_) => v.is_finite(),
+        }
+    }
+}
+
+/// What walks a payload's fields: the writer, the reader and the checks below.
+pub trait Visit {
+    /// A `u32` field, its name and its rule.
+    fn u32(&mut self, name: &'static str, v: &mut u32, rule: Rule);
+    /// A `u64` field.
+    fn u64(&mut self, name: &'static str, v: &mut u64, rule: Rule);
+    /// An `f64` field.
+    fn f64(&mut self, name: &'static str, v: &mut f64, rule: Rule);
+    /// An array of `f64`, element by element.
+    fn f64s(&mut self, name: &'static str, vs: &mut [f64], rule: Rule) {
+        for v in vs {
+            self.f64(name, v, rule);
+        }
+    }
+}
+
+/// A payload's one description: its fields in declaration order, each with its rule.
+/// Encoding, decoding and the checks all walk this list, so a field cannot be written
+/// and read differently, or left unchecked. Little-endian in declaration order is the
+/// `#[repr(C)]` layout on a little-endian machine (the payloads have no padding), so a
+/// payload is as many bytes as its struct.
+pub trait Fields: Copy {
+    /// The value decoding starts from (every field is then overwritten).
+    fn blank() -> Self;
+    /// Visits every field, in declaration order.
+    fn fields(&mut self, v: &mut impl Visit);
 }
 
 /// The fields of `value` alone, without a frame header (the benchmark's sockets carry
 /// exactly the payload, as iceoryx2 does).
 pub fn to_bytes<F: Fields>(value: &F) -> Vec<u8> {
     let mut w = Writer(Vec::with_capacity(std::mem::size_of::<F>()));
-    value.put(&mut w);
+    put(value, &mut w);
     w.0
 }
 
 /// Reads what [`to_bytes`] wrote; `None` unless exactly the payload's size.
 pub fn from_bytes<F: Fields>(bytes: &[u8]) -> Option<F> {
-    (bytes.len() == std::mem::size_of::<F>()).then(|| F::get(&mut Reader { bytes, at: 0 }))
+    (bytes.len() == std::mem::size_of::<F>()).then(|| get(bytes))
+}
+
+/// Whether every float of `value` is finite, whatever its fields' rules (a robot
+/// refuses a peer message with a NaN that the wire's rules would let through nowhere,
+/// and one that never crossed a wire).
+pub fn all_finite<F: Fields>(value: &F) -> bool {
+    struct AllFinite(bool);
+    impl Visit for AllFinite {
+        fn u32(&mut self, _: &'static str, _: &mut u32, _: Rule) {}
+        fn u64(&mut self, _: &'static str, _: &mut u64, _: Rule) {}
+        fn f64(&mut self, _: &'static str, v: &mut f64, _: Rule) {
+            self.0 &= v.is_finite();
+        }
+    }
+    let mut walk = AllFinite(true);
+    let mut copy = *value;
+    copy.fields(&mut walk);
+    walk.0
+}
+
+/// Checks every field of `value` against its rule; the first that fails is named.
+pub fn check_fields<F: Fields>(value: &F) -> Result<(), Reject> {
+    struct Check(Result<(), Reject>);
+    impl Check {
+        fn verdict(&mut self, name: &'static str, ok: bool) {
+            if !ok && self.0.is_ok() {
+                self.0 = Err(Reject::Field(name));
+            }
+        }
+    }
+    impl Visit for Check {
+        fn u32(&mut self, name: &'static str, v: &mut u32, rule: Rule) {
+            self.verdict(name, rule.admits_int(u64::from(*v)));
+        }
+        fn u64(&mut self, name: &'static str, v: &mut u64, rule: Rule) {
+            self.verdict(name, rule.admits_int(*v));
+        }
+        fn f64(&mut self, name: &'static str, v: &mut f64, rule: Rule) {
+            self.verdict(name, rule.admits_float(*v));
+        }
+    }
+    let mut walk = Check(Ok(()));
+    let mut copy = *value;
+    copy.fields(&mut walk);
+    walk.0
 }
 
 /// A payload that can travel in a frame.
@@ -113,26 +218,25 @@ pub trait Payload: Fields {
     const KIND: Kind;
     /// The robot the payload says it is about (0: none).
     fn robot(&self) -> u32;
-    /// Checks the values: finite floats, fields in range.
-    fn check(&self) -> Result<(), Reject>;
+    /// Checks the values: by default every field against its rule.
+    fn check(&self) -> Result<(), Reject> {
+        check_fields(self)
+    }
 }
 
 /// Builds a frame's bytes.
 #[derive(Debug, Default)]
 pub struct Writer(Vec<u8>);
 
-impl Writer {
-    fn u32(&mut self, v: u32) {
+impl Visit for Writer {
+    fn u32(&mut self, _: &'static str, v: &mut u32, _: Rule) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn u64(&mut self, v: u64) {
+    fn u64(&mut self, _: &'static str, v: &mut u64, _: Rule) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn f64(&mut self, v: f64) {
+    fn f64(&mut self, _: &'static str, v: &mut f64, _: Rule) {
         self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    fn f64s(&mut self, v: &[f64]) {
-        v.iter().for_each(|x| self.f64(*x));
     }
 }
 
@@ -154,34 +258,31 @@ impl Reader<'_> {
         self.at += N;
         out
     }
-    fn u32(&mut self) -> u32 {
-        u32::from_le_bytes(self.take())
+}
+
+impl Visit for Reader<'_> {
+    fn u32(&mut self, _: &'static str, v: &mut u32, _: Rule) {
+        *v = u32::from_le_bytes(self.take());
     }
-    fn u64(&mut self) -> u64 {
-        u64::from_le_bytes(self.take())
+    fn u64(&mut self, _: &'static str, v: &mut u64, _: Rule) {
+        *v = u64::from_le_bytes(self.take());
     }
-    fn f64(&mut self) -> f64 {
-        f64::from_le_bytes(self.take())
-    }
-    fn f64s<const N: usize>(&mut self) -> [f64; N] {
-        std::array::from_fn(|_| self.f64())
+    fn f64(&mut self, _: &'static str, v: &mut f64, _: Rule) {
+        *v = f64::from_le_bytes(self.take());
     }
 }
 
-fn finite(name: &'static str, values: &[f64]) -> Result<(), Reject> {
-    if values.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(Reject::Field(name))
-    }
+/// Appends `value`'s fields (the walk needs them mutable: it walks a copy).
+fn put<F: Fields>(value: &F, w: &mut Writer) {
+    let mut copy = *value;
+    copy.fields(w);
 }
 
-fn flag(name: &'static str, v: u32) -> Result<(), Reject> {
-    if v <= 1 {
-        Ok(())
-    } else {
-        Err(Reject::Field(name))
-    }
+/// Reads a `F` from `bytes` (of its size, checked by the caller).
+fn get<F: Fields>(bytes: &[u8]) -> F {
+    let mut value = F::blank();
+    value.fields(&mut Reader { bytes, at: 0 });
+    value
 }
 
 /// `payload` as a frame from `sender`, stamped `sent_ns`.
@@ -194,7 +295,7 @@ pub fn encode<P: Payload>(payload: &P, sender: u32, sent_ns: u64) -> Vec<u8> {
         sender,
         sent_ns,
     );
-    payload.put(&mut w);
+    put(payload, &mut w);
     w.0
 }
 
@@ -208,9 +309,9 @@ pub fn encode_empty(kind: Kind, sender: u32, sent_ns: u64) -> Vec<u8> {
 fn header(w: &mut Writer, kind: Kind, len: u32, sender: u32, sent_ns: u64) {
     w.0.extend_from_slice(&MAGIC);
     w.0.extend_from_slice(&[VERSION, kind as u8, 0, 0]);
-    w.u32(len);
-    w.u32(sender);
-    w.u64(sent_ns);
+    w.0.extend_from_slice(&len.to_le_bytes());
+    w.0.extend_from_slice(&sender.to_le_bytes());
+    w.0.extend_from_slice(&sent_ns.to_le_bytes());
 }
 
 /// A checked frame header.
@@ -244,9 +345,9 @@ pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Rej
         bytes: &bytes[8..HEADER_LEN],
         at: 0,
     };
-    let declared = r.u32() as usize;
-    let sender = r.u32();
-    let sent_ns = r.u64();
+    let declared = u32::from_le_bytes(r.take()) as usize;
+    let sender = u32::from_le_bytes(r.take());
+    let sent_ns = u64::from_le_bytes(r.take());
     if declared != len || bytes.len() != HEADER_LEN + len {
         return Err(Reject::Size(bytes.len()));
     }
@@ -257,7 +358,7 @@ pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Rej
 /// about a robot) — the robot its key names.
 pub fn decode<P: Payload>(bytes: &[u8], robot: u32) -> Result<(Header, P), Reject> {
     let (h, body) = open(bytes, P::KIND, std::mem::size_of::<P>())?;
-    let p = P::get(&mut Reader { bytes: body, at: 0 });
+    let p: P = get(body);
     if h.sender != robot || p.robot() != robot {
         return Err(Reject::Sender(h.sender));
     }
@@ -266,25 +367,20 @@ pub fn decode<P: Payload>(bytes: &[u8], robot: u32) -> Result<(Header, P), Rejec
 }
 
 impl Fields for PlantState {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.tick);
-        w.f64(self.t_s);
-        w.u32(self.robot);
-        w.u32(self.flags);
-        w.f64s(&[self.x, self.y, self.theta, self.v, self.omega]);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            tick: r.u64(),
-            t_s: r.f64(),
-            robot: r.u32(),
-            flags: r.u32(),
-            x: r.f64(),
-            y: r.f64(),
-            theta: r.f64(),
-            v: r.f64(),
-            omega: r.f64(),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("state tick", &mut self.tick, Rule::Any);
+        v.f64("state time", &mut self.t_s, Rule::NonNegative);
+        v.u32("state robot", &mut self.robot, Rule::Any);
+        // LIMITED_LINEAR … NO_COMMAND
+        v.u32("state flags", &mut self.flags, Rule::AtMost((1 << 5) - 1));
+        v.f64("state x", &mut self.x, Rule::Finite);
+        v.f64("state y", &mut self.y, Rule::Finite);
+        v.f64("state theta", &mut self.theta, Rule::Finite);
+        v.f64("state v", &mut self.v, Rule::Finite);
+        v.f64("state omega", &mut self.omega, Rule::Finite);
     }
 }
 
@@ -293,35 +389,20 @@ impl Payload for PlantState {
     fn robot(&self) -> u32 {
         self.robot
     }
-    fn check(&self) -> Result<(), Reject> {
-        finite(
-            "state",
-            &[self.t_s, self.x, self.y, self.theta, self.v, self.omega],
-        )?;
-        if self.t_s < 0.0 || self.flags >= 1 << 5 {
-            return Err(Reject::Field("state time or flags"));
-        }
-        Ok(())
-    }
 }
 
 impl Fields for VelocityCommand {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.tick);
-        w.u32(self.robot);
-        w.u32(self.flags);
-        w.f64s(&[self.u_v, self.u_w]);
-        w.u64(self.sent_ns);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            tick: r.u64(),
-            robot: r.u32(),
-            flags: r.u32(),
-            u_v: r.f64(),
-            u_w: r.f64(),
-            sent_ns: r.u64(),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("command tick", &mut self.tick, Rule::Any);
+        v.u32("command robot", &mut self.robot, Rule::Any);
+        let flags = crate::messages::COMMAND_INVALID as u64;
+        v.u32("command flags", &mut self.flags, Rule::Bits(flags));
+        v.f64("command u_v", &mut self.u_v, Rule::Finite);
+        v.f64("command u_w", &mut self.u_w, Rule::Finite);
+        v.u64("command send stamp", &mut self.sent_ns, Rule::Any);
     }
 }
 
@@ -330,61 +411,58 @@ impl Payload for VelocityCommand {
     fn robot(&self) -> u32 {
         self.robot
     }
-    fn check(&self) -> Result<(), Reject> {
-        finite("command", &[self.u_v, self.u_w])?;
-        if self.flags & !crate::messages::COMMAND_INVALID != 0 {
-            return Err(Reject::Field("command flags"));
-        }
-        Ok(())
+}
+
+impl Fields for Echo {
+    fn blank() -> Self {
+        Self::default()
+    }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u32("echo valid", &mut self.valid, Rule::AtMost(1));
+        v.u32("echo reserved", &mut self.reserved, Rule::AtMost(0));
+        v.f64("echo sent", &mut self.sent_clock_s, Rule::Finite);
+        v.f64("echo received", &mut self.received_clock_s, Rule::Finite);
+    }
+}
+
+impl Fields for ErrorEntry {
+    fn blank() -> Self {
+        Self::default()
+    }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u32("error entry valid", &mut self.valid, Rule::AtMost(1));
+        v.u32("error entry reserved", &mut self.reserved, Rule::AtMost(0));
+        v.f64("error entry stamp", &mut self.stamp_s, Rule::Finite);
+        v.f64("error entry error", &mut self.error_m, Rule::Finite);
     }
 }
 
 impl Fields for PeerMessage {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.tick);
-        w.u32(self.from);
-        w.u32(self.flags);
-        w.f64s(&[self.clock_s, self.tau_s, self.offset_s]);
-        w.f64s(&self.xi);
-        w.f64s(&self.xi_dot);
-        w.f64s(&self.e);
-        w.f64s(&[self.lambda_s, self.lambda_dot]);
-        for e in &self.echoes {
-            w.u32(e.valid);
-            w.u32(e.reserved);
-            w.f64s(&[e.sent_clock_s, e.received_clock_s]);
-        }
-        for e in &self.errors {
-            w.u32(e.valid);
-            w.u32(e.reserved);
-            w.f64s(&[e.stamp_s, e.error_m]);
-        }
+    fn blank() -> Self {
+        Self::empty(0)
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            tick: r.u64(),
-            from: r.u32(),
-            flags: r.u32(),
-            clock_s: r.f64(),
-            tau_s: r.f64(),
-            offset_s: r.f64(),
-            xi: r.f64s(),
-            xi_dot: r.f64s(),
-            e: r.f64s(),
-            lambda_s: r.f64(),
-            lambda_dot: r.f64(),
-            echoes: std::array::from_fn(|_| Echo {
-                valid: r.u32(),
-                reserved: r.u32(),
-                sent_clock_s: r.f64(),
-                received_clock_s: r.f64(),
-            }),
-            errors: std::array::from_fn(|_| ErrorEntry {
-                valid: r.u32(),
-                reserved: r.u32(),
-                stamp_s: r.f64(),
-                error_m: r.f64(),
-            }),
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("peer message tick", &mut self.tick, Rule::Any);
+        v.u32("peer message sender", &mut self.from, Rule::Any);
+        // STARTED, REJOINING
+        v.u32("peer message flags", &mut self.flags, Rule::AtMost(3));
+        v.f64("peer message clock", &mut self.clock_s, Rule::Finite);
+        v.f64("peer message tau", &mut self.tau_s, Rule::Finite);
+        v.f64("peer message offset", &mut self.offset_s, Rule::Finite);
+        v.f64s("peer message xi", &mut self.xi, Rule::Finite);
+        v.f64s("peer message xi_dot", &mut self.xi_dot, Rule::Finite);
+        v.f64s("peer message e", &mut self.e, Rule::Finite);
+        v.f64("peer message lambda", &mut self.lambda_s, Rule::Finite);
+        v.f64(
+            "peer message lambda_dot",
+            &mut self.lambda_dot,
+            Rule::Finite,
+        );
+        for e in &mut self.echoes {
+            e.fields(v);
+        }
+        for e in &mut self.errors {
+            e.fields(v);
         }
     }
 }
@@ -394,92 +472,43 @@ impl Payload for PeerMessage {
     fn robot(&self) -> u32 {
         self.from
     }
-    fn check(&self) -> Result<(), Reject> {
-        finite(
-            "peer message",
-            &[
-                self.clock_s,
-                self.tau_s,
-                self.offset_s,
-                self.lambda_s,
-                self.lambda_dot,
-            ],
-        )?;
-        finite("peer message xi", &self.xi)?;
-        finite("peer message xi_dot", &self.xi_dot)?;
-        finite("peer message e", &self.e)?;
-        if self.flags >= 1 << 2 {
-            return Err(Reject::Field("peer message flags"));
-        }
-        for e in &self.echoes {
-            flag("echo valid", e.valid)?;
-            if e.reserved != 0 {
-                return Err(Reject::Field("echo reserved"));
-            }
-            finite("echo", &[e.sent_clock_s, e.received_clock_s])?;
-        }
-        for e in &self.errors {
-            flag("error entry valid", e.valid)?;
-            if e.reserved != 0 {
-                return Err(Reject::Field("error entry reserved"));
-            }
-            finite("error entry", &[e.stamp_s, e.error_m])?;
-        }
-        Ok(())
+}
+
+impl Fields for LinkStats {
+    fn blank() -> Self {
+        Self::default()
+    }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u32("link sent", &mut self.sent, Rule::Any);
+        v.u32("link dropped", &mut self.dropped, Rule::Any);
+        v.f64("telemetry link age", &mut self.age_max_s, Rule::Finite);
     }
 }
 
 impl Fields for RobotTelemetry {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.tick);
-        w.u32(self.robot);
-        w.u32(self.flags);
-        w.f64s(&[
-            self.clock_s,
-            self.tau_s,
-            self.lambda_s,
-            self.x_ref,
-            self.y_ref,
-            self.theta_ref,
-            self.u_kv,
-            self.u_kw,
-            self.u_v,
-            self.u_w,
-        ]);
-        w.f64s(&self.xi);
-        w.f64s(&self.slot);
-        w.u64(self.rejected_messages);
-        w.u64(self.links_alive);
-        for l in &self.links {
-            w.u32(l.sent);
-            w.u32(l.dropped);
-            w.f64(l.age_max_s);
-        }
+    fn blank() -> Self {
+        Self::empty(0)
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            tick: r.u64(),
-            robot: r.u32(),
-            flags: r.u32(),
-            clock_s: r.f64(),
-            tau_s: r.f64(),
-            lambda_s: r.f64(),
-            x_ref: r.f64(),
-            y_ref: r.f64(),
-            theta_ref: r.f64(),
-            u_kv: r.f64(),
-            u_kw: r.f64(),
-            u_v: r.f64(),
-            u_w: r.f64(),
-            xi: r.f64s(),
-            slot: r.f64s(),
-            rejected_messages: r.u64(),
-            links_alive: r.u64(),
-            links: std::array::from_fn(|_| LinkStats {
-                sent: r.u32(),
-                dropped: r.u32(),
-                age_max_s: r.f64(),
-            }),
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("telemetry tick", &mut self.tick, Rule::Any);
+        v.u32("telemetry robot", &mut self.robot, Rule::Any);
+        v.u32("telemetry flags", &mut self.flags, Rule::Any);
+        v.f64("telemetry clock", &mut self.clock_s, Rule::Finite);
+        v.f64("telemetry tau", &mut self.tau_s, Rule::Finite);
+        v.f64("telemetry lambda", &mut self.lambda_s, Rule::Finite);
+        v.f64("telemetry x_ref", &mut self.x_ref, Rule::Finite);
+        v.f64("telemetry y_ref", &mut self.y_ref, Rule::Finite);
+        v.f64("telemetry theta_ref", &mut self.theta_ref, Rule::Finite);
+        v.f64("telemetry u_kv", &mut self.u_kv, Rule::Finite);
+        v.f64("telemetry u_kw", &mut self.u_kw, Rule::Finite);
+        v.f64("telemetry u_v", &mut self.u_v, Rule::Finite);
+        v.f64("telemetry u_w", &mut self.u_w, Rule::Finite);
+        v.f64s("telemetry xi", &mut self.xi, Rule::Finite);
+        v.f64s("telemetry slot", &mut self.slot, Rule::Finite);
+        v.u64("telemetry rejected", &mut self.rejected_messages, Rule::Any);
+        v.u64("telemetry links alive", &mut self.links_alive, Rule::Any);
+        for l in &mut self.links {
+            l.fields(v);
         }
     }
 }
@@ -496,43 +525,21 @@ impl Payload for RobotTelemetry {
         if self.flags & crate::messages::TELEMETRY_INVALID_COMMAND != 0 {
             return Ok(());
         }
-        finite(
-            "telemetry",
-            &[
-                self.clock_s,
-                self.tau_s,
-                self.lambda_s,
-                self.x_ref,
-                self.y_ref,
-                self.theta_ref,
-                self.u_kv,
-                self.u_kw,
-                self.u_v,
-                self.u_w,
-            ],
-        )?;
-        finite("telemetry xi", &self.xi)?;
-        finite("telemetry slot", &self.slot)?;
-        if self.links.iter().all(|l| l.age_max_s.is_finite()) {
-            Ok(())
-        } else {
-            Err(Reject::Field("telemetry link age"))
-        }
+        check_fields(self)
     }
 }
 
 impl Fields for ControlMessage {
-    fn put(&self, w: &mut Writer) {
-        w.u32(self.kind);
-        w.u32(self.robot);
-        w.u64(self.tick);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            kind: r.u32(),
-            robot: r.u32(),
-            tick: r.u64(),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        // control_kind::STOP ..= control_kind::RELEASE
+        v.u32("control kind", &mut self.kind, Rule::Within(1, 4));
+        // 0: every robot
+        let robots = Rule::AtMost(MAX_ROBOTS as u64);
+        v.u32("control robot", &mut self.robot, robots);
+        v.u64("control tick", &mut self.tick, Rule::Any);
     }
 }
 
@@ -542,43 +549,23 @@ impl Payload for ControlMessage {
     fn robot(&self) -> u32 {
         0
     }
-    fn check(&self) -> Result<(), Reject> {
-        if (1..=4).contains(&self.kind) && self.robot as usize <= MAX_ROBOTS {
-            Ok(())
-        } else {
-            Err(Reject::Field("control kind or robot"))
-        }
-    }
 }
 
 impl Fields for BridgeHostStatus {
-    fn put(&self, w: &mut Writer) {
-        w.u32(self.up);
-        w.u32(self.downs);
-        w.u64(self.frames_in);
-        w.u64(self.frames_out);
-        w.u64(self.rejected);
-        w.u64(self.stale);
-        w.f64s(&[
-            self.oneway_p50_us,
-            self.oneway_p99_us,
-            self.cycle_p50_us,
-            self.cycle_p99_us,
-        ]);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            up: r.u32(),
-            downs: r.u32(),
-            frames_in: r.u64(),
-            frames_out: r.u64(),
-            rejected: r.u64(),
-            stale: r.u64(),
-            oneway_p50_us: r.f64(),
-            oneway_p99_us: r.f64(),
-            cycle_p50_us: r.f64(),
-            cycle_p99_us: r.f64(),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u32("bridge stats up", &mut self.up, Rule::AtMost(1));
+        v.u32("bridge stats downs", &mut self.downs, Rule::Any);
+        v.u64("bridge stats frames in", &mut self.frames_in, Rule::Any);
+        v.u64("bridge stats frames out", &mut self.frames_out, Rule::Any);
+        v.u64("bridge stats rejected", &mut self.rejected, Rule::Any);
+        v.u64("bridge stats stale", &mut self.stale, Rule::Any);
+        v.f64("bridge stats", &mut self.oneway_p50_us, Rule::Finite);
+        v.f64("bridge stats", &mut self.oneway_p99_us, Rule::Finite);
+        v.f64("bridge stats", &mut self.cycle_p50_us, Rule::Finite);
+        v.f64("bridge stats", &mut self.cycle_p99_us, Rule::Finite);
     }
 }
 
@@ -587,47 +574,27 @@ impl Payload for BridgeHostStatus {
     fn robot(&self) -> u32 {
         0
     }
-    fn check(&self) -> Result<(), Reject> {
-        flag("bridge stats up", self.up)?;
-        finite(
-            "bridge stats",
-            &[
-                self.oneway_p50_us,
-                self.oneway_p99_us,
-                self.cycle_p50_us,
-                self.cycle_p99_us,
-            ],
-        )
-    }
 }
 
 impl Fields for BenchState {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.seq);
-        w.u64(self.sent_ns);
-        self.state.put(w);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            seq: r.u64(),
-            sent_ns: r.u64(),
-            state: PlantState::get(r),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("bench seq", &mut self.seq, Rule::Any);
+        v.u64("bench send stamp", &mut self.sent_ns, Rule::Any);
+        self.state.fields(v);
     }
 }
 
 impl Fields for BenchCmd {
-    fn put(&self, w: &mut Writer) {
-        w.u64(self.seq);
-        w.u64(self.received_ns);
-        self.cmd.put(w);
+    fn blank() -> Self {
+        Self::default()
     }
-    fn get(r: &mut Reader<'_>) -> Self {
-        Self {
-            seq: r.u64(),
-            received_ns: r.u64(),
-            cmd: VelocityCommand::get(r),
-        }
+    fn fields(&mut self, v: &mut impl Visit) {
+        v.u64("bench seq", &mut self.seq, Rule::Any);
+        v.u64("bench receive stamp", &mut self.received_ns, Rule::Any);
+        self.cmd.fields(v);
     }
 }
 
@@ -811,5 +778,55 @@ mod tests {
         }
         // most single-byte damage lands in a float's mantissa: still a valid message
         assert!(decoded > 0);
+    }
+
+    /// Sets the `n`-th float of a payload (in field order) to NaN.
+    struct Poison {
+        n: usize,
+        seen: usize,
+    }
+
+    impl Visit for Poison {
+        fn u32(&mut self, _: &'static str, _: &mut u32, _: Rule) {}
+        fn u64(&mut self, _: &'static str, _: &mut u64, _: Rule) {}
+        fn f64(&mut self, _: &'static str, v: &mut f64, _: Rule) {
+            if self.seen == self.n {
+                *v = f64::NAN;
+            }
+            self.seen += 1;
+        }
+    }
+
+    /// Every float of `p`, one at a time made NaN: refused by the frame's checks and
+    /// seen by `all_finite`. Returns how many floats `p` has.
+    fn every_float_is_checked<P: Payload + std::fmt::Debug>(p: P, robot: u32) -> usize {
+        let mut n = 0;
+        loop {
+            let mut bad = p;
+            let mut poison = Poison { n, seen: 0 };
+            bad.fields(&mut poison);
+            if n >= poison.seen {
+                return n;
+            }
+            assert!(!all_finite(&bad), "float {n} of {:?}", P::KIND);
+            let err = decode::<P>(&encode(&bad, robot, 0), robot).expect_err("a NaN");
+            assert!(matches!(err, Reject::Field(_)), "float {n}: {err}");
+            n += 1;
+        }
+    }
+
+    #[test]
+    fn every_float_of_every_payload_is_checked() {
+        assert_eq!(
+            every_float_is_checked(peer(), 3),
+            5 + 3 + 3 + 2 + 4 * crate::MAX_ROBOTS
+        );
+        assert_eq!(every_float_is_checked(PlantState::default(), 0), 6);
+        assert_eq!(every_float_is_checked(VelocityCommand::default(), 0), 2);
+        assert_eq!(
+            every_float_is_checked(RobotTelemetry::empty(2), 2),
+            10 + 3 + 2 + crate::MAX_ROBOTS
+        );
+        assert_eq!(every_float_is_checked(BridgeHostStatus::default(), 0), 4);
     }
 }
