@@ -187,13 +187,13 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     // the supervisor removes the run's files when it is done, the injector's too
     transport::quiet_logs();
     let t = Transport::join(&prefix, "injector", false).unwrap();
-    let peer_name = services::peer(&prefix, 1);
-    let cmd_name = services::cmd(&prefix, 1);
     // paper-circle: a complete graph of three, two neighbours each
     let peer = t
-        .publisher::<PeerMessage>(&peer_name, Qos::peer(2))
+        .publisher::<PeerMessage>(&services::peer(&prefix, 1), Qos::peer(2))
         .unwrap();
-    let cmd = t.publisher::<VelocityCommand>(&cmd_name, Qos::CMD).unwrap();
+    let cmd = t
+        .publisher::<VelocityCommand>(&services::cmd(&prefix, 1), Qos::CMD)
+        .unwrap();
     // three bad peer messages "from robot 1" (robots 2 and 3 both receive them) …
     let mut nan = PeerMessage::empty(1);
     nan.xi[0] = f64::NAN;
@@ -202,7 +202,7 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let mut future = PeerMessage::empty(1);
     future.tick = u64::MAX / 2;
     for m in [nan, inf, future] {
-        transport::send(&peer, m, &peer_name).unwrap();
+        peer.send(m).unwrap();
     }
     // … and three bad commands on robot 1's command service
     let bad = VelocityCommand {
@@ -224,7 +224,7 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
         ..bad
     };
     for c in [bad, stranger, late] {
-        transport::send(&cmd, c, &cmd_name).unwrap();
+        cmd.send(c).unwrap();
     }
     let output = child.wait_with_output().unwrap();
     drop((peer, cmd, t));

@@ -34,9 +34,11 @@ use shared_types::placement::{try_host_prefix, Placement, MAX_HOSTS};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, ZeroCopySend, WAIT_SLICE,
+    WAIT_TIMEOUT,
 };
 use shared_types::wire;
+use std::fmt::Debug;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -88,6 +90,20 @@ impl Route {
             Route::Ready(i) => keys::ready(run, i),
             Route::Control => keys::control(run),
         }
+    }
+
+    /// The route's iceoryx2 service on a host with prefix `prefix`, and its QoS
+    /// (`peer`: the run's QoS of peer messages); `None` for a ready call, which is an
+    /// event id and no data.
+    pub fn service(&self, prefix: &RunPrefix, peer: Qos) -> Option<(String, Qos)> {
+        Some(match *self {
+            Route::State(i) => (services::state(prefix, i), Qos::STATE),
+            Route::Cmd(i) => (services::cmd(prefix, i), Qos::CMD),
+            Route::Peer(i) => (services::peer(prefix, i), peer),
+            Route::Telemetry(i) => (services::robot_telemetry(prefix, i), Qos::TELEMETRY),
+            Route::Control => (services::control(prefix), Qos::CONTROL),
+            Route::Ready(_) => return None,
+        })
     }
 
     /// The robot the route belongs to (0: control).
@@ -221,29 +237,83 @@ fn publisher(
         })
 }
 
+/// Which end of a route's iceoryx2 service a bridge holds: the subscriber on the way
+/// out ([`Taking`]), the publisher on the way in ([`Giving`]).
+trait Side {
+    /// The port on a service of payload `T`.
+    type Port<T: Debug + ZeroCopySend + Copy + 'static>;
+    /// Opens that port on service `name`.
+    fn open<T: Debug + ZeroCopySend + Copy + 'static>(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Self::Port<T>, IpcError>;
+}
+
+/// iceoryx2 → Zenoh: the bridge subscribes what is published here.
+struct Taking;
+
+impl Side for Taking {
+    type Port<T: Debug + ZeroCopySend + Copy + 'static> = Sub<T>;
+    fn open<T: Debug + ZeroCopySend + Copy + 'static>(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Sub<T>, IpcError> {
+        t.subscriber(name, qos)
+    }
+}
+
+/// Zenoh → iceoryx2: the bridge publishes what came from elsewhere.
+struct Giving;
+
+impl Side for Giving {
+    type Port<T: Debug + ZeroCopySend + Copy + 'static> = Pub<T>;
+    fn open<T: Debug + ZeroCopySend + Copy + 'static>(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+    ) -> Result<Pub<T>, IpcError> {
+        t.publisher(name, qos)
+    }
+}
+
+/// One route's iceoryx2 port, of the route's payload type; each port knows its
+/// service's name.
+enum RoutePort<S: Side> {
+    State(S::Port<PlantState>),
+    Cmd(S::Port<VelocityCommand>),
+    Peer(S::Port<PeerMessage>),
+    Telemetry(S::Port<RobotTelemetry>),
+    Control(S::Port<ControlMessage>),
+    /// A ready call: an event id, no port.
+    Ready,
+}
+
+impl<S: Side> RoutePort<S> {
+    /// The port of `route` on this host's service of it ([`Route::service`]).
+    fn open(route: Route, t: &Transport, prefix: &RunPrefix, peer: Qos) -> Result<Self, IpcError> {
+        let Some((name, qos)) = route.service(prefix, peer) else {
+            return Ok(RoutePort::Ready);
+        };
+        Ok(match route {
+            Route::State(_) => RoutePort::State(S::open(t, &name, qos)?),
+            Route::Cmd(_) => RoutePort::Cmd(S::open(t, &name, qos)?),
+            Route::Peer(_) => RoutePort::Peer(S::open(t, &name, qos)?),
+            Route::Telemetry(_) => RoutePort::Telemetry(S::open(t, &name, qos)?),
+            Route::Control => RoutePort::Control(S::open(t, &name, qos)?),
+            Route::Ready(_) => RoutePort::Ready,
+        })
+    }
+}
+
 /// Runs the bridge of host `host` of run `run` until SIGTERM or its parent's death.
 pub fn run(
     scenario: &Scenario,
     ctx: &RunContext,
     run: &RunPrefix,
 ) -> Result<shared_types::child::Outcome, BridgeError> {
-    let host_name = ctx
-        .host
-        .clone()
-        .ok_or_else(|| BridgeError::Placement("the bridge needs --host".into()))?;
-    let placement = scenario.placement.clone().ok_or_else(|| {
-        BridgeError::Placement("the scenario has no [placement]: nothing to bridge".into())
-    })?;
-    let host = placement
-        .index_of(&host_name)
-        .ok_or_else(|| BridgeError::Placement(format!("no host {host_name:?} in [placement]")))?;
-    let prefix = try_host_prefix(run, host).map_err(|e| BridgeError::Placement(e.to_string()))?;
-    if prefix != ctx.prefix {
-        return Err(BridgeError::Placement(format!(
-            "--prefix {} is not host {host_name}'s prefix {prefix} of run {run}",
-            ctx.prefix
-        )));
-    }
+    let (placement, host) = this_host(scenario, ctx, run)?;
     let plan = Plan::new(scenario, &placement, host);
     let me = &placement.hosts[host];
     // every host listens on its own endpoint and connects to the hosts listed before it
@@ -261,70 +331,36 @@ pub fn run(
     // a bridge that was killed and started again finds its old ports here
     t.cleanup_dead_nodes();
     let counters = Arc::new(Counters::default());
-    let stop = Arc::new(AtomicBool::new(false));
+    let stop = AtomicBool::new(false);
     let resend = AtomicBool::new(false);
     let sent: SentStates = Arc::new(Mutex::new(vec![
         (u64::MAX, 0);
         shared_types::MAX_ROBOTS + 1
     ]));
-
-    // Zenoh → the `in` thread
-    let (tx, rx) = mpsc::sync_channel::<Inbound>(INBOUND_QUEUE);
-    // hosts coming and going, and other hosts' counters: rare, and never dropped
-    let (events_tx, events_rx) = mpsc::channel::<Inbound>();
-    let session_ref = &session;
-    let mut subscribers = Vec::new();
-    for (k, route) in plan.inbound.iter().enumerate() {
-        let tx = tx.clone();
-        let c = counters.clone();
-        subscribers.push(crate::net::subscribe(
-            session_ref,
-            route.key(run),
-            move |b| {
-                if tx.try_send(Inbound::Frame(k, b)).is_err() {
-                    c.stale.fetch_add(1, Ordering::Relaxed);
-                }
-            },
-        )?);
-    }
-    if host == 0 {
-        for (k, h) in placement.hosts.iter().enumerate().skip(1) {
-            let tx = events_tx.clone();
-            let key = keys::stats(run, &h.name);
-            subscribers.push(crate::net::subscribe(session_ref, key, move |b| {
-                let _ = tx.send(Inbound::Stats(k, b));
-            })?);
-        }
-    }
-    let names: Vec<String> = placement.hosts.iter().map(|h| h.name.clone()).collect();
-    let alive_key = format!("{}/alive/*", keys::run(run));
-    let liveliness = {
-        let tx = events_tx;
-        crate::net::watch(session_ref, alive_key, move |key, up| {
-            let name = key.rsplit('/').next().unwrap_or("");
-            if let Some(k) = names.iter().position(|n| n == name) {
-                let _ = tx.send(Inbound::Host(k, up));
-            }
-        })?
+    let link = Link {
+        plan: &plan,
+        placement: &placement,
+        scenario,
+        run,
+        prefix: &ctx.prefix,
+        session: &session,
+        counters: &counters,
+        sent: &sent,
+        stop: &stop,
+        resend: &resend,
     };
-    drop(tx);
-    let token = crate::net::token(session_ref, keys::alive(run, &me.name))?;
+    let listening = Listening::declare(&link)?;
+    let token = crate::net::token(&session, keys::alive(run, &me.name))?;
 
+    let Listening {
+        frames,
+        events,
+        subscribers,
+        liveliness,
+    } = listening;
     let result = std::thread::scope(|scope| -> Result<(), BridgeError> {
-        let link = Link {
-            plan: &plan,
-            placement: &placement,
-            scenario,
-            run,
-            prefix: &ctx.prefix,
-            session: &session,
-            counters: &counters,
-            sent: &sent,
-            stop: &stop,
-            resend: &resend,
-        };
         let inbound = scope.spawn(move || {
-            let r = inbound_loop(&link, rx, events_rx);
+            let r = inbound_loop(&link, frames, events);
             if r.is_err() {
                 link.stop.store(true, Ordering::SeqCst);
             }
@@ -347,6 +383,263 @@ pub fn run(
     result.map(|_| shared_types::child::Outcome::Stopped)
 }
 
+/// The scenario's placement and this bridge's host in it (`--host`), checked against
+/// the prefix it was given.
+fn this_host(
+    scenario: &Scenario,
+    ctx: &RunContext,
+    run: &RunPrefix,
+) -> Result<(Placement, usize), BridgeError> {
+    let host_name = ctx
+        .host
+        .clone()
+        .ok_or_else(|| BridgeError::Placement("the bridge needs --host".into()))?;
+    let placement = scenario.placement.clone().ok_or_else(|| {
+        BridgeError::Placement("the scenario has no [placement]: nothing to bridge".into())
+    })?;
+    let host = placement
+        .index_of(&host_name)
+        .ok_or_else(|| BridgeError::Placement(format!("no host {host_name:?} in [placement]")))?;
+    let prefix = try_host_prefix(run, host).map_err(|e| BridgeError::Placement(e.to_string()))?;
+    if prefix != ctx.prefix {
+        return Err(BridgeError::Placement(format!(
+            "--prefix {} is not host {host_name}'s prefix {prefix} of run {run}",
+            ctx.prefix
+        )));
+    }
+    Ok((placement, host))
+}
+
+/// What the bridge hears from Zenoh, and the channels that hand it to the `in` thread.
+struct Listening {
+    /// The frames of the inbound routes.
+    frames: mpsc::Receiver<Inbound>,
+    /// Hosts coming and going, and other hosts' counters: rare, and never dropped.
+    events: mpsc::Receiver<Inbound>,
+    /// Held while the bridge runs.
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    liveliness: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Listening {
+    /// Subscribes every inbound route's key, on the first host the other hosts'
+    /// counters, and every host's liveliness token.
+    fn declare(link: &Link<'_>) -> Result<Self, BridgeError> {
+        let (session, run, counters) = (link.session, link.run, link.counters);
+        let (tx, frames) = mpsc::sync_channel::<Inbound>(INBOUND_QUEUE);
+        let (events_tx, events) = mpsc::channel::<Inbound>();
+        let mut subscribers = Vec::new();
+        for (k, route) in link.plan.inbound.iter().enumerate() {
+            let tx = tx.clone();
+            let c = Arc::clone(counters);
+            subscribers.push(crate::net::subscribe(session, route.key(run), move |b| {
+                if tx.try_send(Inbound::Frame(k, b)).is_err() {
+                    c.stale.fetch_add(1, Ordering::Relaxed);
+                }
+            })?);
+        }
+        if link.plan.host == 0 {
+            for (k, h) in link.placement.hosts.iter().enumerate().skip(1) {
+                let tx = events_tx.clone();
+                let key = keys::stats(run, &h.name);
+                subscribers.push(crate::net::subscribe(session, key, move |b| {
+                    let _ = tx.send(Inbound::Stats(k, b));
+                })?);
+            }
+        }
+        let names: Vec<String> = link
+            .placement
+            .hosts
+            .iter()
+            .map(|h| h.name.clone())
+            .collect();
+        let alive_key = format!("{}/alive/*", keys::run(run));
+        let liveliness = crate::net::watch(session, alive_key, move |key, up| {
+            let name = key.rsplit('/').next().unwrap_or("");
+            if let Some(k) = names.iter().position(|n| n == name) {
+                let _ = events_tx.send(Inbound::Host(k, up));
+            }
+        })?;
+        Ok(Self {
+            frames,
+            events,
+            subscribers,
+            liveliness,
+        })
+    }
+}
+
+/// What both threads of a bridge work with.
+#[derive(Clone, Copy)]
+struct Link<'a> {
+    /// What crosses from and to this host.
+    plan: &'a Plan,
+    placement: &'a Placement,
+    scenario: &'a Scenario,
+    /// The run's name (the Zenoh keys').
+    run: &'a RunPrefix,
+    /// This host's iceoryx2 prefix.
+    prefix: &'a RunPrefix,
+    session: &'a zenoh::Session,
+    counters: &'a Arc<Counters>,
+    /// The newest state sent to each robot (for the closed-loop cycle).
+    sent: &'a SentStates,
+    /// Set when the bridge is to stop.
+    stop: &'a AtomicBool,
+    /// Set when a host came back: the last frames go again.
+    resend: &'a AtomicBool,
+}
+
+impl Link<'_> {
+    /// The run's QoS of peer messages.
+    fn peer_qos(&self) -> Qos {
+        Qos::peer(self.scenario.max_neighbours())
+    }
+}
+
+/// One outbound route: where its samples are taken and where its frames go.
+struct OutRoute {
+    route: Route,
+    port: RoutePort<Taking>,
+    zenoh: zenoh::pubsub::Publisher<'static>,
+}
+
+impl OutRoute {
+    /// States and commands are taken first and sent last (see [`outbound_loop`]).
+    fn goes_last(&self) -> bool {
+        matches!(self.port, RoutePort::State(_) | RoutePort::Cmd(_))
+    }
+
+    /// Every sample waiting, as a frame stamped `now`, to `frame`; a ready call if
+    /// its event id is among `ids`. A state's tick and time go to `sent`.
+    fn take(
+        &self,
+        now: u64,
+        ids: &[usize],
+        sent: &SentStates,
+        mut frame: impl FnMut(Vec<u8>),
+    ) -> Result<(), IpcError> {
+        let id = self.route.robot();
+        match &self.port {
+            RoutePort::State(s) => s.drain(|p| {
+                if let Ok(mut sent) = sent.lock() {
+                    sent[id as usize] = (p.tick, now);
+                }
+                frame(wire::encode(&p, id, now));
+            })?,
+            RoutePort::Cmd(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            RoutePort::Peer(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            RoutePort::Telemetry(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            RoutePort::Control(s) => s.drain(|p| frame(wire::encode(&p, 0, now)))?,
+            RoutePort::Ready => {
+                if ids.contains(&event_ids::ready(id)) {
+                    frame(wire::encode_empty(wire::Kind::Ready, id, now));
+                }
+                0
+            }
+        };
+        Ok(())
+    }
+}
+
+/// The main thread's side: its routes, and the events it blocks on.
+struct Outbound {
+    routes: Vec<OutRoute>,
+    /// Robots after publishing, the supervisor after a control message.
+    cmd_event: Listen,
+    /// On the plant's host: the plant after publishing the states.
+    tick_event: Option<Listen>,
+}
+
+impl Outbound {
+    fn open(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<Self, BridgeError> {
+        let mut routes = Vec::new();
+        for &route in &link.plan.outbound {
+            // Lockstep: lossless (the plant waits for every command). Real time: a frame
+            // that cannot be queued within half a tick is dropped — a stale state or peer
+            // message is worth less than the next, and a put that blocked on a cut link
+            // would hold up everything else (Zenoh even delays the lease's verdict then).
+            // Control messages are never dropped.
+            let lossless = !ctx.realtime || matches!(route, Route::Control);
+            routes.push(OutRoute {
+                route,
+                port: RoutePort::open(route, t, &ctx.prefix, link.peer_qos())?,
+                zenoh: publisher(link.session, route.key(link.run), lossless)?,
+            });
+        }
+        let states_go_out = link
+            .plan
+            .outbound
+            .iter()
+            .any(|r| matches!(r, Route::State(_)));
+        Ok(Self {
+            routes,
+            cmd_event: t.listener(&services::cmd_event(&ctx.prefix))?,
+            tick_event: if states_go_out {
+                Some(t.listener(&services::tick_event(&ctx.prefix))?)
+            } else {
+                None
+            },
+        })
+    }
+
+    /// Takes every pending notification and what they announce: the frames to send,
+    /// by route, states and commands last.
+    fn collect(&self, sent: &SentStates) -> Result<Vec<(usize, Vec<u8>)>, IpcError> {
+        let mut ids = Vec::new();
+        self.cmd_event.take_ids(|id| ids.push(id))?;
+        if let Some(l) = &self.tick_event {
+            l.clear()?;
+        }
+        // States and commands are taken first and sent last: every peer message
+        // published before them is then taken and sent before them.
+        let now = transport::monotonic_ns();
+        let mut late = Vec::new();
+        for (k, r) in self
+            .routes
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.goes_last())
+        {
+            r.take(now, &ids, sent, |bytes| late.push((k, bytes)))?;
+        }
+        let mut frames = Vec::new();
+        for (k, r) in self
+            .routes
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| !r.goes_last())
+        {
+            r.take(now, &ids, sent, |bytes| frames.push((k, bytes)))?;
+        }
+        frames.append(&mut late);
+        Ok(frames)
+    }
+
+    /// Sends `frames` and keeps each route's last one in `last_sent`; after a host
+    /// came back (`resend`), every route's last frame goes again first (but control's:
+    /// a control message is never lost, and never repeated).
+    fn send(
+        &self,
+        frames: Vec<(usize, Vec<u8>)>,
+        resend: bool,
+        last_sent: &mut [Option<Vec<u8>>],
+        counters: &Counters,
+    ) {
+        if resend {
+            for (r, bytes) in self.routes.iter().zip(last_sent.iter()) {
+                if let Some(b) = bytes.as_ref().filter(|_| r.route != Route::Control) {
+                    put(&r.zenoh, b.clone(), counters);
+                }
+            }
+        }
+        for (k, bytes) in frames {
+            put(&self.routes[k].zenoh, bytes.clone(), counters);
+            last_sent[k] = Some(bytes);
+        }
+    }
+}
+
 /// The main thread: everything published here that another host needs → Zenoh.
 ///
 /// It blocks on a WaitSet over the cmd event (robots after publishing, the supervisor
@@ -357,90 +650,23 @@ pub fn run(
 /// was published after is then taken and sent before it, and a remote robot has its
 /// neighbours' messages of tick k before its state of tick k + 1, as on one host.
 fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(), BridgeError> {
-    let Link {
-        plan,
-        scenario,
-        run,
-        session,
-        counters,
-        sent,
-        stop,
-        resend,
-        ..
-    } = *link;
     use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
-    let prefix = &ctx.prefix;
-    let qos_peer = Qos::peer(scenario.max_neighbours());
-    enum Out {
-        State(Sub<PlantState>),
-        Cmd(Sub<VelocityCommand>),
-        Peer(Sub<PeerMessage>),
-        Telemetry(Sub<RobotTelemetry>),
-        Control(Sub<ControlMessage>),
-        Ready,
-    }
-    let mut routes = Vec::new();
-    for route in &plan.outbound {
-        let (name, port) = match *route {
-            Route::State(i) => {
-                let n = services::state(prefix, i);
-                let s = t.subscriber(&n, Qos::STATE)?;
-                (n, Out::State(s))
-            }
-            Route::Cmd(i) => {
-                let n = services::cmd(prefix, i);
-                let s = t.subscriber(&n, Qos::CMD)?;
-                (n, Out::Cmd(s))
-            }
-            Route::Peer(i) => {
-                let n = services::peer(prefix, i);
-                let s = t.subscriber(&n, qos_peer)?;
-                (n, Out::Peer(s))
-            }
-            Route::Telemetry(i) => {
-                let n = services::robot_telemetry(prefix, i);
-                let s = t.subscriber(&n, Qos::TELEMETRY)?;
-                (n, Out::Telemetry(s))
-            }
-            Route::Control => {
-                let n = services::control(prefix);
-                let s = t.subscriber(&n, Qos::CONTROL)?;
-                (n, Out::Control(s))
-            }
-            Route::Ready(_) => (String::new(), Out::Ready),
-        };
-        // Lockstep: lossless (the plant waits for every command). Real time: a frame
-        // that cannot be queued within half a tick is dropped — a stale state or peer
-        // message is worth less than the next, and a put that blocked on a cut link
-        // would hold up everything else (Zenoh even delays the lease's verdict then).
-        // Control messages are never dropped.
-        let lossless = !ctx.realtime || matches!(route, Route::Control);
-        let z = publisher(session, route.key(run), lossless)?;
-        routes.push((*route, name, port, z));
-    }
-    let cmd_name = services::cmd_event(prefix);
-    let cmd_listener = t.listener(&cmd_name)?;
-    let tick_name = services::tick_event(prefix);
-    let tick_listener = if plan.outbound.iter().any(|r| matches!(r, Route::State(_))) {
-        Some(t.listener(&tick_name)?)
-    } else {
-        None
-    };
+    let out = Outbound::open(link, ctx, t)?;
     let waitset_error = |e: String| IpcError::Port {
         what: "wait",
-        service: cmd_name.clone(),
+        service: out.cmd_event.service().to_owned(),
         detail: e,
     };
     let waitset = WaitSetBuilder::new()
         .create::<transport::Ipc>()
         .map_err(|e| waitset_error(format!("{e:?}")))?;
     let _cmd_guard = waitset
-        .attach_notification(&cmd_listener)
+        .attach_notification(out.cmd_event.inner())
         .map_err(|e| waitset_error(format!("{e:?}")))?;
-    let _tick_guard = match &tick_listener {
+    let _tick_guard = match &out.tick_event {
         Some(l) => Some(
             waitset
-                .attach_notification(l)
+                .attach_notification(l.inner())
                 .map_err(|e| waitset_error(format!("{e:?}")))?,
         ),
         None => None,
@@ -448,82 +674,25 @@ fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(),
     let mut last_check = Instant::now();
     // per route, the last frame sent: sent again when a host comes back, so a frame lost
     // with a closed session cannot stall a lockstep run (receivers drop duplicates)
-    let mut last_sent: Vec<Option<Vec<u8>>> = vec![None; routes.len()];
+    let mut last_sent: Vec<Option<Vec<u8>>> = vec![None; out.routes.len()];
     loop {
         // one more pass after a stop, so what was published before it still goes out
-        let stopping = stop.load(Ordering::SeqCst) || t.termination_requested();
+        let stopping = link.stop.load(Ordering::SeqCst) || t.termination_requested();
         if !stopping {
             waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)
                 .map_err(|e| waitset_error(format!("{e:?}")))?;
         }
-        // take every pending notification: what they announce is taken below
-        let mut ids = Vec::new();
-        cmd_listener
-            .try_wait(|ev| ids.push(ev.id.as_value()))
-            .map_err(|e| waitset_error(format!("{e:?}")))?;
-        if let Some(l) = &tick_listener {
-            transport::clear(l, &tick_name)?;
-        }
-        // States and commands are taken first and sent last: every peer message
-        // published before them is then taken and sent before them (see above).
-        let now = transport::monotonic_ns();
-        let mut frames: Vec<(usize, Vec<u8>)> = Vec::new();
-        let mut late: Vec<(usize, Vec<u8>)> = Vec::new();
-        for (k, (route, name, port, _)) in routes.iter().enumerate() {
-            let id = route.robot();
-            match port {
-                Out::State(s) => transport::drain(s, name, |p| {
-                    if let Ok(mut sent) = sent.lock() {
-                        sent[id as usize] = (p.tick, now);
-                    }
-                    late.push((k, wire::encode(&p, id, now)));
-                })?,
-                Out::Cmd(s) => transport::drain(s, name, |p| {
-                    late.push((k, wire::encode(&p, id, now)));
-                })?,
-                _ => 0,
-            };
-        }
-        for (k, (route, name, port, _)) in routes.iter().enumerate() {
-            let id = route.robot();
-            let mut take = |bytes: Vec<u8>| frames.push((k, bytes));
-            match port {
-                Out::Ready => {
-                    if ids.contains(&event_ids::ready(id)) {
-                        take(wire::encode_empty(wire::Kind::Ready, id, now));
-                    }
-                }
-                Out::Peer(s) => {
-                    transport::drain(s, name, |p| take(wire::encode(&p, id, now)))?;
-                }
-                Out::Telemetry(s) => {
-                    transport::drain(s, name, |p| take(wire::encode(&p, id, now)))?;
-                }
-                Out::Control(s) => {
-                    transport::drain(s, name, |p| take(wire::encode(&p, 0, now)))?;
-                }
-                Out::State(_) | Out::Cmd(_) => {}
-            }
-        }
-        if resend.swap(false, Ordering::SeqCst) {
-            for (k, bytes) in last_sent.iter().enumerate() {
-                if let Some(b) = bytes.as_ref().filter(|_| routes[k].0 != Route::Control) {
-                    put(&routes[k].3, b.clone(), counters);
-                }
-            }
-        }
-        for (k, bytes) in frames.into_iter().chain(late) {
-            put(&routes[k].3, bytes.clone(), counters);
-            last_sent[k] = Some(bytes);
-        }
+        let frames = out.collect(link.sent)?;
+        let resend = link.resend.swap(false, Ordering::SeqCst);
+        out.send(frames, resend, &mut last_sent, link.counters);
         if stopping {
             return Ok(());
         }
         if last_check.elapsed() >= WAIT_TIMEOUT {
             last_check = Instant::now();
             if !ctx.supervisor_alive() {
-                return Err(BridgeError::ParentGone(plan.host.to_string()));
+                return Err(BridgeError::ParentGone(link.plan.host.to_string()));
             }
         }
     }
@@ -548,219 +717,253 @@ impl Percentiles {
     }
 }
 
-/// The inbound side's iceoryx2 port for one route.
-enum In {
-    State(Pub<PlantState>),
-    Cmd(Pub<VelocityCommand>),
-    Peer(Pub<PeerMessage>),
-    Telemetry(Pub<RobotTelemetry>),
-    Control(Pub<ControlMessage>),
-    Ready,
+/// The bridge's counters as it reports them: its own, and on the first host every
+/// other host's (to the supervisor, `bridge/status`); the others send theirs to the
+/// first host.
+struct Report {
+    /// First host: to the supervisor.
+    status: Option<Pub<BridgeStatus>>,
+    /// Other hosts: to the first.
+    stats: Option<zenoh::pubsub::Publisher<'static>>,
+    /// Every host of the placement (at most [`MAX_HOSTS`]).
+    hosts: [BridgeHostStatus; MAX_HOSTS],
+    /// One-way latency of the peer messages received.
+    oneway: Percentiles,
+    /// Closed-loop cycle through the bridges (plant's host).
+    cycle: Percentiles,
+    next: Instant,
 }
 
-/// What both threads of a bridge work with.
-#[derive(Clone, Copy)]
-struct Link<'a> {
-    /// What crosses from and to this host.
-    plan: &'a Plan,
-    placement: &'a Placement,
-    scenario: &'a Scenario,
-    /// The run's name (the Zenoh keys').
-    run: &'a RunPrefix,
-    /// This host's iceoryx2 prefix.
-    prefix: &'a RunPrefix,
-    session: &'a zenoh::Session,
-    counters: &'a Counters,
-    /// The newest state sent to each robot (for the closed-loop cycle).
-    sent: &'a SentStates,
-    /// Set when the bridge is to stop.
-    stop: &'a AtomicBool,
-    /// Set when a host came back: the last frames go again.
-    resend: &'a AtomicBool,
-}
-
-/// The `in` thread: Zenoh → checked → iceoryx2.
-fn inbound_loop(
-    link: &Link<'_>,
-    rx: mpsc::Receiver<Inbound>,
-    events: mpsc::Receiver<Inbound>,
-) -> Result<(), BridgeError> {
-    let Link {
-        plan,
-        placement,
-        scenario,
-        run,
-        prefix,
-        session,
-        counters,
-        sent,
-        stop,
-        resend,
-    } = *link;
-    let t = Transport::join(prefix, "bridge-in", false)?;
-    let qos_peer = Qos::peer(scenario.max_neighbours());
-    let mut ports = Vec::new();
-    for route in &plan.inbound {
-        let port = match *route {
-            Route::State(i) => In::State(t.publisher(&services::state(prefix, i), Qos::STATE)?),
-            Route::Cmd(i) => In::Cmd(t.publisher(&services::cmd(prefix, i), Qos::CMD)?),
-            Route::Peer(i) => In::Peer(t.publisher(&services::peer(prefix, i), qos_peer)?),
-            Route::Telemetry(i) => {
-                In::Telemetry(t.publisher(&services::robot_telemetry(prefix, i), Qos::TELEMETRY)?)
-            }
-            Route::Control => In::Control(t.publisher(&services::control(prefix), Qos::CONTROL)?),
-            Route::Ready(_) => In::Ready,
-        };
-        ports.push((*route, port, None::<u64>));
+impl Report {
+    fn open(link: &Link<'_>, t: &Transport) -> Result<Self, BridgeError> {
+        let host = link.plan.host;
+        let first = host == 0;
+        let mut hosts = [BridgeHostStatus::default(); MAX_HOSTS];
+        hosts[host].up = 1;
+        Ok(Self {
+            status: if first {
+                Some(t.publisher(&services::bridge_status(link.prefix), Qos::STATUS)?)
+            } else {
+                None
+            },
+            stats: if first {
+                None
+            } else {
+                let key = keys::stats(link.run, &link.placement.hosts[host].name);
+                Some(publisher(link.session, key, false)?)
+            },
+            hosts,
+            oneway: Percentiles::new(),
+            cycle: Percentiles::new(),
+            next: Instant::now(),
+        })
     }
-    let tick_name = services::tick_event(prefix);
-    let tick: Notify = t.notifier(&tick_name)?;
-    let cmd_name = services::cmd_event(prefix);
-    let cmd_event: Notify = t.notifier(&cmd_name)?;
-    let status_name = services::bridge_status(prefix);
-    let status_pub: Option<Pub<BridgeStatus>> = if plan.host == 0 {
-        Some(t.publisher(&status_name, Qos::STATUS)?)
-    } else {
-        None
-    };
-    let stats_key = keys::stats(run, &placement.hosts[plan.host].name);
-    let stats_pub = if plan.host == 0 {
-        None
-    } else {
-        Some(publisher(session, stats_key, false)?)
-    };
-    let n = placement.hosts.len().min(MAX_HOSTS);
-    let mut hosts = [BridgeHostStatus::default(); MAX_HOSTS];
-    hosts[plan.host].up = 1;
-    let mut oneway = Percentiles::new();
-    let mut cycle = Percentiles::new();
-    let mut next_status = Instant::now();
 
-    let ticks = scenario.ticks();
-    let name = &placement.hosts[plan.host].name;
-    let result = (|| -> Result<(), BridgeError> {
+    /// Takes the hosts that came and went and the other hosts' counters; returns
+    /// whether anything changed (one host's change per report: a quick down-and-up
+    /// is two reports).
+    fn take_events(&mut self, link: &Link<'_>, events: &mpsc::Receiver<Inbound>) -> bool {
+        let me = link.plan.host;
+        let mut changed = false;
+        while let Ok(event) = events.try_recv() {
+            match event {
+                Inbound::Stats(k, bytes) => match wire::decode::<BridgeHostStatus>(&bytes, 0) {
+                    Ok((_, s)) if k != me => {
+                        let h = &mut self.hosts[k];
+                        *h = BridgeHostStatus {
+                            up: h.up,
+                            downs: h.downs,
+                            ..s
+                        };
+                        changed = true;
+                    }
+                    _ => {
+                        link.counters.rejected.fetch_add(1, Ordering::Relaxed);
+                    }
+                },
+                Inbound::Host(k, up) => {
+                    let h = &mut self.hosts[k];
+                    if k != me && (h.up == 1) != up {
+                        h.up = u32::from(up);
+                        if up && h.downs > 0 {
+                            // back: what was in flight when its session closed is lost
+                            link.resend.store(true, Ordering::SeqCst);
+                        } else if !up {
+                            h.downs += 1;
+                        }
+                        return true;
+                    }
+                }
+                Inbound::Frame(..) => {}
+            }
+        }
+        changed
+    }
+
+    /// How long the `in` thread may wait for a frame before the next report is due.
+    fn wait(&self) -> Duration {
+        self.next
+            .saturating_duration_since(Instant::now())
+            .min(WAIT_SLICE)
+    }
+
+    fn due(&self) -> bool {
+        Instant::now() >= self.next
+    }
+
+    /// Sends the counters now.
+    fn send(&mut self, link: &Link<'_>) -> Result<(), IpcError> {
+        self.next = Instant::now() + STATUS_PERIOD;
+        let c = link.counters;
+        let own = BridgeHostStatus {
+            up: 1,
+            downs: 0,
+            frames_in: c.frames_in.load(Ordering::Relaxed),
+            frames_out: c.frames_out.load(Ordering::Relaxed),
+            rejected: c.rejected.load(Ordering::Relaxed),
+            stale: c.stale.load(Ordering::Relaxed),
+            oneway_p50_us: self.oneway.p(0.5),
+            oneway_p99_us: self.oneway.p(0.99),
+            cycle_p50_us: self.cycle.p(0.5),
+            cycle_p99_us: self.cycle.p(0.99),
+        };
+        self.hosts[link.plan.host] = own;
+        if let Some(p) = &self.status {
+            p.send(BridgeStatus {
+                hosts: link.placement.hosts.len().min(MAX_HOSTS) as u32,
+                reserved: 0,
+                entries: self.hosts,
+            })?;
+        }
+        if let Some(z) = &self.stats {
+            let _ = z.put(wire::encode(&own, 0, 0)).wait();
+        }
+        Ok(())
+    }
+}
+
+/// One inbound route: its port here, and the newest tick it forwarded.
+struct InRoute {
+    route: Route,
+    port: RoutePort<Giving>,
+    last_tick: Option<u64>,
+}
+
+/// The `in` thread's side: its routes, the events it wakes receivers with, its report.
+struct InboundSide<'a> {
+    link: &'a Link<'a>,
+    routes: Vec<InRoute>,
+    /// Robots wait on it for their state.
+    tick: Notify,
+    /// The plant waits on it for commands, ready calls and control.
+    cmd_event: Notify,
+    report: Report,
+}
+
+impl<'a> InboundSide<'a> {
+    fn open(link: &'a Link<'a>, t: &Transport) -> Result<Self, BridgeError> {
+        let mut routes = Vec::new();
+        for &route in &link.plan.inbound {
+            routes.push(InRoute {
+                route,
+                port: RoutePort::open(route, t, link.prefix, link.peer_qos())?,
+                last_tick: None,
+            });
+        }
+        Ok(Self {
+            link,
+            routes,
+            tick: t.notifier(&services::tick_event(link.prefix))?,
+            cmd_event: t.notifier(&services::cmd_event(link.prefix))?,
+            report: Report::open(link, t)?,
+        })
+    }
+
+    /// Until the frames' channel closes, or after a stop once what is queued went in
+    /// and a last report went out.
+    fn run(
+        &mut self,
+        frames: &mpsc::Receiver<Inbound>,
+        events: &mpsc::Receiver<Inbound>,
+    ) -> Result<(), BridgeError> {
         loop {
             // on the way out: what is queued still goes in, and a last report follows
-            let last = stop.load(Ordering::SeqCst);
-            let mut changed = false;
-            // hosts coming and going, and their counters
-            while let Ok(event) = events.try_recv() {
-                match event {
-                    Inbound::Stats(k, bytes) => match wire::decode::<BridgeHostStatus>(&bytes, 0) {
-                        Ok((_, s)) if k != plan.host => {
-                            hosts[k] = BridgeHostStatus {
-                                up: hosts[k].up,
-                                downs: hosts[k].downs,
-                                ..s
-                            };
-                            changed = true;
-                        }
-                        _ => {
-                            counters.rejected.fetch_add(1, Ordering::Relaxed);
-                        }
-                    },
-                    Inbound::Host(k, up) => {
-                        if k != plan.host && (hosts[k].up == 1) != up {
-                            hosts[k].up = u32::from(up);
-                            if up && hosts[k].downs > 0 {
-                                // back: what was in flight when its session closed is lost
-                                resend.store(true, Ordering::SeqCst);
-                            } else if !up {
-                                hosts[k].downs += 1;
-                            }
-                            changed = true;
-                            // one change per report: a quick down-and-up is two reports
-                            break;
-                        }
-                    }
-                    Inbound::Frame(..) => {}
-                }
-            }
+            let last = self.link.stop.load(Ordering::SeqCst);
+            let changed = self.report.take_events(self.link, events);
             let wait = if last {
                 Duration::ZERO
             } else {
-                next_status
-                    .saturating_duration_since(Instant::now())
-                    .min(WAIT_SLICE)
+                self.report.wait()
             };
-            let frame = match rx.recv_timeout(wait) {
+            let frame = match frames.recv_timeout(wait) {
                 Ok(Inbound::Frame(k, bytes)) => Some((k, bytes)),
                 Ok(_) | Err(mpsc::RecvTimeoutError::Timeout) => None,
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
             };
             if let Some((k, bytes)) = &frame {
-                let (route, port, last_tick) = &mut ports[*k];
-                let now = transport::monotonic_ns();
-                let r = deliver(
-                    (*route, port, last_tick),
-                    bytes,
-                    &mut Delivering {
-                        prefix,
-                        tick: &tick,
-                        cmd_event: &cmd_event,
-                        now,
-                        oneway: &mut oneway,
-                        cycle: &mut cycle,
-                        sent,
-                        ticks,
-                    },
-                );
-                match r {
-                    Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
-                    Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
-                    Err(Delivery::Rejected(why)) => {
-                        let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
-                        // the first few, then one in a thousand: a flood stays readable
-                        if n < 5 || n % 1000 == 0 {
-                            eprintln!(
-                                "bridge {name}: dropped frame {} on {}: {why}",
-                                n + 1,
-                                route.key(run)
-                            );
-                        }
-                        n
-                    }
-                    Err(Delivery::Ipc(e)) => return Err(e.into()),
-                };
+                self.take_frame(*k, bytes)?;
                 if last {
                     // drain the queue before the last report
                     continue;
                 }
             }
-            if changed || last || Instant::now() >= next_status {
-                next_status = Instant::now() + STATUS_PERIOD;
-                let own = BridgeHostStatus {
-                    up: 1,
-                    downs: 0,
-                    frames_in: counters.frames_in.load(Ordering::Relaxed),
-                    frames_out: counters.frames_out.load(Ordering::Relaxed),
-                    rejected: counters.rejected.load(Ordering::Relaxed),
-                    stale: counters.stale.load(Ordering::Relaxed),
-                    oneway_p50_us: oneway.p(0.5),
-                    oneway_p99_us: oneway.p(0.99),
-                    cycle_p50_us: cycle.p(0.5),
-                    cycle_p99_us: cycle.p(0.99),
-                };
-                hosts[plan.host] = own;
-                if let Some(p) = &status_pub {
-                    let status = BridgeStatus {
-                        hosts: n as u32,
-                        reserved: 0,
-                        entries: hosts,
-                    };
-                    transport::send(p, status, &status_name)?;
-                }
-                if let Some(z) = &stats_pub {
-                    let _ = z.put(wire::encode(&own, 0, 0)).wait();
-                }
+            if changed || last || self.report.due() {
+                self.report.send(self.link)?;
             }
             if last {
-                break;
+                return Ok(());
             }
         }
+    }
+
+    /// Delivers one frame of inbound route `k` and counts it: in, stale or rejected
+    /// (the first few rejections, then one in a thousand, are said on stderr: a flood
+    /// stays readable).
+    fn take_frame(&mut self, k: usize, bytes: &[u8]) -> Result<(), IpcError> {
+        let counters = self.link.counters;
+        let r = &mut self.routes[k];
+        let mut d = Delivering {
+            tick: &self.tick,
+            cmd_event: &self.cmd_event,
+            now: transport::monotonic_ns(),
+            oneway: &mut self.report.oneway,
+            cycle: &mut self.report.cycle,
+            sent: self.link.sent,
+            ticks: self.link.scenario.ticks(),
+        };
+        match r.port.deliver(r.route, &mut r.last_tick, bytes, &mut d) {
+            Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
+            Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
+            Err(Delivery::Rejected(why)) => {
+                let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
+                if n < 5 || n % 1000 == 0 {
+                    let name = &self.link.placement.hosts[self.link.plan.host].name;
+                    eprintln!(
+                        "bridge {name}: dropped frame {} on {}: {why}",
+                        n + 1,
+                        r.route.key(self.link.run)
+                    );
+                }
+                n
+            }
+            Err(Delivery::Ipc(e)) => return Err(e),
+        };
         Ok(())
-    })();
-    transport::leave(t, prefix, None);
+    }
+}
+
+/// The `in` thread: Zenoh → checked → iceoryx2.
+fn inbound_loop(
+    link: &Link<'_>,
+    frames: mpsc::Receiver<Inbound>,
+    events: mpsc::Receiver<Inbound>,
+) -> Result<(), BridgeError> {
+    let t = Transport::join(link.prefix, "bridge-in", false)?;
+    let result = match InboundSide::open(link, &t) {
+        Ok(mut side) => side.run(&frames, &events),
+        Err(e) => Err(e),
+    };
+    transport::leave(t, link.prefix, None);
     result
 }
 
@@ -783,7 +986,6 @@ impl From<wire::Reject> for Delivery {
 
 /// What delivering a frame into this host's domain needs besides the frame.
 struct Delivering<'a> {
-    prefix: &'a RunPrefix,
     tick: &'a Notify,
     cmd_event: &'a Notify,
     /// When the frame came, CLOCK_MONOTONIC ns.
@@ -795,95 +997,95 @@ struct Delivering<'a> {
     ticks: u64,
 }
 
-/// Checks one frame for `(route, port, the route's last tick)` and publishes it;
-/// Ok(false): valid but stale (dropped).
-fn deliver(
-    (route, port, last): (Route, &In, &mut Option<u64>),
-    bytes: &[u8],
-    d: &mut Delivering<'_>,
-) -> Result<bool, Delivery> {
-    let (prefix, tick, cmd_event, now, sent, ticks) =
-        (d.prefix, d.tick, d.cmd_event, d.now, d.sent, d.ticks);
-    let oneway = &mut *d.oneway;
-    let cycle = &mut *d.cycle;
-    let id = route.robot();
-    // a tick outside the run is refused (one forged frame with a huge tick would
-    // otherwise make every genuine one look stale); a tick this route already forwarded
-    // (a duplicate, or overtaken) is dropped
-    let mut fresh = |k: u64| -> Result<bool, Delivery> {
-        if k >= ticks {
+impl Delivering<'_> {
+    /// Whether tick `k` is news on a route whose newest forwarded tick is `last` (then
+    /// it is the newest). A tick outside the run is refused (one forged frame with a
+    /// huge tick would otherwise make every genuine one look stale); a tick the route
+    /// already forwarded (a duplicate, or overtaken) is not news.
+    fn fresh(&self, last: &mut Option<u64>, k: u64) -> Result<bool, Delivery> {
+        if k >= self.ticks {
             return Err(Delivery::Rejected(wire::Reject::Field("tick")));
         }
-        Ok(if last.is_some_and(|l| k <= l) {
-            false
-        } else {
-            *last = Some(k);
-            true
-        })
-    };
-    match port {
-        In::State(p) => {
-            let (_, s) = wire::decode::<PlantState>(bytes, id)?;
-            if !fresh(s.tick)? {
-                return Ok(false);
-            }
-            transport::send(p, s, &services::state(prefix, id))?;
-            transport::notify(tick, event_ids::TICK, &services::tick_event(prefix))?;
+        if last.is_some_and(|l| k <= l) {
+            return Ok(false);
         }
-        In::Cmd(p) => {
-            let (_, c) = wire::decode::<VelocityCommand>(bytes, id)?;
-            if !fresh(c.tick)? {
-                return Ok(false);
+        *last = Some(k);
+        Ok(true)
+    }
+
+    /// The closed-loop cycle of robot `id`'s command for `tick`: from the state of that
+    /// tick sent to it.
+    fn time_cycle(&mut self, id: u32, tick: u64) {
+        if let Ok(sent) = self.sent.lock() {
+            let (k, at) = sent[id as usize];
+            if k == tick && self.now > at {
+                self.cycle.record_ns(self.now - at);
             }
-            if let Ok(sent) = sent.lock() {
-                let (k, at) = sent[id as usize];
-                if k == c.tick && now > at {
-                    cycle.record_ns(now - at);
-                }
-            }
-            transport::send(p, c, &services::cmd(prefix, id))?;
-            transport::notify(cmd_event, event_ids::cmd(id), &services::cmd_event(prefix))?;
-        }
-        In::Peer(p) => {
-            let (h, m) = wire::decode::<PeerMessage>(bytes, id)?;
-            if !fresh(m.tick)? {
-                return Ok(false);
-            }
-            if h.sent_ns > 0 && now > h.sent_ns {
-                oneway.record_ns(now - h.sent_ns);
-            }
-            transport::send(p, m, &services::peer(prefix, id))?;
-        }
-        In::Telemetry(p) => {
-            let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;
-            if !fresh(m.tick)? {
-                return Ok(false);
-            }
-            transport::send(p, m, &services::robot_telemetry(prefix, id))?;
-        }
-        In::Control(p) => {
-            let (_, m) = wire::decode::<ControlMessage>(bytes, 0)?;
-            transport::send(p, m, &services::control(prefix))?;
-            transport::notify(cmd_event, event_ids::CONTROL, &services::cmd_event(prefix))?;
-        }
-        In::Ready => {
-            wire::open(bytes, wire::Kind::Ready, 0)
-                .map_err(Delivery::Rejected)
-                .and_then(|(h, _)| {
-                    if h.sender == id {
-                        Ok(())
-                    } else {
-                        Err(Delivery::Rejected(wire::Reject::Sender(h.sender)))
-                    }
-                })?;
-            transport::notify(
-                cmd_event,
-                event_ids::ready(id),
-                &services::cmd_event(prefix),
-            )?;
         }
     }
-    Ok(true)
+}
+
+impl RoutePort<Giving> {
+    /// Checks one frame of `route` (whose newest forwarded tick is `last`) and
+    /// publishes it, waking who waits for it; Ok(false): valid but stale (dropped).
+    fn deliver(
+        &self,
+        route: Route,
+        last: &mut Option<u64>,
+        bytes: &[u8],
+        d: &mut Delivering<'_>,
+    ) -> Result<bool, Delivery> {
+        let id = route.robot();
+        match self {
+            RoutePort::State(p) => {
+                let (_, s) = wire::decode::<PlantState>(bytes, id)?;
+                if !d.fresh(last, s.tick)? {
+                    return Ok(false);
+                }
+                p.send(s)?;
+                d.tick.notify(event_ids::TICK)?;
+            }
+            RoutePort::Cmd(p) => {
+                let (_, c) = wire::decode::<VelocityCommand>(bytes, id)?;
+                if !d.fresh(last, c.tick)? {
+                    return Ok(false);
+                }
+                d.time_cycle(id, c.tick);
+                p.send(c)?;
+                d.cmd_event.notify(event_ids::cmd(id))?;
+            }
+            RoutePort::Peer(p) => {
+                let (h, m) = wire::decode::<PeerMessage>(bytes, id)?;
+                if !d.fresh(last, m.tick)? {
+                    return Ok(false);
+                }
+                if h.sent_ns > 0 && d.now > h.sent_ns {
+                    d.oneway.record_ns(d.now - h.sent_ns);
+                }
+                p.send(m)?;
+            }
+            RoutePort::Telemetry(p) => {
+                let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;
+                if !d.fresh(last, m.tick)? {
+                    return Ok(false);
+                }
+                p.send(m)?;
+            }
+            RoutePort::Control(p) => {
+                let (_, m) = wire::decode::<ControlMessage>(bytes, 0)?;
+                p.send(m)?;
+                d.cmd_event.notify(event_ids::CONTROL)?;
+            }
+            RoutePort::Ready => {
+                let (h, _) = wire::open(bytes, wire::Kind::Ready, 0)?;
+                if h.sender != id {
+                    return Err(Delivery::Rejected(wire::Reject::Sender(h.sender)));
+                }
+                d.cmd_event.notify(event_ids::ready(id))?;
+            }
+        }
+        Ok(true)
+    }
 }
 
 #[cfg(test)]

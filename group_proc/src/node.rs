@@ -18,19 +18,13 @@ use std::time::Duration;
 pub struct SupervisorNode {
     transport: Transport,
     plant: Sub<PlantTelemetry>,
-    plant_name: String,
-    robots: Vec<(String, Sub<RobotTelemetry>)>,
+    robots: Vec<Sub<RobotTelemetry>>,
     control: Pub<ControlMessage>,
-    control_name: String,
     plant_event: Notify,
-    plant_event_name: String,
     wake: Listen,
-    wake_name: String,
-    bridge: Option<(String, Sub<BridgeStatus>)>,
+    bridge: Option<Sub<BridgeStatus>>,
     ack: Pub<RecordAck>,
-    ack_name: String,
     tick_event: Notify,
-    tick_event_name: String,
     /// Every other service of the run, created here before any child starts.
     _services: Vec<transport::ServiceHandle>,
 }
@@ -70,42 +64,26 @@ impl SupervisorNode {
                 Qos::peer(max_neighbours),
             )?);
         }
-        let plant_name = services::plant_telemetry(prefix);
-        let control_name = services::control(prefix);
-        let wake_name = services::supervisor_event(prefix);
-        let plant_event_name = services::cmd_event(prefix);
-        let ack_name = services::record_ack(prefix);
-        let tick_event_name = services::tick_event(prefix);
-        let mut robots = Vec::new();
-        for &id in ids {
-            let name = services::robot_telemetry(prefix, id);
-            let sub = transport.subscriber(&name, Qos::TELEMETRY)?;
-            robots.push((name, sub));
-        }
+        let robots = ids
+            .iter()
+            .map(|&id| transport.subscriber(&services::robot_telemetry(prefix, id), Qos::TELEMETRY))
+            .collect::<Result<_, _>>()?;
         let bridge = if bridge {
-            let name = services::bridge_status(prefix);
-            let sub = transport.subscriber(&name, Qos::STATUS)?;
-            Some((name, sub))
+            Some(transport.subscriber(&services::bridge_status(prefix), Qos::STATUS)?)
         } else {
             None
         };
         Ok(Self {
             bridge,
-            ack: transport.publisher(&ack_name, Qos::ACK)?,
-            ack_name,
-            tick_event: transport.notifier(&tick_event_name)?,
-            tick_event_name,
+            ack: transport.publisher(&services::record_ack(prefix), Qos::ACK)?,
+            tick_event: transport.notifier(&services::tick_event(prefix))?,
             _services: held,
-            plant: transport.subscriber(&plant_name, Qos::TELEMETRY)?,
-            control: transport.publisher(&control_name, Qos::CONTROL)?,
-            plant_event: transport.notifier(&plant_event_name)?,
-            wake: transport.listener(&wake_name)?,
+            plant: transport.subscriber(&services::plant_telemetry(prefix), Qos::TELEMETRY)?,
+            control: transport.publisher(&services::control(prefix), Qos::CONTROL)?,
+            plant_event: transport.notifier(&services::cmd_event(prefix))?,
+            wake: transport.listener(&services::supervisor_event(prefix))?,
             transport,
-            plant_name,
             robots,
-            control_name,
-            plant_event_name,
-            wake_name,
         })
     }
 
@@ -116,20 +94,20 @@ impl SupervisorNode {
     pub fn drain(&self, sink: &mut impl TelemetrySink) -> Result<usize, DrainError> {
         let mut io: std::io::Result<()> = Ok(());
         let mut n = 0;
-        for (name, sub) in &self.robots {
-            n += transport::drain(sub, name, |t| {
+        for sub in &self.robots {
+            n += sub.drain(|t| {
                 if io.is_ok() {
                     io = sink.robot(&t);
                 }
             })?;
         }
-        n += transport::drain(&self.plant, &self.plant_name, |t| {
+        n += self.plant.drain(|t| {
             if io.is_ok() {
                 io = sink.plant(&t);
             }
         })?;
-        if let Some((name, sub)) = &self.bridge {
-            n += transport::drain(sub, name, |s| {
+        if let Some(sub) = &self.bridge {
+            n += sub.drain(|s| {
                 if io.is_ok() {
                     io = sink.bridge(&s);
                 }
@@ -143,27 +121,23 @@ impl SupervisorNode {
     /// event ids that arrived (`event_ids::DONE`, `BARRIER`).
     pub fn wait(&self, timeout: Duration) -> Result<Vec<usize>, IpcError> {
         let mut ids = Vec::new();
-        transport::wait_ids(&self.wake, timeout, &self.wake_name, |id| ids.push(id))?;
+        self.wake.wait_ids(timeout, |id| ids.push(id))?;
         Ok(ids)
     }
 
     fn control(&self, kind: u32, robot: u32, tick: u64) -> Result<(), IpcError> {
         let msg = ControlMessage { kind, robot, tick };
-        transport::send(&self.control, msg, &self.control_name)?;
-        transport::notify(
-            &self.plant_event,
-            event_ids::CONTROL,
-            &self.plant_event_name,
-        )
+        self.control.send(msg)?;
+        self.plant_event.notify(event_ids::CONTROL)
     }
 
     /// Tells the plant (and, with `last`, the robots waiting to leave) that `rows` rows
     /// are recorded.
     pub fn acknowledge(&self, rows: u64, last: bool) -> Result<(), IpcError> {
-        transport::send(&self.ack, RecordAck { rows }, &self.ack_name)?;
-        transport::notify(&self.plant_event, event_ids::ACK, &self.plant_event_name)?;
+        self.ack.send(RecordAck { rows })?;
+        self.plant_event.notify(event_ids::ACK)?;
         if last {
-            transport::notify(&self.tick_event, event_ids::ACK, &self.tick_event_name)?;
+            self.tick_event.notify(event_ids::ACK)?;
         }
         Ok(())
     }
@@ -172,7 +146,7 @@ impl SupervisorNode {
     /// opened its ports after a death was reported gets it from the history now).
     pub fn update_connections(&self) {
         use iceoryx2::port::update_connections::UpdateConnections;
-        let _ = self.control.update_connections();
+        let _ = self.control.inner().update_connections();
     }
 
     /// Tells every process to stop after its current tick.

@@ -58,28 +58,22 @@ pub enum NodeError {
     SupervisorGone,
 }
 
+/// One robot's ports; each knows its service's name for the errors it reports.
 struct RobotPorts {
     id: u32,
     state: Pub<PlantState>,
-    state_name: String,
     cmd: Sub<VelocityCommand>,
-    cmd_name: String,
 }
 
+/// The plant's ports.
 struct Ports {
     robots: Vec<RobotPorts>,
     telemetry: Pub<PlantTelemetry>,
-    telemetry_name: String,
     tick: Notify,
-    tick_name: String,
     cmd_event: Listen,
-    cmd_event_name: String,
     supervisor: Notify,
-    supervisor_name: String,
     control: Sub<ControlMessage>,
-    control_name: String,
     ack: Sub<RecordAck>,
-    ack_name: String,
 }
 
 impl Ports {
@@ -91,42 +85,27 @@ impl Ports {
     ) -> Result<Self, IpcError> {
         let mut robots = Vec::new();
         for id in plant.robot_ids() {
-            let state_name = services::state(prefix, id);
-            let cmd_name = services::cmd(prefix, id);
             robots.push(RobotPorts {
                 id,
-                state: t.publisher(&state_name, Qos::STATE)?,
-                cmd: t.subscriber(&cmd_name, Qos::CMD)?,
-                state_name,
-                cmd_name,
+                state: t.publisher(&services::state(prefix, id), Qos::STATE)?,
+                cmd: t.subscriber(&services::cmd(prefix, id), Qos::CMD)?,
             });
         }
-        let telemetry_name = services::plant_telemetry(prefix);
-        let tick_name = services::tick_event(prefix);
-        let cmd_event_name = services::cmd_event(prefix);
-        let supervisor_name = services::supervisor_event(prefix);
-        let control_name = services::control(prefix);
-        let ack_name = services::record_ack(prefix);
+        let telemetry = services::plant_telemetry(prefix);
         Ok(Self {
             robots,
-            ack: t.subscriber(&ack_name, Qos::ACK)?,
-            ack_name,
+            ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             // lockstep waits for room (it never has to: see RECORD_WINDOW); real time
             // never waits
             telemetry: if realtime {
-                t.publisher_dropping(&telemetry_name, Qos::TELEMETRY)?
+                t.publisher_dropping(&telemetry, Qos::TELEMETRY)?
             } else {
-                t.publisher(&telemetry_name, Qos::TELEMETRY)?
+                t.publisher(&telemetry, Qos::TELEMETRY)?
             },
-            tick: t.notifier(&tick_name)?,
-            cmd_event: t.listener(&cmd_event_name)?,
-            supervisor: t.notifier(&supervisor_name)?,
-            control: t.subscriber(&control_name, Qos::CONTROL)?,
-            telemetry_name,
-            tick_name,
-            cmd_event_name,
-            supervisor_name,
-            control_name,
+            tick: t.notifier(&services::tick_event(prefix))?,
+            cmd_event: t.listener(&services::cmd_event(prefix))?,
+            supervisor: t.notifier(&services::supervisor_event(prefix))?,
+            control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
         })
     }
 }
@@ -213,7 +192,7 @@ fn take_commands(
     realtime: bool,
 ) -> Result<(), IpcError> {
     for r in &ports.robots {
-        transport::drain(&r.cmd, &r.cmd_name, |c| {
+        r.cmd.drain(|c| {
             let fresh = !plant.has_command(c.robot);
             if plant.command(&c).is_ok() && fresh {
                 latency.command(c.tick, if realtime { c.sent_ns } else { 0 });
@@ -260,13 +239,7 @@ impl Heard {
         let woke = waiter.wait(
             &ports.cmd_event,
             timeout,
-            &ports.cmd_event_name,
-            || {
-                ports
-                    .robots
-                    .iter()
-                    .any(|r| r.cmd.has_samples().unwrap_or(true))
-            },
+            || ports.robots.iter().any(|r| r.cmd.may_have_samples()),
             |id| ids.push(id),
         )?;
         self.take_acks(ports)?;
@@ -274,7 +247,7 @@ impl Heard {
         // before this subscriber existed arrives later through the control service's
         // history, with no notification (a look at an empty subscriber is a read of
         // shared memory, no system call)
-        transport::drain(&ports.control, &ports.control_name, |m| match m.kind {
+        ports.control.drain(|m| match m.kind {
             control_kind::STOP => self.stop = true,
             control_kind::ROBOT_GONE => {
                 plant.set_gone(m.robot, true);
@@ -300,9 +273,7 @@ impl Heard {
 
     /// Takes the supervisor's newest acknowledgement of recorded rows (no waiting).
     fn take_acks(&mut self, ports: &Ports) -> Result<(), IpcError> {
-        transport::drain(&ports.ack, &ports.ack_name, |a| {
-            self.acked = self.acked.max(a.rows)
-        })?;
+        ports.ack.drain(|a| self.acked = self.acked.max(a.rows))?;
         while self.in_flight.front().is_some_and(|&k| k < self.acked) {
             self.in_flight.pop_front();
         }
@@ -313,11 +284,7 @@ impl Heard {
     fn hint(&mut self, ports: &Ports) -> Result<(), IpcError> {
         if self.hinted != Some(self.acked) {
             self.hinted = Some(self.acked);
-            transport::notify(
-                &ports.supervisor,
-                event_ids::PROGRESS,
-                &ports.supervisor_name,
-            )?;
+            ports.supervisor.notify(event_ids::PROGRESS)?;
         }
         Ok(())
     }
@@ -332,217 +299,318 @@ pub fn run(scenario: &Scenario, ctx: &RunContext) -> Result<Outcome, NodeError> 
     outcome
 }
 
+/// The plant process on the transport: its ports, what it heard, and the clock.
+struct Node<'a> {
+    t: &'a Transport,
+    ctx: &'a RunContext,
+    ports: Ports,
+    heard: Heard,
+    /// Robots on other hosts live in other iceoryx2 domains: their liveness is not ours
+    /// to check (their host agents report deaths to the supervisor).
+    remote: BTreeSet<u32>,
+    /// Real time: the wall clock's deadlines.
+    clock: Deadlines,
+    latency: Latency,
+    /// Real time: deadlines missed so far.
+    misses: u64,
+}
+
+impl<'a> Node<'a> {
+    fn open(
+        scenario: &Scenario,
+        t: &'a Transport,
+        ctx: &'a RunContext,
+        plant: &Plant,
+    ) -> Result<Self, IpcError> {
+        let remote = match &scenario.placement {
+            Some(p) => plant
+                .robot_ids()
+                .filter(|&id| p.host_of(id).is_some_and(|h| h != 0))
+                .collect(),
+            None => BTreeSet::new(),
+        };
+        Ok(Self {
+            t,
+            ctx,
+            ports: Ports::open(t, &ctx.prefix, plant, ctx.realtime)?,
+            heard: Heard::default(),
+            remote,
+            clock: Deadlines::new(Duration::from_secs_f64(scenario.dt_s)),
+            latency: Latency::new(),
+            misses: 0,
+        })
+    }
+
+    /// Blocks on the cmd event for at most `timeout` and takes what came ([`Heard::wake`]).
+    fn wake(&mut self, plant: &mut Plant, timeout: Duration) -> Result<bool, IpcError> {
+        self.heard
+            .wake(&self.ports, plant, &self.ctx.waiter, timeout)
+    }
+
+    /// Checked after every wait slice: whether to stop (a stop or a signal); once a wait
+    /// timeout: the supervisor, and whether the robots in `missing` still exist (a dead
+    /// one is dropped from the barrier).
+    fn check(
+        &self,
+        plant: &mut Plant,
+        watch: &mut Watch,
+        missing: &[u32],
+    ) -> Result<bool, NodeError> {
+        if self.heard.stop || self.t.termination_requested() {
+            return Ok(true);
+        }
+        if !watch.due() {
+            return Ok(false);
+        }
+        if !self.ctx.supervisor_alive() {
+            return Err(NodeError::SupervisorGone);
+        }
+        for &id in missing {
+            if !self.remote.contains(&id) && !self.t.node_alive(&node_names::robot(id)) {
+                plant.set_gone(id, true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// Start-up, and every restart: a robot says it is ready once all its ports exist.
+    /// A robot whose process died before (the supervisor says so) is not waited for.
+    /// Returns whether a stop came meanwhile.
+    fn await_ready(&mut self, plant: &mut Plant, ids: &[u32]) -> Result<bool, NodeError> {
+        let started = Instant::now();
+        let mut watch = Watch(Instant::now());
+        while let Some(&missing) = ids
+            .iter()
+            .find(|id| !self.heard.ready.contains(id) && !self.heard.dead.contains(id))
+        {
+            self.wake(plant, WAIT_SLICE)?;
+            if self.check(plant, &mut watch, &[])? {
+                return Ok(true);
+            }
+            if started.elapsed() > STARTUP_LIMIT {
+                return Err(NodeError::NeverReady(missing));
+            }
+        }
+        Ok(false)
+    }
+
+    /// Real time, before tick k: every command of the last tick is in (or its deadline
+    /// passed): sleeps to this tick's deadline — a plain timed sleep, which keeps to the
+    /// microsecond where an event wait with a timeout can overshoot by milliseconds —
+    /// then takes what came. Returns whether to stop.
+    fn await_deadline(&mut self, plant: &mut Plant, k: u64) -> Result<bool, NodeError> {
+        self.misses += self.clock.resync(k);
+        if let Some(left) = self.clock.at(k).checked_duration_since(Instant::now()) {
+            std::thread::sleep(left);
+        }
+        self.wake(plant, Duration::ZERO)?;
+        take_commands(&self.ports, plant, &mut self.latency, true)?;
+        Ok(self.heard.stop || self.t.termination_requested())
+    }
+
+    /// The start of tick k: the kills and restarts due now, then every live robot's
+    /// state, and the tick event. Returns whether the states went out late (real time:
+    /// past half a tick after the deadline).
+    fn publish_states(&mut self, plant: &mut Plant, k: u64) -> Result<bool, IpcError> {
+        for change in plant.begin_tick() {
+            if let Lifecycle::Kill(id) = change {
+                self.heard.ready.remove(&id);
+            }
+        }
+        for id in self.heard.back.clone() {
+            if self.heard.ready.contains(&id) {
+                plant.admit(id);
+                self.heard.back.remove(&id);
+            }
+        }
+        for r in &self.ports.robots {
+            if plant.is_gone(r.id) {
+                continue;
+            }
+            if let Some(s) = plant.state_of(r.id) {
+                r.state.send(s)?;
+            }
+        }
+        self.ports.tick.notify(event_ids::TICK)?;
+        self.latency.published(k);
+        Ok(self.ctx.realtime && Instant::now() > self.clock.at(k) + self.clock.dt / 2)
+    }
+
+    /// Lockstep: every live robot's command k; real time: what comes by the next
+    /// deadline (a late tick, or one with a command missing, is a deadline miss).
+    /// Returns whether to stop.
+    fn collect_commands(
+        &mut self,
+        plant: &mut Plant,
+        k: u64,
+        late: bool,
+    ) -> Result<bool, NodeError> {
+        let realtime = self.ctx.realtime;
+        let mut watch = Watch(Instant::now());
+        loop {
+            take_commands(&self.ports, plant, &mut self.latency, realtime)?;
+            let missing: Vec<u32> = plant
+                .robot_ids()
+                .filter(|&id| !plant.is_gone(id) && !plant.has_command(id))
+                .collect();
+            let left = self.clock.at(k + 1).checked_duration_since(Instant::now());
+            if missing.is_empty() || (realtime && left.is_none()) {
+                if realtime && (late || !missing.is_empty()) {
+                    self.misses += 1;
+                }
+                return Ok(false);
+            }
+            if self.heard.stop {
+                return Ok(true);
+            }
+            match left {
+                // Real time: robots do not notify their commands; sleep to the deadline,
+                // then take them all. A plain sleep keeps to the microsecond; an event
+                // wait's timeout is a socket timeout, counted in kernel ticks (4 ms here).
+                Some(left) if realtime => {
+                    std::thread::sleep(left.min(WAIT_SLICE));
+                    self.wake(plant, Duration::ZERO)?;
+                }
+                _ => {
+                    self.wake(plant, WAIT_SLICE)?;
+                }
+            }
+            if self.check(plant, &mut watch, &missing)? {
+                return Ok(true);
+            }
+        }
+    }
+
+    /// Tick k's record for the supervisor, within the record's window: the last tick's
+    /// record always goes (real time waits for room for it); in lockstep every record
+    /// does. Returns whether to stop.
+    fn record(&mut self, plant: &mut Plant, k: u64, last: bool) -> Result<bool, NodeError> {
+        let mut record = plant.telemetry();
+        record.deadline_misses = self.misses;
+        record.stalls = self.clock.stalls;
+        // percentiles walk the histogram: refreshed now and then, and on the last tick
+        if k % 128 == 0 || last {
+            self.latency.refresh();
+        }
+        self.latency.fill(&mut record);
+        if self.make_room(plant, last || !self.ctx.realtime)? {
+            return Ok(true);
+        }
+        if self.heard.in_flight.len() < RECORD_WINDOW as usize {
+            self.ports.telemetry.send(record)?;
+            self.heard.in_flight.push_back(k);
+        }
+        Ok(false)
+    }
+
+    /// The supervisor's barrier after tick k, if one is due: kills at k, restarts at
+    /// k + 1 — waits for the release, then for the restarted robots. Returns whether to
+    /// stop.
+    fn barrier(&mut self, plant: &mut Plant, k: u64) -> Result<bool, NodeError> {
+        if !plant.barrier_after(k) {
+            return Ok(false);
+        }
+        self.ports.supervisor.notify(event_ids::BARRIER)?;
+        let mut watch = Watch(Instant::now());
+        while self.heard.released != Some(k) {
+            self.wake(plant, WAIT_SLICE)?;
+            if self.check(plant, &mut watch, &[])? {
+                return Ok(true);
+            }
+        }
+        let restarts: Vec<u32> = plant
+            .lifecycle_at(k + 1)
+            .filter_map(|l| match l {
+                Lifecycle::Restart(id) => Some(id),
+                Lifecycle::Kill(_) => None,
+            })
+            .collect();
+        self.await_ready(plant, &restarts)
+    }
+
+    /// Room in the record's window for the next record: records sent and not yet
+    /// acknowledged stay under [`RECORD_WINDOW`]. Past half the window the supervisor is
+    /// asked to drain now; with the window full the plant waits for it if `wait`
+    /// (lockstep), else the record is dropped (real time: the recorder counts the row
+    /// lost). Returns whether a stop came meanwhile.
+    fn make_room(&mut self, plant: &mut Plant, wait: bool) -> Result<bool, NodeError> {
+        let half = RECORD_WINDOW as usize / 2;
+        if self.heard.in_flight.len() < half {
+            return Ok(false);
+        }
+        self.heard.take_acks(&self.ports)?;
+        let mut watch = Watch(Instant::now());
+        while self.heard.in_flight.len() >= half {
+            self.heard.hint(&self.ports)?;
+            if self.heard.in_flight.len() < RECORD_WINDOW as usize || !wait {
+                break;
+            }
+            self.wake(plant, WAIT_SLICE)?;
+            if self.check(plant, &mut watch, &[])? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
+    /// After the last tick: waits until the supervisor has recorded every row (real
+    /// time: for at most [`LAST_ROWS_LIMIT`]).
+    fn await_last_rows(&mut self, plant: &mut Plant, ticks: u64) -> Result<Outcome, NodeError> {
+        let started = Instant::now();
+        let mut watch = Watch(Instant::now());
+        self.heard.take_acks(&self.ports)?;
+        while self.heard.acked < ticks {
+            if self.ctx.realtime && started.elapsed() > LAST_ROWS_LIMIT {
+                break;
+            }
+            self.heard.hint(&self.ports)?;
+            self.wake(plant, WAIT_SLICE)?;
+            if self.check(plant, &mut watch, &[])? {
+                return Ok(Outcome::Stopped);
+            }
+        }
+        Ok(Outcome::Finished)
+    }
+}
+
 fn run_ticks(
     scenario: &Scenario,
     t: &Transport,
     ctx: &RunContext,
     plant: &mut Plant,
 ) -> Result<Outcome, NodeError> {
-    let ports = Ports::open(t, &ctx.prefix, plant, ctx.realtime)?;
-    let supervisor_alive = || ctx.supervisor_alive();
-    // Robots on other hosts live in other iceoryx2 domains: their liveness is not ours
-    // to check (their host agents report deaths to the supervisor).
-    let remote: BTreeSet<u32> = match &scenario.placement {
-        Some(p) => plant
-            .robot_ids()
-            .filter(|&id| p.host_of(id).is_some_and(|h| h != 0))
-            .collect(),
-        None => BTreeSet::new(),
-    };
-    let mut heard = Heard::default();
-    // Checked after every wait slice: a stop or a signal; once a wait timeout: the
-    // supervisor, and whether the robots in `missing` still exist (a dead one is dropped
-    // from the barrier).
-    let check = |plant: &mut Plant,
-                 heard: &Heard,
-                 watch: &mut Watch,
-                 missing: &[u32]|
-     -> Result<bool, NodeError> {
-        if heard.stop || t.termination_requested() {
-            return Ok(true);
-        }
-        if !watch.due() {
-            return Ok(false);
-        }
-        if !supervisor_alive() {
-            return Err(NodeError::SupervisorGone);
-        }
-        for &id in missing {
-            if !remote.contains(&id) && !t.node_alive(&node_names::robot(id)) {
-                plant.set_gone(id, true);
-            }
-        }
-        Ok(false)
-    };
-
-    // Start-up, and every restart: a robot says it is ready once all its ports exist.
-    // A robot whose process died before (the supervisor says so) is not waited for.
-    let await_ready =
-        |plant: &mut Plant, heard: &mut Heard, ids: &[u32]| -> Result<bool, NodeError> {
-            let started = Instant::now();
-            let mut watch = Watch(Instant::now());
-            while let Some(&missing) = ids
-                .iter()
-                .find(|id| !heard.ready.contains(id) && !heard.dead.contains(id))
-            {
-                heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
-                if check(plant, heard, &mut watch, &[])? {
-                    return Ok(true);
-                }
-                if started.elapsed() > STARTUP_LIMIT {
-                    return Err(NodeError::NeverReady(missing));
-                }
-            }
-            Ok(false)
-        };
+    let mut node = Node::open(scenario, t, ctx, plant)?;
     let all: Vec<u32> = plant.robot_ids().collect();
-    if await_ready(plant, &mut heard, &all)? {
+    if node.await_ready(plant, &all)? {
         return Ok(Outcome::Stopped);
     }
-    transport::notify(
-        &ports.supervisor,
-        event_ids::STARTED,
-        &ports.supervisor_name,
-    )?;
+    node.ports.supervisor.notify(event_ids::STARTED)?;
 
     // the clock: lockstep waits for every command; real time keeps the wall clock's
     // deadlines, start + k·dt, and applies what has come when a deadline passes
     if ctx.realtime {
         plant.accept_late_commands();
     }
-    let dt = Duration::from_secs_f64(scenario.dt_s);
-    let mut clock = Deadlines::new(dt);
-    let mut latency = Latency::new();
-    let mut misses = 0u64;
+    node.clock = Deadlines::new(node.clock.dt);
     for _ in 0..scenario.ticks() {
         let k = plant.tick();
-        if ctx.realtime {
-            misses += clock.resync(k);
-            // every command of the last tick is in (or its deadline passed): sleep to this
-            // tick's deadline — a plain timed sleep, which keeps to the microsecond where
-            // an event wait with a timeout can overshoot by milliseconds
-            if let Some(left) = clock.at(k).checked_duration_since(Instant::now()) {
-                std::thread::sleep(left);
-            }
-            heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
-            take_commands(&ports, plant, &mut latency, ctx.realtime)?;
-            if heard.stop || t.termination_requested() {
-                return Ok(Outcome::Stopped);
-            }
-        }
-        for change in plant.begin_tick() {
-            if let Lifecycle::Kill(id) = change {
-                heard.ready.remove(&id);
-            }
-        }
-        for id in heard.back.clone() {
-            if heard.ready.contains(&id) {
-                plant.admit(id);
-                heard.back.remove(&id);
-            }
-        }
-        for r in &ports.robots {
-            if plant.is_gone(r.id) {
-                continue;
-            }
-            if let Some(s) = plant.state_of(r.id) {
-                transport::send(&r.state, s, &r.state_name)?;
-            }
-        }
-        transport::notify(&ports.tick, event_ids::TICK, &ports.tick_name)?;
-        latency.published(k);
-        let late = ctx.realtime && Instant::now() > clock.at(k) + dt / 2;
-
-        // lockstep: every live robot's command k; real time: what comes by the next deadline
-        let mut watch = Watch(Instant::now());
-        loop {
-            take_commands(&ports, plant, &mut latency, ctx.realtime)?;
-            let missing: Vec<u32> = plant
-                .robot_ids()
-                .filter(|&id| !plant.is_gone(id) && !plant.has_command(id))
-                .collect();
-            let left = clock.at(k + 1).checked_duration_since(Instant::now());
-            if missing.is_empty() || (ctx.realtime && left.is_none()) {
-                if ctx.realtime && (late || !missing.is_empty()) {
-                    misses += 1;
-                }
-                break;
-            }
-            if heard.stop {
-                return Ok(Outcome::Stopped);
-            }
-            match left {
-                // Real time: robots do not notify their commands; sleep to the deadline,
-                // then take them all. A plain sleep keeps to the microsecond; an event
-                // wait's timeout is a socket timeout, counted in kernel ticks (4 ms here).
-                Some(left) if ctx.realtime => {
-                    std::thread::sleep(left.min(WAIT_SLICE));
-                    heard.wake(&ports, plant, &ctx.waiter, Duration::ZERO)?;
-                }
-                _ => {
-                    heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
-                }
-            }
-            if check(plant, &heard, &mut watch, &missing)? {
-                return Ok(Outcome::Stopped);
-            }
-        }
-        let mut record = plant.telemetry();
-        record.deadline_misses = misses;
-        record.stalls = clock.stalls;
-        // percentiles walk the histogram: refreshed now and then, and on the last tick
-        let last = k + 1 == scenario.ticks();
-        if k % 128 == 0 || last {
-            latency.refresh();
-        }
-        latency.fill(&mut record);
-        // the record's window: the last tick's record always goes (real time waits for
-        // room for it); in lockstep every record does
-        if make_room(
-            &ports,
-            plant,
-            &mut heard,
-            ctx,
-            last || !ctx.realtime,
-            &check,
-        )? {
+        if ctx.realtime && node.await_deadline(plant, k)? {
             return Ok(Outcome::Stopped);
         }
-        if heard.in_flight.len() < RECORD_WINDOW as usize {
-            transport::send(&ports.telemetry, record, &ports.telemetry_name)?;
-            heard.in_flight.push_back(k);
+        let late = node.publish_states(plant, k)?;
+        if node.collect_commands(plant, k, late)? {
+            return Ok(Outcome::Stopped);
         }
-
-        // the supervisor's barrier: kills at k, restarts at k + 1
-        if plant.barrier_after(k) {
-            transport::notify(
-                &ports.supervisor,
-                event_ids::BARRIER,
-                &ports.supervisor_name,
-            )?;
-            while heard.released != Some(k) {
-                heard.wake(&ports, plant, &ctx.waiter, WAIT_SLICE)?;
-                if check(plant, &heard, &mut watch, &[])? {
-                    return Ok(Outcome::Stopped);
-                }
-            }
-            let restarts: Vec<u32> = plant
-                .lifecycle_at(k + 1)
-                .filter_map(|l| match l {
-                    Lifecycle::Restart(id) => Some(id),
-                    Lifecycle::Kill(_) => None,
-                })
-                .collect();
-            if await_ready(plant, &mut heard, &restarts)? {
-                return Ok(Outcome::Stopped);
-            }
+        let last = k + 1 == scenario.ticks();
+        if node.record(plant, k, last)? || node.barrier(plant, k)? {
+            return Ok(Outcome::Stopped);
         }
         plant.advance();
     }
-    transport::notify(&ports.supervisor, event_ids::DONE, &ports.supervisor_name)?;
+    node.ports.supervisor.notify(event_ids::DONE)?;
     // nobody leaves before the last row is recorded: a process gone before the
     // supervisor took its samples would take them along
-    await_last_rows(&ports, plant, &mut heard, ctx, scenario.ticks(), &check)
+    node.await_last_rows(plant, scenario.ticks())
 }
 
 /// The wall-clock deadlines of a real-time run: tick k is due at `epoch + k·dt`, and the
@@ -582,62 +650,4 @@ impl Deadlines {
         self.stalls += 1;
         (behind.as_secs_f64() / self.dt.as_secs_f64()) as u64
     }
-}
-
-/// Room in the record's window for the next record: records sent and not yet
-/// acknowledged stay under [`RECORD_WINDOW`]. Past half the window the supervisor is
-/// asked to drain now; with the window full the plant waits for it if `wait`
-/// (lockstep), else the record is dropped (real time: the recorder counts the row
-/// lost). Returns whether a stop came meanwhile.
-fn make_room(
-    ports: &Ports,
-    plant: &mut Plant,
-    heard: &mut Heard,
-    ctx: &RunContext,
-    wait: bool,
-    check: &impl Fn(&mut Plant, &Heard, &mut Watch, &[u32]) -> Result<bool, NodeError>,
-) -> Result<bool, NodeError> {
-    let half = RECORD_WINDOW as usize / 2;
-    if heard.in_flight.len() < half {
-        return Ok(false);
-    }
-    heard.take_acks(ports)?;
-    let mut watch = Watch(Instant::now());
-    while heard.in_flight.len() >= half {
-        heard.hint(ports)?;
-        if heard.in_flight.len() < RECORD_WINDOW as usize || !wait {
-            break;
-        }
-        heard.wake(ports, plant, &ctx.waiter, WAIT_SLICE)?;
-        if check(plant, heard, &mut watch, &[])? {
-            return Ok(true);
-        }
-    }
-    Ok(false)
-}
-
-/// After the last tick: waits until the supervisor has recorded every row (real time:
-/// for at most [`LAST_ROWS_LIMIT`]).
-fn await_last_rows(
-    ports: &Ports,
-    plant: &mut Plant,
-    heard: &mut Heard,
-    ctx: &RunContext,
-    ticks: u64,
-    check: &impl Fn(&mut Plant, &Heard, &mut Watch, &[u32]) -> Result<bool, NodeError>,
-) -> Result<Outcome, NodeError> {
-    let started = Instant::now();
-    let mut watch = Watch(Instant::now());
-    heard.take_acks(ports)?;
-    while heard.acked < ticks {
-        if ctx.realtime && started.elapsed() > LAST_ROWS_LIMIT {
-            break;
-        }
-        heard.hint(ports)?;
-        heard.wake(ports, plant, &ctx.waiter, WAIT_SLICE)?;
-        if check(plant, heard, &mut watch, &[])? {
-            return Ok(Outcome::Stopped);
-        }
-    }
-    Ok(Outcome::Finished)
 }

@@ -40,24 +40,18 @@ pub enum NodeError {
     SupervisorGone(u32),
 }
 
+/// The robot's ports; each knows its service's name for the errors it reports.
 struct Ports {
-    name_state: String,
     state: Sub<PlantState>,
     cmd: Pub<VelocityCommand>,
-    name_cmd: String,
     peer: Pub<PeerMessage>,
-    name_peer: String,
-    neighbours: Vec<(u32, String, Sub<PeerMessage>)>,
+    /// Each neighbour's peer messages.
+    neighbours: Vec<Sub<PeerMessage>>,
     telemetry: Pub<RobotTelemetry>,
-    name_telemetry: String,
     control: Sub<ControlMessage>,
-    name_control: String,
     tick: Listen,
-    name_tick: String,
     cmd_event: Notify,
-    name_cmd_event: String,
     ack: Sub<RecordAck>,
-    name_ack: String,
 }
 
 impl Ports {
@@ -68,54 +62,38 @@ impl Ports {
         id: u32,
         realtime: bool,
     ) -> Result<Self, IpcError> {
-        let name_state = services::state(prefix, id);
-        let name_peer = services::peer(prefix, id);
-        let name_cmd = services::cmd(prefix, id);
-        let name_telemetry = services::robot_telemetry(prefix, id);
-        let name_control = services::control(prefix);
-        let name_tick = services::tick_event(prefix);
-        let name_cmd_event = services::cmd_event(prefix);
-        let name_ack = services::record_ack(prefix);
         let qos = Qos::peer(scenario.max_neighbours());
-        let mut neighbours = Vec::new();
-        for j in scenario.neighbours(id) {
-            let name = services::peer(prefix, j);
-            let sub = t.subscriber::<PeerMessage>(&name, qos)?;
-            neighbours.push((j, name, sub));
-        }
+        let neighbours = scenario
+            .neighbours(id)
+            .into_iter()
+            .map(|j| t.subscriber(&services::peer(prefix, j), qos))
+            .collect::<Result<_, _>>()?;
+        let telemetry = services::robot_telemetry(prefix, id);
         Ok(Self {
-            state: t.subscriber(&name_state, Qos::STATE)?,
-            peer: t.publisher(&name_peer, qos)?,
+            state: t.subscriber(&services::state(prefix, id), Qos::STATE)?,
+            peer: t.publisher(&services::peer(prefix, id), qos)?,
             // real time: a supervisor that lags never holds the robot up (the recorder
             // counts what it missed); lockstep never fills the buffer (the plant's
             // record window)
             telemetry: if realtime {
-                t.publisher_dropping(&name_telemetry, Qos::TELEMETRY)?
+                t.publisher_dropping(&telemetry, Qos::TELEMETRY)?
             } else {
-                t.publisher(&name_telemetry, Qos::TELEMETRY)?
+                t.publisher(&telemetry, Qos::TELEMETRY)?
             },
-            ack: t.subscriber(&name_ack, Qos::ACK)?,
-            control: t.subscriber(&name_control, Qos::CONTROL)?,
-            tick: t.listener(&name_tick)?,
-            cmd_event: t.notifier(&name_cmd_event)?,
+            ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
+            control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
+            tick: t.listener(&services::tick_event(prefix))?,
+            cmd_event: t.notifier(&services::cmd_event(prefix))?,
             // the command publisher last: once it exists, every other port does
-            cmd: t.publisher(&name_cmd, Qos::CMD)?,
+            cmd: t.publisher(&services::cmd(prefix, id), Qos::CMD)?,
             neighbours,
-            name_state,
-            name_cmd,
-            name_peer,
-            name_telemetry,
-            name_control,
-            name_tick,
-            name_cmd_event,
-            name_ack,
         })
     }
 
     /// Whether the supervisor asked everyone to stop.
     fn stop_requested(&self) -> Result<bool, IpcError> {
         let mut stop = false;
-        transport::drain(&self.control, &self.name_control, |m| {
+        self.control.drain(|m| {
             stop |= m.kind == control_kind::STOP;
         })?;
         Ok(stop)
@@ -131,6 +109,91 @@ pub fn run(scenario: &Scenario, ctx: &RunContext, id: u32) -> Result<Outcome, No
     outcome
 }
 
+/// One robot process on the transport: its ports and what it knows of the run.
+struct Node<'a> {
+    t: &'a Transport,
+    ctx: &'a RunContext,
+    ports: Ports,
+    id: u32,
+    /// On a host without the plant its node is in another iceoryx2 domain: the bridge
+    /// and the host agent stand for it (the agent stops this process when the run ends).
+    plant_here: bool,
+    /// Whether a command is announced on the cmd event: in lockstep the plant waits for
+    /// it; across hosts the bridge forwards what this robot publishes when woken by it,
+    /// in real time too.
+    notify_cmd: bool,
+}
+
+impl Node<'_> {
+    /// Tells the plant that this process's ports exist.
+    fn say_ready(&self) -> Result<(), IpcError> {
+        self.ports.cmd_event.notify(event_ids::ready(self.id))
+    }
+
+    /// The newest state the plant sent, if one came.
+    fn take_state(&self) -> Result<Option<PlantState>, IpcError> {
+        let mut state = None;
+        self.ports.state.drain(|s| state = Some(s))?;
+        Ok(state)
+    }
+
+    /// Waits a while for the next state (briefly until the first, which says the plant
+    /// heard our ready call); once a [`WAIT_TIMEOUT`] of silence, checks that the
+    /// supervisor and the plant are still alive.
+    fn wait_for_state(&self, first: bool, last_check: &mut Instant) -> Result<(), NodeError> {
+        let timeout = if first {
+            Duration::from_millis(20)
+        } else {
+            WAIT_SLICE
+        };
+        let state = &self.ports.state;
+        self.ctx.waiter.wait(
+            &self.ports.tick,
+            timeout,
+            || state.may_have_samples(),
+            |_| {},
+        )?;
+        if last_check.elapsed() >= WAIT_TIMEOUT {
+            *last_check = Instant::now();
+            if !self.ctx.supervisor_alive() {
+                return Err(NodeError::SupervisorGone(self.id));
+            }
+            if self.plant_here && !self.t.node_alive(node_names::PLANT) {
+                return Err(NodeError::PlantGone(self.id));
+            }
+        }
+        Ok(())
+    }
+
+    /// Tick `state.tick`: takes the neighbours' messages, steps, and publishes the peer
+    /// message, the telemetry, then the command (so a neighbour's message of tick k is
+    /// in place before the plant can start k + 1).
+    fn step(&self, robot: &mut Robot, state: &PlantState) -> Result<(), IpcError> {
+        let k = state.tick;
+        for sub in &self.ports.neighbours {
+            sub.drain(|m| {
+                // refused messages are counted by the robot's inbox
+                let _ = robot.accept(m, k);
+            })?;
+        }
+        let out = robot.step(state);
+        if let Some(peer) = out.peer {
+            self.ports.peer.send(peer)?;
+        }
+        self.ports.telemetry.send(out.telemetry)?;
+        self.ports.cmd.send(VelocityCommand {
+            sent_ns: transport::monotonic_ns(),
+            ..out.cmd
+        })?;
+        // in lockstep the plant waits for this; in real time it takes what has come at
+        // its deadline, so no wake-up is owed (but to a bridge)
+        if self.notify_cmd {
+            self.ports.cmd_event.notify(event_ids::cmd(self.id))?;
+        }
+        Ok(())
+    }
+}
+
 fn run_ticks(
     scenario: &Scenario,
     t: &Transport,
@@ -138,16 +201,15 @@ fn run_ticks(
     robot: &mut Robot,
 ) -> Result<Outcome, NodeError> {
     let id = robot.id();
-    let ports = Ports::open(t, &ctx.prefix, scenario, id, ctx.realtime)?;
+    let node = Node {
+        t,
+        ctx,
+        ports: Ports::open(t, &ctx.prefix, scenario, id, ctx.realtime)?,
+        id,
+        plant_here: ctx.plant_here(scenario),
+        notify_cmd: !ctx.realtime || scenario.placement.is_some(),
+    };
     let last_tick = scenario.ticks().saturating_sub(1);
-    let supervisor_alive = || ctx.supervisor_alive();
-    // On a host without the plant its node is in another iceoryx2 domain: the bridge and
-    // the host agent stand for it (the agent stops this process when the run ends).
-    let plant_here = ctx.plant_here(scenario);
-    // Across hosts the bridge forwards what this robot publishes when woken by the cmd
-    // event, so the event is owed in real time too.
-    let notify_cmd = !ctx.realtime || scenario.placement.is_some();
-
     // Until the plant sends our first state it may not have heard that we are ready:
     // say it again on every short wait (a notification without a listener is lost).
     let mut first = true;
@@ -157,68 +219,21 @@ fn run_ticks(
             return Ok(Outcome::Stopped);
         }
         if first {
-            transport::notify(
-                &ports.cmd_event,
-                event_ids::ready(id),
-                &ports.name_cmd_event,
-            )?;
+            node.say_ready()?;
         }
-        let mut state: Option<PlantState> = None;
-        transport::drain(&ports.state, &ports.name_state, |s| state = Some(s))?;
-        let Some(state) = state else {
-            if ports.stop_requested()? {
+        let Some(state) = node.take_state()? else {
+            if node.ports.stop_requested()? {
                 return Ok(Outcome::Stopped);
             }
-            let timeout = if first {
-                Duration::from_millis(20)
-            } else {
-                WAIT_SLICE
-            };
-            ctx.waiter.wait(
-                &ports.tick,
-                timeout,
-                &ports.name_tick,
-                || ports.state.has_samples().unwrap_or(true),
-                |_| {},
-            )?;
-            if last_check.elapsed() >= WAIT_TIMEOUT {
-                last_check = Instant::now();
-                if !supervisor_alive() {
-                    return Err(NodeError::SupervisorGone(id));
-                }
-                if plant_here && !t.node_alive(node_names::PLANT) {
-                    return Err(NodeError::PlantGone(id));
-                }
-            }
+            node.wait_for_state(first, &mut last_check)?;
             continue;
         };
         first = false;
         // a state is news from the plant: the peers need a look only after a silence
         last_check = Instant::now();
-        let k = state.tick;
-        for (_, name, sub) in &ports.neighbours {
-            transport::drain(sub, name, |m| {
-                // refused messages are counted by the robot's inbox
-                let _ = robot.accept(m, k);
-            })?;
-        }
-        let out = robot.step(&state);
-        if let Some(peer) = out.peer {
-            transport::send(&ports.peer, peer, &ports.name_peer)?;
-        }
-        transport::send(&ports.telemetry, out.telemetry, &ports.name_telemetry)?;
-        let cmd = VelocityCommand {
-            sent_ns: transport::monotonic_ns(),
-            ..out.cmd
-        };
-        transport::send(&ports.cmd, cmd, &ports.name_cmd)?;
-        // in lockstep the plant waits for this; in real time it takes what has come at
-        // its deadline, so no wake-up is owed (but to a bridge)
-        if notify_cmd {
-            transport::notify(&ports.cmd_event, event_ids::cmd(id), &ports.name_cmd_event)?;
-        }
-        if k >= last_tick {
-            return await_last_rows(&ports, t, ctx, scenario.ticks(), plant_here, id);
+        node.step(robot, &state)?;
+        if state.tick >= last_tick {
+            return await_last_rows(&node, scenario.ticks());
         }
     }
 }
@@ -227,25 +242,19 @@ fn run_ticks(
 /// would go with this process otherwise) — bounded by the supervisor's life, a stop, and
 /// in real time by two seconds. A robot on a host without the plant leaves at once (its
 /// telemetry crosses through the bridge, which the host agent keeps until the end).
-fn await_last_rows(
-    ports: &Ports,
-    t: &Transport,
-    ctx: &RunContext,
-    ticks: u64,
-    plant_here: bool,
-    id: u32,
-) -> Result<Outcome, NodeError> {
-    if !plant_here {
+fn await_last_rows(node: &Node<'_>, ticks: u64) -> Result<Outcome, NodeError> {
+    let (ports, ctx) = (&node.ports, node.ctx);
+    if !node.plant_here {
         return Ok(Outcome::Finished);
     }
     let started = Instant::now();
     let mut last_check = Instant::now();
     let mut acked = 0;
     loop {
-        transport::drain(&ports.ack, &ports.name_ack, |a| acked = acked.max(a.rows))?;
+        ports.ack.drain(|a| acked = acked.max(a.rows))?;
         // a signal now is still one (the supervisor reports the process ended by it);
         // a stop request or the end of the wait is the run's normal end
-        if t.termination_requested() {
+        if node.t.termination_requested() {
             return Ok(Outcome::Stopped);
         }
         if acked >= ticks
@@ -254,11 +263,11 @@ fn await_last_rows(
         {
             return Ok(Outcome::Finished);
         }
-        transport::wait(&ports.tick, WAIT_SLICE, &ports.name_tick)?;
+        ports.tick.wait(WAIT_SLICE)?;
         if last_check.elapsed() >= WAIT_TIMEOUT {
             last_check = Instant::now();
             if !ctx.supervisor_alive() {
-                return Err(NodeError::SupervisorGone(id));
+                return Err(NodeError::SupervisorGone(node.id));
             }
         }
     }

@@ -25,14 +25,49 @@ use iceoryx2::prelude::*;
 pub type Ipc = ipc::Service;
 /// What a payload must be to live in shared memory.
 pub use iceoryx2::prelude::ZeroCopySend;
-/// A publisher of payload `T`.
-pub type Pub<T> = Publisher<Ipc, T, ()>;
-/// A subscriber of payload `T`.
-pub type Sub<T> = Subscriber<Ipc, T, ()>;
-/// An event notifier.
-pub type Notify = Notifier<Ipc>;
-/// An event listener.
-pub type Listen = Listener<Ipc>;
+/// A publisher of payload `T`, named.
+pub type Pub<T> = Port<Publisher<Ipc, T, ()>>;
+/// A subscriber of payload `T`, named.
+pub type Sub<T> = Port<Subscriber<Ipc, T, ()>>;
+/// An event notifier, named.
+pub type Notify = Port<Notifier<Ipc>>;
+/// An event listener, named.
+pub type Listen = Port<Listener<Ipc>>;
+
+/// An iceoryx2 port that knows the name of its service, so that every error it reports
+/// says where it happened (nobody keeps the name beside the port).
+#[derive(Debug)]
+pub struct Port<P> {
+    port: P,
+    service: String,
+}
+
+impl<P> Port<P> {
+    fn new(port: P, service: &str) -> Self {
+        Self {
+            port,
+            service: service.to_owned(),
+        }
+    }
+
+    /// The name of the port's service.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    /// The iceoryx2 port itself (to attach a listener to a WaitSet, say).
+    pub fn inner(&self) -> &P {
+        &self.port
+    }
+
+    fn error(&self, what: &'static str, detail: impl Debug) -> IpcError {
+        IpcError::Port {
+            what,
+            service: self.service.clone(),
+            detail: format!("{detail:?}"),
+        }
+    }
+}
 
 /// Something iceoryx2 refused.
 #[derive(Debug, thiserror::Error)]
@@ -335,10 +370,13 @@ impl Transport {
                     }
                 });
         }
-        builder.create().map_err(|e| IpcError::Service {
-            service: name.to_owned(),
-            detail: format!("publisher: {e:?}"),
-        })
+        builder
+            .create()
+            .map(|p| Port::new(p, name))
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("publisher: {e:?}"),
+            })
     }
 
     /// A subscriber on `name`.
@@ -351,6 +389,7 @@ impl Transport {
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
+            .map(|p| Port::new(p, name))
             .map_err(|e| IpcError::Service {
                 service: name.to_owned(),
                 detail: format!("subscriber: {e:?}"),
@@ -380,6 +419,7 @@ impl Transport {
         self.event(name)?
             .notifier_builder()
             .create()
+            .map(|p| Port::new(p, name))
             .map_err(|e| IpcError::Service {
                 service: name.to_owned(),
                 detail: format!("notifier: {e:?}"),
@@ -391,6 +431,7 @@ impl Transport {
         self.event(name)?
             .listener_builder()
             .create()
+            .map(|p| Port::new(p, name))
             .map_err(|e| IpcError::Service {
                 service: name.to_owned(),
                 detail: format!("listener: {e:?}"),
@@ -423,101 +464,99 @@ impl Transport {
     }
 }
 
-/// Sends `value` on `publisher`.
-pub fn send<T: Debug + ZeroCopySend + Copy + 'static>(
-    publisher: &Pub<T>,
-    value: T,
-    service: &str,
-) -> Result<(), IpcError> {
-    let sample = publisher.loan_uninit().map_err(|e| IpcError::Port {
-        what: "loan",
-        service: service.to_owned(),
-        detail: format!("{e:?}"),
-    })?;
-    sample
-        .write_payload(value)
-        .send()
-        .map(|_| ())
-        .map_err(|e| IpcError::Port {
-            what: "send",
-            service: service.to_owned(),
-            detail: format!("{e:?}"),
-        })
-}
-
-/// Takes every sample waiting on `subscriber`, oldest first, and hands each to `f`.
-pub fn drain<T: Debug + ZeroCopySend + Copy + 'static>(
-    subscriber: &Sub<T>,
-    service: &str,
-    mut f: impl FnMut(T),
-) -> Result<usize, IpcError> {
-    let mut n = 0;
-    loop {
-        match subscriber.receive() {
-            Ok(Some(sample)) => {
-                f(*sample.payload());
-                n += 1;
-            }
-            Ok(None) => return Ok(n),
-            Err(e) => {
-                return Err(IpcError::Port {
-                    what: "receive",
-                    service: service.to_owned(),
-                    detail: format!("{e:?}"),
-                })
-            }
-        }
+impl<T: Debug + ZeroCopySend + Copy + 'static> Pub<T> {
+    /// Sends `value`.
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        let sample = self.port.loan_uninit().map_err(|e| self.error("loan", e))?;
+        sample
+            .write_payload(value)
+            .send()
+            .map(|_| ())
+            .map_err(|e| self.error("send", e))
     }
 }
 
-/// Notifies `notifier`'s listeners with event id `id`.
-pub fn notify(notifier: &Notify, id: usize, service: &str) -> Result<(), IpcError> {
-    notifier
-        .notify_with_custom_event_id(EventId::new(id))
-        .map(|_| ())
-        .map_err(|e| IpcError::Port {
-            what: "notify",
-            service: service.to_owned(),
-            detail: format!("{e:?}"),
-        })
+impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
+    /// Takes every sample waiting, oldest first, and hands each to `f`; returns how
+    /// many there were.
+    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, IpcError> {
+        let mut n = 0;
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => {
+                    f(*sample.payload());
+                    n += 1;
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => return Err(self.error("receive", e)),
+            }
+        }
+    }
+
+    /// Whether a sample may be waiting (a failed look says yes: the next drain will
+    /// report the failure).
+    pub fn may_have_samples(&self) -> bool {
+        self.port.has_samples().unwrap_or(true)
+    }
 }
 
-/// Blocks on `listener` until a notification arrives or `timeout` passes; consumes every
-/// pending notification. Returns whether any arrived.
-pub fn wait(listener: &Listen, timeout: Duration, service: &str) -> Result<bool, IpcError> {
-    wait_ids(listener, timeout, service, |_| {})
+impl Notify {
+    /// Notifies the listeners with event id `id`.
+    pub fn notify(&self, id: usize) -> Result<(), IpcError> {
+        self.port
+            .notify_with_custom_event_id(EventId::new(id))
+            .map(|_| ())
+            .map_err(|e| self.error("notify", e))
+    }
 }
 
-/// Like [`wait`], handing every event id received to `on_id`.
-pub fn wait_ids(
-    listener: &Listen,
-    timeout: Duration,
-    service: &str,
-    mut on_id: impl FnMut(usize),
-) -> Result<bool, IpcError> {
-    // Zero: look without waiting. Otherwise iceoryx2's timed wait, which first looks at
-    // the listener's notification state and only then blocks on its socket. (Blocking
-    // in poll(2) on that socket directly loses wake-ups: a notifier that finds the state
-    // still "notified" sends no byte, so the socket stays empty with an event pending.)
-    // Its timeout is the socket's SO_RCVTIMEO, counted in kernel ticks (4 ms here), and
-    // waits under a tick came back only with the next event: at least a millisecond is
-    // asked for; deadlines are kept with plain sleeps, never with these waits.
-    let outcome = if timeout.is_zero() {
-        listener.try_wait(|ev| on_id(ev.id.as_value()))
-    } else {
-        let timeout = timeout.max(Duration::from_millis(1));
-        listener.timed_wait(|ev| on_id(ev.id.as_value()), timeout)
-    };
-    match outcome {
-        Ok(n) => Ok(n > 0),
-        // a signal (SIGTERM from a dying parent, say) ends the wait early: the caller
-        // checks `termination_requested` as after a timeout
-        Err(ListenerWaitError::InterruptSignal) => Ok(false),
-        Err(e) => Err(IpcError::Port {
-            what: "wait",
-            service: service.to_owned(),
-            detail: format!("{e:?}"),
-        }),
+impl Listen {
+    /// Blocks until a notification arrives or `timeout` passes; consumes every pending
+    /// notification. Returns whether any arrived.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        self.wait_ids(timeout, |_| {})
+    }
+
+    /// Like [`Port::wait`], handing every event id received to `on_id`.
+    pub fn wait_ids(
+        &self,
+        timeout: Duration,
+        mut on_id: impl FnMut(usize),
+    ) -> Result<bool, IpcError> {
+        // Zero: look without waiting. Otherwise iceoryx2's timed wait, which first looks at
+        // the listener's notification state and only then blocks on its socket. (Blocking
+        // in poll(2) on that socket directly loses wake-ups: a notifier that finds the state
+        // still "notified" sends no byte, so the socket stays empty with an event pending.)
+        // Its timeout is the socket's SO_RCVTIMEO, counted in kernel ticks (4 ms here), and
+        // waits under a tick came back only with the next event: at least a millisecond is
+        // asked for; deadlines are kept with plain sleeps, never with these waits.
+        let outcome = if timeout.is_zero() {
+            self.port.try_wait(|ev| on_id(ev.id.as_value()))
+        } else {
+            let timeout = timeout.max(Duration::from_millis(1));
+            self.port.timed_wait(|ev| on_id(ev.id.as_value()), timeout)
+        };
+        match outcome {
+            Ok(n) => Ok(n > 0),
+            // a signal (SIGTERM from a dying parent, say) ends the wait early: the caller
+            // checks `termination_requested` as after a timeout
+            Err(ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(self.error("wait", e)),
+        }
+    }
+
+    /// Takes the pending notifications without blocking, handing each id to `on_id`;
+    /// returns whether there were any.
+    pub fn take_ids(&self, mut on_id: impl FnMut(usize)) -> Result<bool, IpcError> {
+        self.port
+            .try_wait(|ev| on_id(ev.id.as_value()))
+            .map(|n| n > 0)
+            .map_err(|e| self.error("wait", e))
+    }
+
+    /// Consumes pending notifications without blocking.
+    pub fn clear(&self) -> Result<(), IpcError> {
+        self.take_ids(|_| {}).map(|_| ())
     }
 }
 
@@ -581,20 +620,9 @@ impl Waiter {
         &self,
         listener: &Listen,
         timeout: Duration,
-        service: &str,
         mut ready: impl FnMut() -> bool,
         mut on_id: impl FnMut(usize),
     ) -> Result<bool, IpcError> {
-        let collect = |on_id: &mut dyn FnMut(usize)| {
-            listener
-                .try_wait(|ev| on_id(ev.id.as_value()))
-                .map(|n| n > 0)
-                .map_err(|e| IpcError::Port {
-                    what: "wait",
-                    service: service.to_owned(),
-                    detail: format!("{e:?}"),
-                })
-        };
         let budget = match self.strategy {
             WaitStrategy::Block => Duration::ZERO,
             WaitStrategy::SpinThenBlock => self.spin.min(timeout),
@@ -614,30 +642,18 @@ impl Waiter {
                 // ready): a system call on every turn would slow the spin itself
                 if looked.elapsed() >= Duration::from_millis(1) {
                     looked = std::time::Instant::now();
-                    if collect(&mut on_id)? {
+                    if listener.take_ids(&mut on_id)? {
                         return Ok(true);
                     }
                 }
                 std::hint::spin_loop();
             }
             if self.strategy == WaitStrategy::Poll {
-                return collect(&mut on_id);
+                return listener.take_ids(on_id);
             }
         }
-        wait_ids(listener, timeout, service, on_id)
+        listener.wait_ids(timeout, on_id)
     }
-}
-
-/// Consumes pending notifications without blocking.
-pub fn clear(listener: &Listen, service: &str) -> Result<(), IpcError> {
-    listener
-        .try_wait(|_| {})
-        .map(|_| ())
-        .map_err(|e| IpcError::Port {
-            what: "wait",
-            service: service.to_owned(),
-            detail: format!("{e:?}"),
-        })
 }
 
 /// Leaves a run: removes the resources of the run's dead nodes (a killed supervisor's,

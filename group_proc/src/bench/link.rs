@@ -117,16 +117,12 @@ pub enum Driver {
     Iceoryx2 {
         /// Kept alive for the ports.
         _transport: Transport,
-        /// Per robot: state publisher and its name, command subscriber and its name.
-        robots: Vec<(Pub<BenchState>, String, Sub<BenchCmd>, String)>,
+        /// Per robot: state publisher, command subscriber.
+        robots: Vec<(Pub<BenchState>, Sub<BenchCmd>)>,
         /// Tells the robots a state is out.
         notify: Notify,
-        /// Its name.
-        notify_name: String,
         /// Woken by the robots' answers.
         listen: Listen,
-        /// Its name.
-        listen_name: String,
         /// Answers taken but not yet handed out.
         ready: Vec<BenchCmd>,
     },
@@ -154,28 +150,16 @@ impl Driver {
                 let t = Transport::join(prefix, "bench-driver", false)?;
                 let mut robots = Vec::new();
                 for id in 1..=n {
-                    let (sn, cn) = (
-                        services::bench_state(prefix, id),
-                        services::bench_cmd(prefix, id),
-                    );
                     robots.push((
-                        t.publisher(&sn, Qos::STATE)?,
-                        sn,
-                        t.subscriber(&cn, Qos::CMD)?,
-                        cn,
+                        t.publisher(&services::bench_state(prefix, id), Qos::STATE)?,
+                        t.subscriber(&services::bench_cmd(prefix, id), Qos::CMD)?,
                     ));
                 }
-                let (notify_name, listen_name) = (
-                    services::bench_state_event(prefix),
-                    services::bench_cmd_event(prefix),
-                );
                 let d = Driver::Iceoryx2 {
-                    notify: t.notifier(&notify_name)?,
-                    listen: t.listener(&listen_name)?,
+                    notify: t.notifier(&services::bench_state_event(prefix))?,
+                    listen: t.listener(&services::bench_cmd_event(prefix))?,
                     _transport: t,
                     robots,
-                    notify_name,
-                    listen_name,
                     ready: Vec::new(),
                 };
                 Ok((d, prefix.to_string()))
@@ -215,15 +199,10 @@ impl Driver {
                 return Ok(false);
             }
             match self {
-                Driver::Iceoryx2 {
-                    robots,
-                    listen,
-                    listen_name,
-                    ..
-                } => {
-                    transport::wait(listen, transport::WAIT_SLICE, listen_name)?;
-                    for (i, (_, _, sub, name)) in robots.iter().enumerate() {
-                        transport::drain(sub, name, |c| {
+                Driver::Iceoryx2 { robots, listen, .. } => {
+                    listen.wait(transport::WAIT_SLICE)?;
+                    for (i, (_, sub)) in robots.iter().enumerate() {
+                        sub.drain(|c| {
                             if c.seq == wire::CONTROL_SEQ {
                                 heard[i] = true;
                             }
@@ -284,19 +263,14 @@ impl Driver {
     ) -> Result<Vec<BenchState>, LinkError> {
         let mut sent = Vec::with_capacity(n as usize);
         match self {
-            Driver::Iceoryx2 {
-                robots,
-                notify,
-                notify_name,
-                ..
-            } => {
-                for (id, (publisher, name, _, _)) in (1..=n).zip(robots.iter()) {
+            Driver::Iceoryx2 { robots, notify, .. } => {
+                for (id, (publisher, _)) in (1..=n).zip(robots.iter()) {
                     let m = make(id);
-                    transport::send(publisher, m, name)?;
+                    publisher.send(m)?;
                     sent.push(m);
                 }
                 if waiter.strategy != WaitStrategy::Poll {
-                    transport::notify(notify, 0, notify_name)?;
+                    notify.notify(0)?;
                 }
             }
             Driver::Socket {
@@ -337,7 +311,6 @@ impl Driver {
             Driver::Iceoryx2 {
                 robots,
                 listen,
-                listen_name,
                 ready,
                 ..
             } => {
@@ -346,8 +319,8 @@ impl Driver {
                     if let Some(c) = ready.pop() {
                         return Ok(Some(c));
                     }
-                    for (_, _, sub, name) in robots.iter() {
-                        transport::drain(sub, name, |c| ready.push(c))?;
+                    for (_, sub) in robots.iter() {
+                        sub.drain(|c| ready.push(c))?;
                     }
                     if !ready.is_empty() {
                         continue;
@@ -359,12 +332,7 @@ impl Driver {
                     waiter.wait(
                         listen,
                         left.min(transport::WAIT_SLICE),
-                        listen_name,
-                        || {
-                            robots
-                                .iter()
-                                .any(|(_, _, s, _)| s.has_samples().unwrap_or(true))
-                        },
+                        || robots.iter().any(|(_, s)| s.may_have_samples()),
                         |_| {},
                     )?;
                 }
@@ -395,14 +363,14 @@ pub enum Peer {
     Iceoryx2 {
         /// Kept alive for the ports.
         _transport: Transport,
-        /// Its states and the service's name.
-        state: (Sub<BenchState>, String),
-        /// Its commands and the service's name.
-        cmd: (Pub<BenchCmd>, String),
+        /// Its states.
+        state: Sub<BenchState>,
+        /// Its commands.
+        cmd: Pub<BenchCmd>,
         /// Woken when a state is out.
-        listen: (Listen, String),
+        listen: Listen,
         /// Tells the driver an answer is out.
-        notify: (Notify, String),
+        notify: Notify,
     },
     /// Over a socket.
     Socket {
@@ -435,19 +403,11 @@ impl Peer {
                 let prefix =
                     RunPrefix::new(endpoint).map_err(|e| io::Error::other(e.to_string()))?;
                 let t = Transport::join(&prefix, &format!("bench-robot-{id}"), true)?;
-                let (sn, cn) = (
-                    services::bench_state(&prefix, id),
-                    services::bench_cmd(&prefix, id),
-                );
-                let (ln, nn) = (
-                    services::bench_state_event(&prefix),
-                    services::bench_cmd_event(&prefix),
-                );
                 Peer::Iceoryx2 {
-                    state: (t.subscriber(&sn, Qos::STATE)?, sn),
-                    listen: (t.listener(&ln)?, ln),
-                    notify: (t.notifier(&nn)?, nn),
-                    cmd: (t.publisher(&cn, Qos::CMD)?, cn),
+                    state: t.subscriber(&services::bench_state(&prefix, id), Qos::STATE)?,
+                    listen: t.listener(&services::bench_state_event(&prefix))?,
+                    notify: t.notifier(&services::bench_cmd_event(&prefix))?,
+                    cmd: t.publisher(&services::bench_cmd(&prefix, id), Qos::CMD)?,
                     _transport: t,
                 }
             }
@@ -483,9 +443,9 @@ impl Peer {
     pub fn send(&self, waiter: &Waiter, c: &BenchCmd) -> Result<(), LinkError> {
         match self {
             Peer::Iceoryx2 { cmd, notify, .. } => {
-                transport::send(&cmd.0, *c, &cmd.1)?;
+                cmd.send(*c)?;
                 if waiter.strategy != WaitStrategy::Poll {
-                    transport::notify(&notify.0, 0, &notify.1)?;
+                    notify.notify(0)?;
                 }
             }
             Peer::Socket {
@@ -522,7 +482,7 @@ impl Peer {
                 let start = Instant::now();
                 loop {
                     let mut got = None;
-                    transport::drain(&state.0, &state.1, |s| got = Some(s))?;
+                    state.drain(|s| got = Some(s))?;
                     if got.is_some() {
                         return Ok(got);
                     }
@@ -531,10 +491,9 @@ impl Peer {
                         return Ok(None);
                     }
                     waiter.wait(
-                        &listen.0,
+                        listen,
                         left.min(transport::WAIT_SLICE),
-                        &listen.1,
-                        || state.0.has_samples().unwrap_or(true),
+                        || state.may_have_samples(),
                         |_| {},
                     )?;
                 }
