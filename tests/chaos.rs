@@ -87,7 +87,6 @@ fn baseline(realtime: bool) -> Baseline {
         csv: std::fs::read(out.join("timeseries.csv")).unwrap(),
         wall,
     };
-    let _ = std::fs::remove_dir_all(&dir);
     b
 }
 

@@ -122,7 +122,10 @@ fn apply(text: &str, d: &Damage) -> String {
 proptest! {
     #![proptest_config(ProptestConfig {
         cases: 2000,
-        failure_persistence: None,
+        // the cases that failed once run first, every time: tests/hostile.proptest-regressions
+        failure_persistence: Some(Box::new(
+            proptest::test_runner::FileFailurePersistence::WithSource("proptest-regressions"),
+        )),
         ..ProptestConfig::default()
     })]
 

@@ -3,11 +3,14 @@
 //!
 //! The loopback test needs nothing: its two "hosts" are two iceoryx2 prefixes on one
 //! machine, joined by the bridges over 127.0.0.1. The namespace tests put the hosts in
-//! two network namespaces joined by a veth pair (root and iproute2); outside CI they
-//! skip with a message where namespaces cannot be made, with `CI=true` they must run.
-//! They run one at a time, and each removes its namespaces and shared memory.
+//! two network namespaces joined by a veth pair (root and iproute2); where namespaces
+//! cannot be made they are skipped with a `SKIP` line on the terminal, but with
+//! `CI=true` (or `FORMATION_NETNS=required`) they must run. They run one at a time, and
+//! each removes its namespaces and shared memory.
 
-use integration::{arg_of, children_of, group_proc, leftover_files, summary, temp_dir, Progress};
+use integration::{
+    arg_of, children_of, group_proc, leftover_files, summary, temp_dir, Port, Progress,
+};
 use shared_types::messages::{ControlMessage, PeerMessage, PlantState, VelocityCommand};
 use shared_types::wire::{self, Kind};
 use std::path::Path;
@@ -18,14 +21,6 @@ use zenoh::Wait;
 
 /// One namespace test at a time.
 static NETNS: Mutex<()> = Mutex::new(());
-
-/// A free TCP port on 127.0.0.1 (the OS's choice, released for the bridge to take).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
 
 /// The `[placement]` of paper-lab across hosts a (robots 1, 2) and b (robot 3).
 fn placement(a_bridge: &str, b_bridge: &str, b_agent: &str) -> String {
@@ -46,23 +41,40 @@ robots = [3]
     )
 }
 
-/// paper-lab across two hosts on 127.0.0.1, as scenario `name` in `dir`: the file and
-/// the endpoints of bridge a, bridge b and b's agent.
-fn on_loopback(dir: &Path, name: &str) -> (std::path::PathBuf, [String; 3]) {
-    let [a, b, g] = [free_port(), free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
+/// paper-lab across two hosts on 127.0.0.1, as scenario `name` in `dir`: the file, the
+/// endpoints of bridge a, bridge b and b's agent, and their ports, held for the test
+/// (until a bridge or the agent binds one, nobody else may take it).
+fn on_loopback(dir: &Path, name: &str) -> (std::path::PathBuf, [String; 3], [Port; 3]) {
+    let ports = [Port::reserve(), Port::reserve(), Port::reserve()];
+    let [a, b, g] = [0, 1, 2].map(|k| ports[k].endpoint());
     let file = integration::scenario_file(dir, "paper-lab", name, &placement(&a, &b, &g));
-    (file, [a, b, g])
+    (file, [a, b, g], ports)
 }
 
-/// The namespaces, or None (with a message) where they cannot be made outside CI.
-fn netns() -> Option<group_proc::netns::Netns> {
+/// Whether the namespace tests must run here (CI, or asked for): then a machine that
+/// cannot make namespaces fails them instead of skipping them.
+fn netns_required() -> bool {
+    std::env::var("CI").as_deref() == Ok("true")
+        || std::env::var("FORMATION_NETNS").as_deref() == Ok("required")
+}
+
+/// The namespaces for test `test`, or None where they cannot be made: the test is then
+/// skipped, and says so on the terminal (a passing test's output is not shown).
+fn netns(test: &str) -> Option<group_proc::netns::Netns> {
     match group_proc::netns::Netns::create() {
         Ok(ns) => Some(ns),
-        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("CI=true: the cross-host tests need network namespaces (root, iproute2): {e}")
-        }
+        Err(e) if netns_required() => panic!(
+            "the cross-host tests need network namespaces (root, iproute2), and CI=true or \
+             FORMATION_NETNS=required asks for them: {e}"
+        ),
         Err(e) => {
-            eprintln!("skipping: cannot make network namespaces here ({e}); run as root with iproute2, or with CI=true to insist");
+            integration::skip(
+                &format!("hosts::{test}"),
+                &format!(
+                    "cannot make network namespaces here ({e}); run as root with iproute2 \
+                     (CI=true or FORMATION_NETNS=required makes this a failure)"
+                ),
+            );
             None
         }
     }
@@ -214,10 +226,32 @@ fn garbage() -> (Frames, Frames) {
     (to_a, to_b)
 }
 
+/// Waits (bounded) until `session` sees the bridges of `hosts` of the run whose keys
+/// are under `root`: their liveliness tokens, which a bridge declares after its
+/// subscribers, so that a frame put from now on reaches them.
+fn await_bridges(session: &zenoh::Session, root: &str, hosts: &[&str]) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let _watch = group_proc::net::watch(session, format!("{root}/alive/*"), move |key, up| {
+        if up {
+            let _ = tx.send(key.rsplit('/').next().unwrap_or("").to_owned());
+        }
+    })
+    .expect("watch the bridges' tokens");
+    let until = std::time::Instant::now() + Duration::from_secs(30);
+    let mut seen = std::collections::BTreeSet::new();
+    while !hosts.iter().all(|h| seen.contains(*h)) {
+        let left = until.saturating_duration_since(std::time::Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(host) => seen.insert(host),
+            Err(_) => panic!("the injector never saw the bridges {hosts:?} (saw {seen:?})"),
+        };
+    }
+}
+
 #[test]
 fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() {
     let dir = temp_dir("hosts-garbage");
-    let (file, [a, b, g]) = on_loopback(&dir, "lab-hosts");
+    let (file, [a, b, g], _ports) = on_loopback(&dir, "lab-hosts");
     let reference = dir.join("in-process");
     let out = group_proc()
         .args(["run", "--in-process", "--scenario"])
@@ -254,6 +288,9 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     let mut replay = PeerMessage::empty(3);
     replay.tick = 1;
     let replayed = ("peer/3".to_owned(), wire::encode(&replay, 3, 0));
+    // the injector's puts go only where it knows a subscriber: wait till it knows both
+    // bridges' (they declare them before their liveliness tokens)
+    await_bridges(&injector, &root, &["a", "b"]);
     for (key, frame) in to_a.iter().chain(&to_b).chain([&replayed]) {
         injector
             .put(format!("{root}/{key}"), frame.clone())
@@ -285,7 +322,6 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     assert!(host(&s, "b")["frames_in"].as_u64().expect("count") > 9000);
     assert_agent_exits(&mut agent);
     assert_clean(&run);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Starts paper-lab in real time across the namespaces: robots 1-2 with the
@@ -334,7 +370,9 @@ fn realtime_across(
 #[test]
 fn paper_lab_in_real_time_across_two_network_namespaces() {
     let _one = NETNS.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = netns() else { return };
+    let Some(ns) = netns("paper_lab_in_real_time_across_two_network_namespaces") else {
+        return;
+    };
     let dir = temp_dir("hosts-netns");
     let (mut agent, sup, progress) = realtime_across(&ns, &dir, "20");
     let (s, _) = completed(sup, progress);
@@ -357,13 +395,16 @@ fn paper_lab_in_real_time_across_two_network_namespaces() {
     assert_agent_exits(&mut agent);
     assert_clean(s["service_prefix"].as_str().expect("prefix"));
     drop(ns);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     let _one = NETNS.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = netns() else { return };
+    let Some(ns) =
+        netns("a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers")
+    else {
+        return;
+    };
     let dir = temp_dir("hosts-cut");
     let (mut agent, sup, mut progress) = realtime_across(&ns, &dir, "30");
     // cut at 9 s of the run, restore 3 s later (the run's own progress is the clock)
@@ -423,13 +464,12 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     assert_agent_exits(&mut agent);
     assert_clean(s["service_prefix"].as_str().expect("prefix"));
     drop(ns);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");
-    let (file, [_, _, g]) = on_loopback(&dir, "lab-alone");
+    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-alone");
     let out = group_proc()
         .args(["run", "--until-s", "5", "--scenario"])
         .arg(&file)
@@ -442,13 +482,12 @@ fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
             && err.contains("group_proc host --name b --listen"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     let dir = temp_dir("hosts-bridge-killed");
-    let (file, [_, _, g]) = on_loopback(&dir, "lab-kill");
+    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-kill");
     let mut agent = agent(group_proc(), &g);
     let mut sup = group_proc()
         .args([
@@ -492,5 +531,22 @@ fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     assert!((0..3).all(|k| last(k).abs() < 5.0), "{:#}", s["pairs"]);
     assert_agent_exits(&mut agent);
     assert_clean(s["service_prefix"].as_str().expect("prefix"));
-    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A port the tests hold for a bridge: a socket without SO_REUSEADDR (an outgoing
+/// connection's, another program's) cannot bind it, a listener that binds as Zenoh's do
+/// (with SO_REUSEADDR; std's listener too) can.
+#[test]
+fn a_held_port_is_free_for_the_bridge_and_for_no_one_else() {
+    use socket2::{Domain, SockAddr, Socket, Type};
+    let held = Port::reserve();
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], held.port));
+    let other = Socket::new(Domain::IPV4, Type::STREAM, None).expect("a socket");
+    assert!(
+        other.bind(&SockAddr::from(addr)).is_err(),
+        "port {} was taken by a socket without SO_REUSEADDR",
+        held.port
+    );
+    let listener = std::net::TcpListener::bind(addr).expect("the bridge can listen on it");
+    assert_eq!(listener.local_addr().expect("address").port(), held.port);
 }

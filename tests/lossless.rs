@@ -142,7 +142,6 @@ fn short_runs_have_every_row() {
         assert_eq!(d.code, Some(0), "{}", d.stderr);
         assert_eq!(d.summary()["ticks"], 20);
         assert_eq!(d.rows(), 20);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
 
@@ -221,7 +220,6 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
             for other in [0, 2] {
                 assert_eq!(d.summary()["robots"][other]["alive_at_end"], true, "{what}");
             }
-            let _ = std::fs::remove_dir_all(&dir);
         }
     }
 }

@@ -623,13 +623,9 @@ fn bench_refuses_group_sizes_it_cannot_run() {
 #[test]
 fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     let dir = temp_dir("agent-long-run");
-    let port = |()| {
-        std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .map(|a| format!("tcp/127.0.0.1:{}", a.port()))
-            .unwrap()
-    };
-    let (a, b, agent) = (port(()), port(()), port(()));
+    // held for the test: the agent binds its port with nobody able to take it first
+    let ports = [(); 3].map(|()| integration::Port::reserve());
+    let [a, b, agent] = [0, 1, 2].map(|k| ports[k].endpoint());
     let placement = format!(
         "[placement]\n[[placement.hosts]]\nname = \"a\"\nbridge = \"{a}\"\nrobots = [1, 2]\n\n[[placement.hosts]]\nname = \"b\"\nbridge = \"{b}\"\nagent = \"{agent}\"\nrobots = [3]\n"
     );
@@ -659,5 +655,4 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     }
     let _ = host.kill();
     let _ = host.wait();
-    let _ = std::fs::remove_dir_all(&dir);
 }

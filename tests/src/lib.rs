@@ -54,8 +54,49 @@ pub fn group_proc() -> Command {
     Command::new(bin_dir().join("group_proc"))
 }
 
-/// A fresh, empty folder for one test.
-pub fn temp_dir(name: &str) -> PathBuf {
+/// A test's own folder, removed when the test is done with it (kept, and named on
+/// stderr, when the test fails: what a failed run wrote is the evidence).
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// The folder.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TempDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TempDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            say(&format!("kept {} (the test failed)", self.0.display()));
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A fresh, empty folder for one test, removed when the returned guard goes.
+pub fn temp_dir(name: &str) -> TempDir {
     static N: AtomicU32 = AtomicU32::new(0);
     let dir = std::env::temp_dir().join(format!(
         "formation-test-{name}-{}-{}",
@@ -64,7 +105,56 @@ pub fn temp_dir(name: &str) -> PathBuf {
     ));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("create test folder");
-    dir
+    TempDir(dir)
+}
+
+/// Writes `line` to the terminal even while the test harness captures the test's
+/// output (it captures `print!` and `eprint!`, not the stderr handle itself).
+pub fn say(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}
+
+/// Says that test `test` was skipped and why, where the person running the tests sees it.
+pub fn skip(test: &str, why: &str) {
+    say(&format!("SKIP {test}: {why}"));
+}
+
+/// A TCP port on 127.0.0.1 kept for one test: the socket that holds it is bound (with
+/// SO_REUSEADDR) but never listens, so the kernel hands the port to nobody else — not
+/// to an outgoing connection, not to another `bind` to port 0 — while a Zenoh listener
+/// (which binds with SO_REUSEADDR too) can still take it. Released when dropped.
+#[derive(Debug)]
+pub struct Port {
+    /// The port number.
+    pub port: u16,
+    _socket: socket2::Socket,
+}
+
+impl Port {
+    /// A port of the OS's choice, held.
+    pub fn reserve() -> Port {
+        use socket2::{Domain, SockAddr, Socket, Type};
+        let socket = Socket::new(Domain::IPV4, Type::STREAM, None).expect("a TCP socket");
+        socket.set_reuse_address(true).expect("SO_REUSEADDR");
+        let any = std::net::SocketAddr::from(([127, 0, 0, 1], 0));
+        socket.bind(&SockAddr::from(any)).expect("bind 127.0.0.1:0");
+        let port = socket
+            .local_addr()
+            .ok()
+            .and_then(|a| a.as_socket())
+            .map(|a| a.port())
+            .expect("the bound address");
+        Port {
+            port,
+            _socket: socket,
+        }
+    }
+
+    /// The port as a Zenoh TCP endpoint on 127.0.0.1.
+    pub fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
 }
 
 /// The live children of process `pid`: (pid, command name), from /proc.
