@@ -83,11 +83,10 @@ fn baseline(realtime: bool) -> Baseline {
         .unwrap();
     let wall = started.elapsed();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let b = Baseline {
+    Baseline {
         csv: std::fs::read(out.join("timeseries.csv")).unwrap(),
         wall,
-    };
-    b
+    }
 }
 
 impl Case {
