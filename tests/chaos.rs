@@ -14,7 +14,7 @@
 use integration::{arg_of, children_of, cmdline, group_proc, summary, temp_dir};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
@@ -166,6 +166,8 @@ struct Outcome {
     /// Every pid of the run seen while it went.
     pids: Vec<u32>,
     out: PathBuf,
+    /// The run's folder, removed with the outcome.
+    _dir: integration::TempDir,
 }
 
 fn perform(case: &Case, deadline: Duration) -> Outcome {
@@ -249,6 +251,7 @@ fn perform(case: &Case, deadline: Duration) -> Outcome {
         ended,
         pids,
         out,
+        _dir: dir,
     }
 }
 
@@ -446,7 +449,6 @@ fn faults_at_any_moment_end_cleanly_and_lose_nothing() {
             );
             failures.push(seed);
         }
-        let _ = std::fs::remove_dir_all(o.out.parent().unwrap_or(Path::new("/nonexistent")));
     }
     assert!(failures.is_empty(), "chaos seeds failed: {failures:?}");
 }
