@@ -60,8 +60,8 @@ fn netns_required() -> bool {
 
 /// The namespaces for test `test`, or None where they cannot be made: the test is then
 /// skipped, and says so on the terminal (a passing test's output is not shown).
-fn netns(test: &str) -> Option<group_proc::netns::Netns> {
-    match group_proc::netns::Netns::create() {
+fn netns(test: &str) -> Option<group_proc::hosts::netns::Netns> {
+    match group_proc::hosts::netns::Netns::create() {
         Ok(ns) => Some(ns),
         Err(e) if netns_required() => panic!(
             "the cross-host tests need network namespaces (root, iproute2), and CI=true or \
@@ -231,7 +231,7 @@ fn garbage() -> (Frames, Frames) {
 /// subscribers, so that a frame put from now on reaches them.
 fn await_bridges(session: &zenoh::Session, root: &str, hosts: &[&str]) {
     let (tx, rx) = std::sync::mpsc::channel();
-    let _watch = group_proc::net::watch(session, format!("{root}/alive/*"), move |key, up| {
+    let _watch = group_proc::hosts::net::watch(session, format!("{root}/alive/*"), move |key, up| {
         if up {
             let _ = tx.send(key.rsplit('/').next().unwrap_or("").to_owned());
         }
@@ -265,7 +265,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     let mut agent = agent(group_proc(), &g);
     // the injector: a Zenoh peer of its own, connected to both bridges (it keeps trying
     // until they listen)
-    let injector = group_proc::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
+    let injector = group_proc::hosts::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
     let across = dir.join("across");
     let mut sup = group_proc()
         .args(["run", "--json", "--progress", "lines", "--scenario"])
@@ -327,7 +327,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
 /// Starts paper-lab in real time across the namespaces: robots 1-2 with the
 /// supervisor and the plant in a, robot 3 in b (agent started here, in b).
 fn realtime_across(
-    ns: &group_proc::netns::Netns,
+    ns: &group_proc::hosts::netns::Netns,
     dir: &Path,
     until_s: &str,
 ) -> (Reaped, Child, Progress) {

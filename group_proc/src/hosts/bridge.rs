@@ -56,7 +56,7 @@ pub enum BridgeError {
     Ipc(#[from] IpcError),
     /// Zenoh failed.
     #[error(transparent)]
-    Net(#[from] crate::net::NetError),
+    Net(#[from] crate::hosts::net::NetError),
     /// The process that started this bridge is gone.
     #[error("bridge of host {0}: the process that started it is gone")]
     ParentGone(String),
@@ -217,7 +217,7 @@ fn publisher(
     session: &zenoh::Session,
     key: String,
     reliable_block: bool,
-) -> Result<zenoh::pubsub::Publisher<'static>, crate::net::NetError> {
+) -> Result<zenoh::pubsub::Publisher<'static>, crate::hosts::net::NetError> {
     use zenoh::qos::CongestionControl;
     session
         .declare_publisher(key.clone())
@@ -230,7 +230,7 @@ fn publisher(
         })
         .express(true)
         .wait()
-        .map_err(|e| crate::net::NetError::Key {
+        .map_err(|e| crate::hosts::net::NetError::Key {
             what: "declare publisher",
             key,
             detail: e.to_string(),
@@ -321,7 +321,7 @@ pub fn run(
         .iter()
         .map(|h| h.bridge.clone())
         .collect();
-    let session = crate::net::open(
+    let session = crate::hosts::net::open(
         std::slice::from_ref(&me.bridge),
         &connect,
         placement.lease_ms,
@@ -350,7 +350,7 @@ pub fn run(
         resend: &resend,
     };
     let listening = Listening::declare(&link)?;
-    let token = crate::net::token(&session, keys::alive(run, &me.name))?;
+    let token = crate::hosts::net::token(&session, keys::alive(run, &me.name))?;
 
     let Listening {
         frames,
@@ -432,7 +432,7 @@ impl Listening {
         for (k, route) in link.plan.inbound.iter().enumerate() {
             let tx = tx.clone();
             let c = Arc::clone(counters);
-            subscribers.push(crate::net::subscribe(session, route.key(run), move |b| {
+            subscribers.push(crate::hosts::net::subscribe(session, route.key(run), move |b| {
                 if tx.try_send(Inbound::Frame(k, b)).is_err() {
                     c.stale.fetch_add(1, Ordering::Relaxed);
                 }
@@ -442,7 +442,7 @@ impl Listening {
             for (k, h) in link.placement.hosts.iter().enumerate().skip(1) {
                 let tx = events_tx.clone();
                 let key = keys::stats(run, &h.name);
-                subscribers.push(crate::net::subscribe(session, key, move |b| {
+                subscribers.push(crate::hosts::net::subscribe(session, key, move |b| {
                     let _ = tx.send(Inbound::Stats(k, b));
                 })?);
             }
@@ -454,7 +454,7 @@ impl Listening {
             .map(|h| h.name.clone())
             .collect();
         let alive_key = format!("{}/alive/*", keys::run(run));
-        let liveliness = crate::net::watch(session, alive_key, move |key, up| {
+        let liveliness = crate::hosts::net::watch(session, alive_key, move |key, up| {
             let name = key.rsplit('/').next().unwrap_or("");
             if let Some(k) = names.iter().position(|n| n == name) {
                 let _ = events_tx.send(Inbound::Host(k, up));
@@ -1093,7 +1093,7 @@ mod tests {
     use super::*;
 
     fn lab_across_two_hosts() -> Scenario {
-        let mut s = crate::scenarios::load("paper-lab").expect("paper-lab");
+        let mut s = crate::running::scenarios::load("paper-lab").expect("paper-lab");
         s.placement = Some(Placement {
             hosts: vec![
                 shared_types::placement::Host {
