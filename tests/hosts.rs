@@ -231,12 +231,13 @@ fn garbage() -> (Frames, Frames) {
 /// subscribers, so that a frame put from now on reaches them.
 fn await_bridges(session: &zenoh::Session, root: &str, hosts: &[&str]) {
     let (tx, rx) = std::sync::mpsc::channel();
-    let _watch = group_proc::hosts::net::watch(session, format!("{root}/alive/*"), move |key, up| {
-        if up {
-            let _ = tx.send(key.rsplit('/').next().unwrap_or("").to_owned());
-        }
-    })
-    .expect("watch the bridges' tokens");
+    let _watch =
+        group_proc::hosts::net::watch(session, format!("{root}/alive/*"), move |key, up| {
+            if up {
+                let _ = tx.send(key.rsplit('/').next().unwrap_or("").to_owned());
+            }
+        })
+        .expect("watch the bridges' tokens");
     let until = std::time::Instant::now() + Duration::from_secs(30);
     let mut seen = std::collections::BTreeSet::new();
     while !hosts.iter().all(|h| seen.contains(*h)) {

@@ -432,11 +432,15 @@ impl Listening {
         for (k, route) in link.plan.inbound.iter().enumerate() {
             let tx = tx.clone();
             let c = Arc::clone(counters);
-            subscribers.push(crate::hosts::net::subscribe(session, route.key(run), move |b| {
-                if tx.try_send(Inbound::Frame(k, b)).is_err() {
-                    c.stale.fetch_add(1, Ordering::Relaxed);
-                }
-            })?);
+            subscribers.push(crate::hosts::net::subscribe(
+                session,
+                route.key(run),
+                move |b| {
+                    if tx.try_send(Inbound::Frame(k, b)).is_err() {
+                        c.stale.fetch_add(1, Ordering::Relaxed);
+                    }
+                },
+            )?);
         }
         if link.plan.host == 0 {
             for (k, h) in link.placement.hosts.iter().enumerate().skip(1) {
