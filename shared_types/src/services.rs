@@ -105,35 +105,145 @@ pub fn supervisor_event(prefix: &RunPrefix) -> String {
     format!("{prefix}/event/supervisor")
 }
 
-/// Event ids used on the event services.
-pub mod event_ids {
-    /// Cmd event: robot i has published its command (id = i, 1..=64).
-    pub fn cmd(robot: u32) -> usize {
-        robot as usize
+/// The three event services and what each notification on them means. Each service
+/// has its own listener and its own ids; [`event_ids`] are the numbers on the wire,
+/// these enums what a listener makes of them (an id no variant has is ignored by the
+/// listener explicitly).
+pub mod wake {
+    use crate::MAX_ROBOTS;
+
+    /// On `event/cmd`, which the plant (and a bridge) listens to.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum PlantWake {
+        /// Robot i has published its command (id = i, 1..=64).
+        Command(u32),
+        /// Robot i has created all its ports (id = 64 + i).
+        Ready(u32),
+        /// The supervisor published a control message (id 200).
+        Control,
+        /// The supervisor acknowledged recorded rows (id 201).
+        Ack,
     }
-    /// Cmd event: robot i has created all its ports (id = 64 + i).
-    pub fn ready(robot: u32) -> usize {
-        64 + robot as usize
+
+    impl PlantWake {
+        /// The id on the wire.
+        pub const fn id(self) -> usize {
+            match self {
+                PlantWake::Command(i) => i as usize,
+                PlantWake::Ready(i) => MAX_ROBOTS + i as usize,
+                PlantWake::Control => 200,
+                PlantWake::Ack => 201,
+            }
+        }
+
+        /// What an id means, if anything.
+        pub fn from_id(id: usize) -> Option<Self> {
+            let robot = |k: usize| (1..=MAX_ROBOTS).contains(&k).then_some(k as u32);
+            match id {
+                200 => Some(PlantWake::Control),
+                201 => Some(PlantWake::Ack),
+                _ if id <= MAX_ROBOTS => robot(id).map(PlantWake::Command),
+                _ => id
+                    .checked_sub(MAX_ROBOTS)
+                    .and_then(robot)
+                    .map(PlantWake::Ready),
+            }
+        }
+    }
+
+    /// On `event/tick`, which every robot listens to.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum RobotWake {
+        /// The plant published a new tick's state (id 0).
+        Tick,
+        /// The supervisor acknowledged recorded rows (id 201).
+        Ack,
+    }
+
+    impl RobotWake {
+        /// The id on the wire.
+        pub const fn id(self) -> usize {
+            match self {
+                RobotWake::Tick => 0,
+                RobotWake::Ack => 201,
+            }
+        }
+    }
+
+    /// On `event/supervisor`, which the supervisor listens to.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum SupervisorWake {
+        /// The plant ran the last tick (id 1).
+        Done,
+        /// The plant waits at a barrier for the supervisor's release (id 2).
+        Barrier,
+        /// The plant is half a window of ticks ahead of the rows recorded (or waits at
+        /// the window's end, or for the last row): drain and acknowledge now (id 3).
+        Progress,
+        /// Every robot is ready and the plant starts ticking (id 4).
+        Started,
+    }
+
+    impl SupervisorWake {
+        /// Every variant.
+        pub const ALL: [SupervisorWake; 4] = [
+            SupervisorWake::Done,
+            SupervisorWake::Barrier,
+            SupervisorWake::Progress,
+            SupervisorWake::Started,
+        ];
+
+        /// The id on the wire.
+        pub const fn id(self) -> usize {
+            match self {
+                SupervisorWake::Done => 1,
+                SupervisorWake::Barrier => 2,
+                SupervisorWake::Progress => 3,
+                SupervisorWake::Started => 4,
+            }
+        }
+
+        /// What an id means, if anything.
+        pub fn from_id(id: usize) -> Option<Self> {
+            Self::ALL.into_iter().find(|w| w.id() == id)
+        }
+    }
+}
+
+/// The ids the senders notify with, named after what they mean ([`wake`]).
+pub mod event_ids {
+    use super::wake::{PlantWake, RobotWake, SupervisorWake};
+
+    /// Cmd event: robot i has published its command.
+    pub const fn cmd(robot: u32) -> usize {
+        PlantWake::Command(robot).id()
+    }
+    /// Cmd event: robot i has created all its ports.
+    pub const fn ready(robot: u32) -> usize {
+        PlantWake::Ready(robot).id()
     }
     /// Which robot a ready id names, if it is one.
     pub fn ready_robot(id: usize) -> Option<u32> {
-        (65..=128).contains(&id).then(|| (id - 64) as u32)
+        match PlantWake::from_id(id) {
+            Some(PlantWake::Ready(i)) => Some(i),
+            _ => None,
+        }
     }
     /// Tick event: the plant published a new tick's state.
-    pub const TICK: usize = 0;
+    pub const TICK: usize = RobotWake::Tick.id();
     /// Supervisor event: the plant ran the last tick.
-    pub const DONE: usize = 1;
-    /// Supervisor event: the plant waits at a barrier for the supervisor's release.
-    pub const BARRIER: usize = 2;
-    /// Supervisor event: the plant is half a window of ticks ahead of the rows recorded
-    /// (or waits at the window's end, or for the last row): drain and acknowledge now.
-    pub const PROGRESS: usize = 3;
-    /// Supervisor event: every robot is ready and the plant starts ticking.
-    pub const STARTED: usize = 4;
-    /// Cmd event: the supervisor published a control message for the plant.
-    pub const CONTROL: usize = 200;
+    pub const DONE: usize = SupervisorWake::Done.id();
+    /// Supervisor event: the plant waits at a barrier.
+    pub const BARRIER: usize = SupervisorWake::Barrier.id();
+    /// Supervisor event: drain and acknowledge now.
+    pub const PROGRESS: usize = SupervisorWake::Progress.id();
+    /// Supervisor event: the plant starts ticking.
+    pub const STARTED: usize = SupervisorWake::Started.id();
+    /// Cmd event: a control message for the plant.
+    pub const CONTROL: usize = PlantWake::Control.id();
     /// Cmd and tick events: the supervisor acknowledged recorded rows.
-    pub const ACK: usize = 201;
+    pub const ACK: usize = PlantWake::Ack.id();
+    const _: () = assert!(ACK == RobotWake::Ack.id());
 }
 
 /// First host's bridge → supervisor: [`BridgeStatus`](crate::messages::BridgeStatus).
@@ -235,6 +345,26 @@ pub mod node_names {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_wake_round_trips_through_its_id_and_stray_ids_mean_nothing() {
+        use wake::*;
+        for i in 1..=crate::MAX_ROBOTS as u32 {
+            for w in [PlantWake::Command(i), PlantWake::Ready(i)] {
+                assert_eq!(PlantWake::from_id(w.id()), Some(w));
+            }
+        }
+        for w in [PlantWake::Control, PlantWake::Ack] {
+            assert_eq!(PlantWake::from_id(w.id()), Some(w));
+        }
+        for stray in [0, 129, 199, 202, 255] {
+            assert_eq!(PlantWake::from_id(stray), None, "{stray}");
+        }
+        for w in SupervisorWake::ALL {
+            assert_eq!(SupervisorWake::from_id(w.id()), Some(w));
+        }
+        assert_eq!(SupervisorWake::from_id(0), None);
+    }
 
     #[test]
     fn prefixes_are_checked() {

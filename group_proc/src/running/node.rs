@@ -10,6 +10,7 @@ use shared_types::messages::{
     BridgeStatus, ControlKind, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
     RobotTelemetry, VelocityCommand,
 };
+use shared_types::services::wake::SupervisorWake;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport};
 use std::time::Duration;
@@ -117,12 +118,13 @@ impl SupervisorNode {
         Ok(n)
     }
 
-    /// Blocks until a process notifies the supervisor or `timeout` passes; returns the
-    /// event ids that arrived (`event_ids::DONE`, `BARRIER`).
-    pub fn wait(&self, timeout: Duration) -> Result<Vec<usize>, IpcError> {
-        let mut ids = Vec::new();
-        self.wake.wait_ids(timeout, |id| ids.push(id))?;
-        Ok(ids)
+    /// Blocks until a process notifies the supervisor or `timeout` passes; returns what
+    /// the notifications that arrived mean (ids no [`SupervisorWake`] has are dropped).
+    pub fn wait(&self, timeout: Duration) -> Result<Vec<SupervisorWake>, IpcError> {
+        let mut woke = Vec::new();
+        self.wake
+            .wait_ids(timeout, |id| woke.extend(SupervisorWake::from_id(id)))?;
+        Ok(woke)
     }
 
     fn control(&self, kind: ControlKind, robot: u32, tick: u64) -> Result<(), IpcError> {

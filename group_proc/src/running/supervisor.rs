@@ -30,7 +30,7 @@ use crate::running::procs::{
 };
 use crate::running::record::Recorder;
 use shared_types::scenario::{Event, Scenario, ScenarioError};
-use shared_types::services::{event_ids, RunPrefix};
+use shared_types::services::{wake::SupervisorWake, RunPrefix};
 use shared_types::transport::{self, IpcError};
 use std::collections::{BTreeMap, VecDeque};
 use std::io::IsTerminal;
@@ -401,11 +401,11 @@ impl Supervision<'_> {
         self.progress
             .show(recorder, self.scenario.dt_s, self.opts.realtime);
         let woke = self.node.wait(DRAIN_PERIOD)?;
-        if woke.contains(&event_ids::PROGRESS) {
+        if woke.contains(&SupervisorWake::Progress) {
             self.node.drain(recorder)?;
             self.acknowledge(recorder, true)?;
         }
-        if woke.contains(&event_ids::BARRIER) {
+        if woke.contains(&SupervisorWake::Barrier) {
             self.serve_barrier(recorder)?;
         }
         Ok(None)
