@@ -54,20 +54,201 @@ struct Running {
     dynamic: Dynamic,
 }
 
+/// The laws of the two layers and the fixed numbers they need (model.md §5–§10). Kept
+/// apart from the robot's changing state so that a layer can read them while it updates
+/// [`Running`].
+#[derive(Debug, Clone)]
+struct Laws {
+    dt: f64,
+    /// The slot f_i in the structure frame, m.
+    f: Vec2,
+    compensation: bool,
+    hold_speed: f64,
+    link_timeout_s: f64,
+    estimator: Estimator,
+    governor: Governor,
+    kinematic: Kinematic,
+}
+
+/// What robot i hears at tick k (model.md §16 steps 1–2).
+#[derive(Debug, Clone)]
+struct Heard {
+    /// The hardware clock c_i, s.
+    clock: f64,
+    /// The synchronized clock τ_i, s.
+    tau: f64,
+    /// Bit j − 1: the link j → i is alive.
+    links_alive: u64,
+    /// The live neighbours' newest messages; empty unless the group layer runs.
+    live: Vec<Delivered>,
+}
+
+/// The reference of tick k (model.md §16 step 4).
+#[derive(Debug, Clone, Copy)]
+struct RefNow {
+    /// Reference time: τ_i − t_start, or the virtual time λ_i with formation feedback.
+    time: f64,
+    /// λ̇_i (1 without formation feedback).
+    rate: f64,
+    /// ξ_d and ξ̇_d at that time (the rate scaled by λ̇_i).
+    sample: RefSample,
+}
+
+/// What the layers decide at tick k (model.md §16 steps 5–7): the values the messages
+/// report and the integrators of step 8 take.
+#[derive(Debug, Clone, Copy)]
+struct Decision {
+    /// The robot's own slot r_id, m.
+    slot: Vec2,
+    /// The reference point L2 tracks: p_i, or the slot itself without the group layer.
+    target: Vec2,
+    /// θ_r, v_r, ω_r.
+    track: TrackRef,
+    /// The kinematic demand u_k.
+    uk: KinematicDemand,
+    /// The dynamic controller's command, before the finiteness check.
+    cmd: Command,
+    /// ξ̇_i (the reference's own rate without the group layer).
+    xi_dot: Xi,
+    /// The tracking error e_i = r_i − r_id, m.
+    e: Vec2,
+    /// u_i, the reference point's velocity, m/s.
+    u: Vec2,
+}
+
+impl Laws {
+    /// L1 then L2 (model.md §6, §7, §9, §10): the estimator's rate from the neighbours'
+    /// estimates, the governor's reference point, its heading, the command.
+    fn group_layer(
+        &self,
+        run: &mut Running,
+        state: &PlantState,
+        r: &RefSample,
+        heard: &Heard,
+    ) -> Decision {
+        let pos = Vec2::new(state.x, state.y);
+        let limited = state.flags & LIMITED_LINEAR != 0;
+        let neighbours = self.neighbour_estimates(&run.history, heard);
+        let xi_dot = self.estimator.rate(&run.xi, r, &neighbours);
+        let s = slot(&run.xi, &self.f);
+        let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
+        let e = pos - s;
+        // a neighbour that is still driving back to its slot is not waited for
+        let e_hat: Vec<Vec2> = heard
+            .live
+            .iter()
+            .filter(|d| d.msg.flags & REJOINING == 0)
+            .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]))
+            .collect();
+        let u = if run.governor.returning {
+            self.governor.returning(&mut run.governor, &e, &s, &s_rate)
+        } else {
+            self.governor
+                .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited)
+        };
+        let track = run
+            .heading
+            .step(&u, s_rate.norm(), run.xi.theta, self.hold_speed, self.dt);
+        let target = run.governor.p;
+        let (uk, cmd) = self.track(run, &pos, state, &target, &track);
+        Decision {
+            slot: s,
+            target,
+            track,
+            uk,
+            cmd,
+            xi_dot,
+            e,
+            u,
+        }
+    }
+
+    /// ξ̂_j of every live neighbour: its newest estimate, compared at the instant it
+    /// was sent when delay compensation is on (model.md §6).
+    fn neighbour_estimates(&self, history: &History, heard: &Heard) -> Vec<Xi> {
+        heard
+            .live
+            .iter()
+            .map(|d| {
+                let xj = Xi::from_array(d.msg.xi);
+                if self.compensation {
+                    let age = (heard.tau - d.msg.tau_s).clamp(0.0, self.link_timeout_s);
+                    history.compensate(&xj, age / self.dt)
+                } else {
+                    xj
+                }
+            })
+            .collect()
+    }
+
+    /// L2 alone on the robot's own clock-based slot, no neighbours (`tracking-only`), or
+    /// the slot's velocities through the inverse model with no feedback at all
+    /// (`feedforward`); model.md §7, §10.
+    fn own_slot_layer(
+        &self,
+        run: &mut Running,
+        state: &PlantState,
+        r: &RefSample,
+        feedforward: bool,
+    ) -> Decision {
+        let pos = Vec2::new(state.x, state.y);
+        let (s, s_rate) = own_slot(r, &self.f);
+        run.xi = r.xi;
+        run.governor.p = s;
+        let track = run
+            .heading
+            .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, self.dt);
+        let (uk, cmd) = if feedforward {
+            let uk = KinematicDemand {
+                v: track.v,
+                w: track.omega,
+            };
+            (uk, run.dynamic.feedforward(uk, self.dt))
+        } else {
+            self.track(run, &pos, state, &s, &track)
+        };
+        Decision {
+            slot: s,
+            target: s,
+            track,
+            uk,
+            cmd,
+            xi_dot: r.xi_dot,
+            e: pos - s,
+            u: s_rate,
+        }
+    }
+
+    /// L2 on a reference point: kinematic gains (held while the slot stands), kinematic
+    /// demand, dynamic command.
+    fn track(
+        &self,
+        run: &mut Running,
+        pos: &Vec2,
+        state: &PlantState,
+        target: &Vec2,
+        track: &TrackRef,
+    ) -> (KinematicDemand, Command) {
+        if track.moving {
+            run.gains = self.kinematic.gains(track);
+        }
+        let uk = self
+            .kinematic
+            .demand(pos, state.theta, target, track, &run.gains);
+        let cmd = run.dynamic.command(uk, state.v, state.omega, self.dt);
+        (uk, cmd)
+    }
+}
+
 /// One robot: its parameters and its state between ticks.
 #[derive(Debug, Clone)]
 pub struct Robot {
     id: u32,
     mode: ControlMode,
-    dt: f64,
     t_start: f64,
-    f: Vec2,
-    compensation: bool,
-    hold_speed: f64,
+    laws: Laws,
     reference: Reference,
-    estimator: Estimator,
-    governor: Governor,
-    kinematic: Kinematic,
+    /// The dynamic controller every run of the robot starts from (no history).
     dynamic: Dynamic,
     clock: HardwareClock,
     sync: ClockSync,
@@ -98,6 +279,25 @@ fn poison_tick(id: u32) -> Option<u64> {
     tick.trim().parse().ok()
 }
 
+/// Robot `id`'s incoming links, with their link models, seeded from the scenario.
+fn inbox_of(scenario: &Scenario, id: u32) -> Inbox {
+    let links: Vec<(u32, LinkModel)> = scenario
+        .neighbours(id)
+        .into_iter()
+        .map(|j| {
+            let l = scenario.link_model(j, id);
+            let model = LinkModel {
+                delay_ticks: l.delay_ticks,
+                jitter_ticks: l.jitter_ticks,
+                loss: l.loss,
+                timeout_s: l.timeout_s,
+            };
+            (j, model)
+        })
+        .collect();
+    Inbox::new(id, &links, scenario.links.timeout_s, scenario.seed)
+}
+
 impl Robot {
     /// Robot `id` of `scenario`.
     pub fn new(scenario: &Scenario, id: u32) -> Result<Self, RobotError> {
@@ -106,25 +306,29 @@ impl Robot {
         let base = scenario.base_of(id);
         let links = &scenario.links;
         let sync = &scenario.sync;
+        let f = scenario.slot(id);
         Ok(Self {
             id,
             mode: scenario.control,
-            dt: scenario.dt_s,
             t_start: scenario.t_start_s,
-            f: Vec2::new(scenario.slot(id)[0], scenario.slot(id)[1]),
-            compensation: links.compensation,
-            hold_speed: g.hold_speed_mps,
+            laws: Laws {
+                dt: scenario.dt_s,
+                f: Vec2::new(f[0], f[1]),
+                compensation: links.compensation,
+                hold_speed: g.hold_speed_mps,
+                link_timeout_s: links.timeout_s,
+                estimator: Estimator { gamma: g.gamma },
+                governor: Governor {
+                    alpha: g.alpha,
+                    k_ij: g.k_ij,
+                    u_max: 0.8 * base.v_max_mps,
+                },
+                kinematic: Kinematic {
+                    zeta: g.zeta,
+                    g: g.g,
+                },
+            },
             reference: Reference::new(&scenario.trajectory),
-            estimator: Estimator { gamma: g.gamma },
-            governor: Governor {
-                alpha: g.alpha,
-                k_ij: g.k_ij,
-                u_max: 0.8 * base.v_max_mps,
-            },
-            kinematic: Kinematic {
-                zeta: g.zeta,
-                g: g.g,
-            },
             dynamic: Dynamic::new(g.k_v, g.k_w, base.model()),
             clock: HardwareClock {
                 offset_s: spec.clock_offset_s,
@@ -136,25 +340,7 @@ impl Robot {
                 sync.kappa_s,
                 MAX_ROBOTS,
             ),
-            inbox: Inbox::new(
-                id,
-                &scenario
-                    .neighbours(id)
-                    .into_iter()
-                    .map(|j| {
-                        let l = scenario.link_model(j, id);
-                        let model = LinkModel {
-                            delay_ticks: l.delay_ticks,
-                            jitter_ticks: l.jitter_ticks,
-                            loss: l.loss,
-                            timeout_s: l.timeout_s,
-                        };
-                        (j, model)
-                    })
-                    .collect::<Vec<_>>(),
-                links.timeout_s,
-                scenario.seed,
-            ),
+            inbox: inbox_of(scenario, id),
             feedback: (g.kappa > 0.0 && scenario.control == ControlMode::Full)
                 .then(|| FormationFeedback::new(g.kappa, g.gamma, links.timeout_s)),
             started: false,
@@ -181,174 +367,186 @@ impl Robot {
 
     /// One tick k: model.md §16 steps 1–8.
     pub fn step(&mut self, state: &PlantState) -> TickOutput {
-        let dt = self.dt;
+        self.notice_cut_off(state);
+        // 1–2. clocks, messages, liveness, clock sync
+        let heard = self.hear(state);
+        // 3. start check
+        self.started |= heard.tau >= self.t_start;
+        // A restarted process (first tick > 0) with neighbours rejoins from their
+        // estimates; until the first of them arrives it holds its base still.
+        if self.must_rejoin(state.tick) {
+            if heard.live.is_empty() {
+                return self.waiting(state, &heard);
+            }
+            self.rejoin(state, heard.tau, &heard.live);
+        }
+        // 4. reference
+        let r = self.reference_now(heard.tau, &heard.live);
+        let mut run = match self.running.take() {
+            Some(run) => run,
+            None => self.first_run(state, &r.sample),
+        };
+        if self.poison_at == Some(state.tick) {
+            run.xi = Xi::new(f64::NAN, f64::NAN, f64::NAN);
+        }
+        // 5–7, by control mode
+        let decision = match self.mode {
+            ControlMode::Full => self.laws.group_layer(&mut run, state, &r.sample, &heard),
+            ControlMode::TrackingOnly => {
+                self.laws.own_slot_layer(&mut run, state, &r.sample, false)
+            }
+            ControlMode::Feedforward => self.laws.own_slot_layer(&mut run, state, &r.sample, true),
+        };
+        // 7. messages of tick k
+        let peer = self.peer_message(state.tick, &heard, &r, &run, &decision);
+        let cmd = safe_command(state.tick, self.id, decision.cmd);
+        let telemetry = self.telemetry(state.tick, &heard, &r, &run, &decision, &cmd);
+        // 8. advance the integrators
+        self.advance(&mut run, &decision, r.rate);
+        self.running = Some(run);
+        TickOutput {
+            cmd,
+            peer: Some(peer),
+            telemetry,
+        }
+    }
+
+    /// Cut off from the plant (across hosts: a link outage) long enough for its watchdog
+    /// to brake the base: the robot's own state is stale and it stands behind its slot,
+    /// so it rejoins the group as a restarted process does (model.md §14).
+    fn notice_cut_off(&mut self, state: &PlantState) {
         let k = state.tick;
-        // Cut off from the plant (across hosts: a link outage) long enough for its
-        // watchdog to brake the base: the robot's own state is stale and it stands
-        // behind its slot, so it rejoins the group as a restarted process does.
         if self.last_tick.is_some_and(|l| k > l + 1) && state.flags & WATCHDOG != 0 {
             self.running = None;
         }
         self.last_tick = Some(k);
-        // 1. own clocks, then the messages due at k, stamped on delivery
+    }
+
+    /// Steps 1–2 of model.md §16: the clocks, the messages due at k (stamped on
+    /// delivery), link liveness, then the clock-sync step (it takes effect next tick).
+    fn hear(&mut self, state: &PlantState) -> Heard {
         let clock = self.clock.read(state.t_s);
         let tau = self.sync.tau(clock);
         let (me, sync, feedback) = (self.id, &mut self.sync, &mut self.feedback);
-        self.inbox.deliver(k, clock, tau, |d| {
+        self.inbox.deliver(state.tick, clock, tau, |d| {
             sync.observe(me, &d.msg, d.arrival_clock_s);
             if let Some(f) = feedback.as_mut() {
                 f.merge(&d.msg);
             }
         });
-        // 2. link liveness, then the clock-sync step (it takes effect next tick)
         let heard: Vec<Delivered> = self.inbox.live(clock).copied().collect();
         let links_alive = heard
             .iter()
             .fold(0u64, |bits, d| bits | 1 << (d.msg.from - 1));
         let offsets: Vec<(u32, f64)> = heard.iter().map(|d| (d.msg.from, d.msg.offset_s)).collect();
-        self.sync.step(&offsets, dt);
+        self.sync.step(&offsets, self.laws.dt);
         let live = if self.mode == ControlMode::Full {
             heard
         } else {
             Vec::new()
         };
-        // 3. start check
-        self.started |= tau >= self.t_start;
-        // A restarted process (first tick > 0) with neighbours rejoins from their
-        // estimates; until the first of them arrives it holds its base still.
-        if self.running.is_none()
-            && k > 0
-            && self.mode == ControlMode::Full
-            && self.inbox.has_links()
-        {
-            if live.is_empty() {
-                return self.waiting(state, clock, tau, links_alive);
-            }
-            self.rejoin(state, tau, &live);
+        Heard {
+            clock,
+            tau,
+            links_alive,
+            live,
         }
-        // 4. reference, at τ_i − t_start, or at the virtual time λ_i with formation feedback
-        let (ref_time, lambda_dot, r) = match &self.feedback {
+    }
+
+    /// Whether this tick finds a group to rejoin: no memory yet although the run is
+    /// under way (a restarted process, or one cut off), in `full` mode, with neighbours.
+    fn must_rejoin(&self, k: u64) -> bool {
+        self.running.is_none() && k > 0 && self.mode == ControlMode::Full && self.inbox.has_links()
+    }
+
+    /// ξ_d and ξ̇_d at τ_i − t_start, or at the virtual time λ_i with formation feedback
+    /// (model.md §4, §7).
+    fn reference_now(&self, tau: f64, live: &[Delivered]) -> RefNow {
+        match &self.feedback {
             Some(f) => {
-                let rate = f.rate(self.started, tau, &live);
-                let mut r = self.reference.sample(f.lambda);
-                r.xi_dot = r.xi_dot.scale(rate);
-                r.v *= rate;
-                (f.lambda, rate, r)
+                let rate = f.rate(self.started, tau, live);
+                let mut sample = self.reference.sample(f.lambda);
+                sample.xi_dot = sample.xi_dot.scale(rate);
+                sample.v *= rate;
+                RefNow {
+                    time: f.lambda,
+                    rate,
+                    sample,
+                }
             }
-            None => (
-                tau - self.t_start,
-                1.0,
-                self.reference.sample(tau - self.t_start),
-            ),
-        };
-
-        let pos = Vec2::new(state.x, state.y);
-        let run = self.running.get_or_insert_with(|| {
-            let xi = r.xi;
-            Running {
-                xi,
-                history: History::new(self.inbox.timeout_s(), dt, xi),
-                governor: GovernorState::at(slot(&xi, &self.f)),
-                heading: HeadingRef::new(state.theta),
-                gains: KinematicGains::default(),
-                dynamic: self.dynamic,
-            }
-        });
-
-        if self.poison_at == Some(k) {
-            run.xi = Xi::new(f64::NAN, f64::NAN, f64::NAN);
+            None => RefNow {
+                time: tau - self.t_start,
+                rate: 1.0,
+                sample: self.reference.sample(tau - self.t_start),
+            },
         }
-        let limited = state.flags & LIMITED_LINEAR != 0;
-        // 5–7, by control mode
-        let (own_slot, target, track, uk, cmd, xi_dot, e, u) = match self.mode {
-            ControlMode::Full => {
-                let neighbours: Vec<Xi> = live
-                    .iter()
-                    .map(|d| {
-                        let xj = Xi::from_array(d.msg.xi);
-                        if self.compensation {
-                            let age = (tau - d.msg.tau_s).clamp(0.0, self.inbox.timeout_s());
-                            run.history.compensate(&xj, age / dt)
-                        } else {
-                            xj
-                        }
-                    })
-                    .collect();
-                let xi_dot = self.estimator.rate(&run.xi, &r, &neighbours);
-                let s = slot(&run.xi, &self.f);
-                let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
-                let e = pos - s;
-                // a neighbour that is still driving back to its slot is not waited for
-                let e_hat: Vec<Vec2> = live
-                    .iter()
-                    .filter(|d| d.msg.flags & REJOINING == 0)
-                    .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]))
-                    .collect();
-                let u = if run.governor.returning {
-                    self.governor.returning(&mut run.governor, &e, &s, &s_rate)
-                } else {
-                    self.governor
-                        .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited)
-                };
-                let track = run
-                    .heading
-                    .step(&u, s_rate.norm(), run.xi.theta, self.hold_speed, dt);
-                let target = run.governor.p;
-                let (uk, cmd) = track_with(&self.kinematic, run, &pos, state, &target, &track, dt);
-                (s, target, track, uk, cmd, xi_dot, e, u)
-            }
-            // L2 on the robot's own clock-based slot, without neighbours
-            ControlMode::TrackingOnly | ControlMode::Feedforward => {
-                let (s, s_rate) = own_slot(&r, &self.f);
-                run.xi = r.xi;
-                run.governor.p = s;
-                let track =
-                    run.heading
-                        .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, dt);
-                let (uk, cmd) = if self.mode == ControlMode::TrackingOnly {
-                    track_with(&self.kinematic, run, &pos, state, &s, &track, dt)
-                } else {
-                    // the slot's velocities through the inverse model, no feedback
-                    let uk = KinematicDemand {
-                        v: track.v,
-                        w: track.omega,
-                    };
-                    (uk, run.dynamic.feedforward(uk, dt))
-                };
-                (s, s, track, uk, cmd, r.xi_dot, pos - s, s_rate)
-            }
-        };
+    }
 
-        // 7. messages of tick k
+    /// The memory of a first tick (model.md §16, initial values): ξ_i on the reference,
+    /// p_i on the slot, θ_r(−1) the robot's own heading, u_k(−1) = 0.
+    fn first_run(&self, state: &PlantState, r: &RefSample) -> Running {
+        let xi = r.xi;
+        Running {
+            xi,
+            history: History::new(self.laws.link_timeout_s, self.laws.dt, xi),
+            governor: GovernorState::at(slot(&xi, &self.laws.f)),
+            heading: HeadingRef::new(state.theta),
+            gains: KinematicGains::default(),
+            dynamic: self.dynamic,
+        }
+    }
+
+    /// Peer message k (model.md §16 step 7): stamps, ξ_i, ξ̇_i, e_i, λ_i, the error
+    /// table, and the echo of every neighbour's newest message.
+    fn peer_message(
+        &mut self,
+        k: u64,
+        heard: &Heard,
+        r: &RefNow,
+        run: &Running,
+        d: &Decision,
+    ) -> PeerMessage {
         let mut peer = PeerMessage::empty(self.id);
         peer.tick = k;
         peer.flags = if self.started { STARTED } else { 0 }
             | if run.governor.returning { REJOINING } else { 0 };
-        peer.clock_s = clock;
-        peer.tau_s = tau;
+        peer.clock_s = heard.clock;
+        peer.tau_s = heard.tau;
         peer.offset_s = self.sync.correction_s();
         peer.xi = run.xi.to_array();
-        peer.xi_dot = xi_dot.to_array();
-        peer.e = [e.x, e.y];
-        peer.lambda_s = ref_time;
-        peer.lambda_dot = lambda_dot;
+        peer.xi_dot = d.xi_dot.to_array();
+        peer.e = [d.e.x, d.e.y];
+        peer.lambda_s = r.time;
+        peer.lambda_dot = r.rate;
         if let Some(f) = self.feedback.as_mut() {
-            f.refresh_own(self.id, tau, e.norm());
+            f.refresh_own(self.id, heard.tau, d.e.norm());
             peer.errors = *f.table();
         }
         for j in 1..=MAX_ROBOTS as u32 {
-            if let Some(d) = self.inbox.newest(j) {
+            if let Some(n) = self.inbox.newest(j) {
                 peer.echoes[j as usize - 1] = Echo {
                     valid: 1,
                     reserved: 0,
-                    sent_clock_s: d.msg.clock_s,
-                    received_clock_s: d.arrival_clock_s,
+                    sent_clock_s: n.msg.clock_s,
+                    received_clock_s: n.arrival_clock_s,
                 };
             }
         }
-        let cmd = safe_command(k, self.id, cmd);
-        let telemetry = RobotTelemetry {
-            links_alive,
+        peer
+    }
+
+    /// Telemetry k, for the supervisor's metrics.
+    fn telemetry(
+        &self,
+        k: u64,
+        heard: &Heard,
+        r: &RefNow,
+        run: &Running,
+        d: &Decision,
+        cmd: &VelocityCommand,
+    ) -> RobotTelemetry {
+        RobotTelemetry {
+            links_alive: heard.links_alive,
             tick: k,
             robot: self.id,
             flags: if self.started { TELEMETRY_STARTED } else { 0 }
@@ -357,35 +555,33 @@ impl Robot {
                 } else {
                     0
                 },
-            clock_s: clock,
-            tau_s: tau,
-            lambda_s: ref_time,
-            x_ref: target.x,
-            y_ref: target.y,
-            theta_ref: track.theta,
-            u_kv: uk.v,
-            u_kw: uk.w,
+            clock_s: heard.clock,
+            tau_s: heard.tau,
+            lambda_s: r.time,
+            x_ref: d.target.x,
+            y_ref: d.target.y,
+            theta_ref: d.track.theta,
+            u_kv: d.uk.v,
+            u_kw: d.uk.w,
             u_v: cmd.u_v,
             u_w: cmd.u_w,
             xi: run.xi.to_array(),
-            slot: [own_slot.x, own_slot.y],
+            slot: [d.slot.x, d.slot.y],
             rejected_messages: self.inbox.rejected(),
             links: self.inbox.stats(),
-        };
+        }
+    }
 
-        // 8. advance the integrators
+    /// Step 8 of model.md §16: p_i, ξ_i (and its history), λ_i.
+    fn advance(&mut self, run: &mut Running, d: &Decision, lambda_dot: f64) {
+        let dt = self.laws.dt;
         if self.mode == ControlMode::Full {
-            run.governor.p += u * dt;
-            run.xi = run.xi.add_wrapped(&xi_dot.scale(dt));
+            run.governor.p += d.u * dt;
+            run.xi = run.xi.add_wrapped(&d.xi_dot.scale(dt));
             run.history.push(run.xi);
         }
         if let Some(f) = self.feedback.as_mut() {
             f.lambda += dt * lambda_dot;
-        }
-        TickOutput {
-            cmd,
-            peer: Some(peer),
-            telemetry,
         }
     }
 
@@ -425,7 +621,7 @@ impl Robot {
         };
         self.running = Some(Running {
             xi,
-            history: History::new(timeout, self.dt, xi),
+            history: History::new(timeout, self.laws.dt, xi),
             governor: GovernorState::returning_from(Vec2::new(state.x, state.y)),
             heading: HeadingRef::new(state.theta),
             gains: KinematicGains::default(),
@@ -434,7 +630,7 @@ impl Robot {
     }
 
     /// The output of a tick spent waiting to rejoin: a zero command, no peer message.
-    fn waiting(&self, state: &PlantState, clock: f64, tau: f64, links_alive: u64) -> TickOutput {
+    fn waiting(&self, state: &PlantState, heard: &Heard) -> TickOutput {
         TickOutput {
             cmd: VelocityCommand {
                 tick: state.tick,
@@ -449,9 +645,9 @@ impl Robot {
                 tick: state.tick,
                 robot: self.id,
                 flags: if self.started { TELEMETRY_STARTED } else { 0 },
-                clock_s: clock,
-                tau_s: tau,
-                lambda_s: tau - self.t_start,
+                clock_s: heard.clock,
+                tau_s: heard.tau,
+                lambda_s: heard.tau - self.t_start,
                 x_ref: state.x,
                 y_ref: state.y,
                 theta_ref: state.theta,
@@ -462,7 +658,7 @@ impl Robot {
                 xi: [state.x, state.y, state.theta],
                 slot: [state.x, state.y],
                 rejected_messages: self.inbox.rejected(),
-                links_alive,
+                links_alive: heard.links_alive,
                 links: self.inbox.stats(),
             },
         }
@@ -491,28 +687,222 @@ fn own_slot(r: &RefSample, f: &Vec2) -> (Vec2, Vec2) {
     (slot(&r.xi, f), slot_rate(&r.xi, &r.xi_dot, f))
 }
 
-/// L2 on a reference point: kinematic gains (held while the slot stands), kinematic
-/// demand, dynamic command.
-fn track_with(
-    kinematic: &Kinematic,
-    run: &mut Running,
-    pos: &Vec2,
-    state: &PlantState,
-    target: &Vec2,
-    track: &TrackRef,
-    dt: f64,
-) -> (KinematicDemand, Command) {
-    if track.moving {
-        run.gains = kinematic.gains(track);
-    }
-    let uk = kinematic.demand(pos, state.theta, target, track, &run.gains);
-    let cmd = run.dynamic.command(uk, state.v, state.omega, dt);
-    (uk, cmd)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use approx::assert_relative_eq;
+
+    /// Two robots abreast on a straight line at 0.1 m/s, one tick links.
+    fn scenario(control: &str) -> Scenario {
+        let text = format!(
+            r#"
+name = "t"
+control = "{control}"
+[trajectory]
+kind = "line"
+start_m = [0.0, 0.0]
+heading_deg = 0.0
+speed_mps = 0.1
+length_m = 5.0
+[[robots]]
+id = 1
+slot_m = [0.0, 0.0]
+[[robots]]
+id = 2
+slot_m = [0.0, 0.5]
+"#
+        );
+        Scenario::from_toml(&text, "t").unwrap()
+    }
+
+    /// The plant's state of robot `id` at tick `tick` (dt = 0.01 s), at rest.
+    fn state(id: u32, tick: u64, x: f64, y: f64) -> PlantState {
+        PlantState {
+            tick,
+            t_s: tick as f64 * 0.01,
+            robot: id,
+            flags: 0,
+            x,
+            y,
+            theta: 0.0,
+            v: 0.0,
+            omega: 0.0,
+        }
+    }
+
+    /// Robot 1 alone (nobody's messages reach it) from tick 0 to `last`, on its slot:
+    /// its peer message of the last tick.
+    fn lone_robot_1(s: &Scenario, last: u64) -> PeerMessage {
+        let mut r1 = Robot::new(s, 1).unwrap();
+        let mut peer = None;
+        for k in 0..=last {
+            peer = r1.step(&state(1, k, 0.1 * k as f64 * 0.01, 0.0)).peer;
+        }
+        peer.unwrap()
+    }
+
+    #[test]
+    fn a_robot_that_starts_with_the_run_never_waits_for_its_neighbours() {
+        let s = scenario("full");
+        let mut r = Robot::new(&s, 2).unwrap();
+        let out = r.step(&state(2, 0, 0.0, 0.5));
+        assert!(out.peer.is_some(), "tick 0 has a peer message");
+        assert_eq!(out.telemetry.flags & TELEMETRY_STARTED, TELEMETRY_STARTED);
+        // on its slot, at rest, before the reference moves: the slot is where it stands
+        assert_eq!(out.telemetry.slot, [0.0, 0.5]);
+    }
+
+    #[test]
+    fn a_restarted_robot_waits_still_and_silent_until_it_hears_a_neighbour() {
+        let s = scenario("full");
+        let mut r = Robot::new(&s, 2).unwrap();
+        for k in 100..110 {
+            let st = state(2, k, 0.3, 0.4);
+            let out = r.step(&st);
+            assert!(
+                out.peer.is_none(),
+                "tick {k}: no peer message while waiting"
+            );
+            assert_eq!((out.cmd.u_v, out.cmd.u_w, out.cmd.flags), (0.0, 0.0, 0));
+            assert_eq!(out.cmd.tick, k);
+            let t = out.telemetry;
+            assert_eq!(
+                (t.x_ref, t.y_ref),
+                (0.3, 0.4),
+                "the reference is where it stands"
+            );
+            assert_eq!(t.xi, [0.3, 0.4, 0.0]);
+            assert_eq!(t.links_alive, 0);
+        }
+    }
+
+    #[test]
+    fn a_restarted_robot_rejoins_from_its_neighbours_estimate_brought_to_now() {
+        let s = scenario("full");
+        let from_1 = lone_robot_1(&s, 99);
+        let mut r = Robot::new(&s, 2).unwrap();
+        // it has waited one tick already
+        assert!(r.step(&state(2, 99, 0.3, 0.4)).peer.is_none());
+        r.accept(from_1, 100).unwrap();
+        let out = r.step(&state(2, 100, 0.3, 0.4));
+        let peer = out.peer.expect("a peer message once it rejoined");
+        assert_eq!(
+            peer.flags & REJOINING,
+            REJOINING,
+            "it says it is on its way back"
+        );
+        assert_eq!(out.telemetry.links_alive, 0b1);
+        // ξ_2 = ξ_1 + Δt ξ̇_1, Δt = τ_2 − τ_1(send) = one tick
+        let age = out.telemetry.tau_s - from_1.tau_s;
+        assert_relative_eq!(age, 0.01, epsilon = 1e-12);
+        for c in 0..3 {
+            assert_relative_eq!(
+                out.telemetry.xi[c],
+                from_1.xi[c] + age * from_1.xi_dot[c],
+                epsilon = 1e-12
+            );
+        }
+        // its reference point starts where it stands, not on its slot
+        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.3, 0.4));
+        assert!(out.cmd.u_v.is_finite() && out.cmd.u_w.is_finite());
+    }
+
+    #[test]
+    fn a_restarted_robot_without_the_group_layer_does_not_wait() {
+        for control in ["tracking-only", "feedforward"] {
+            let s = scenario(control);
+            let mut r = Robot::new(&s, 2).unwrap();
+            let out = r.step(&state(2, 100, 0.1, 0.5));
+            assert!(out.peer.is_some(), "{control}");
+            // L2 tracks the robot's own clock-based slot at t = 1 s: (0.1, 0.5)
+            assert_relative_eq!(out.telemetry.x_ref, 0.1, epsilon = 1e-9);
+            assert_relative_eq!(out.telemetry.y_ref, 0.5, epsilon = 1e-9);
+            assert_eq!(
+                (out.telemetry.x_ref, out.telemetry.y_ref),
+                (out.telemetry.slot[0], out.telemetry.slot[1]),
+                "{control}: the target is the slot itself"
+            );
+        }
+    }
+
+    #[test]
+    fn a_robot_cut_off_until_the_watchdog_braked_it_waits_and_rejoins() {
+        let s = scenario("full");
+        let mut r1 = Robot::new(&s, 1).unwrap();
+        let mut r2 = Robot::new(&s, 2).unwrap();
+        let mut to_2 = None;
+        for k in 0..20 {
+            if let Some(m) = to_2.take() {
+                r2.accept(m, k).unwrap();
+            }
+            to_2 = r1.step(&state(1, k, 0.0, 0.0)).peer;
+            assert!(r2.step(&state(2, k, 0.0, 0.5)).peer.is_some());
+        }
+        // ticks 20..=99 never reached robot 2; its base was braked meanwhile
+        let mut braked = state(2, 100, 0.05, 0.5);
+        braked.flags = WATCHDOG;
+        let out = r2.step(&braked);
+        assert!(
+            out.peer.is_none(),
+            "robot 1's last message is 0.8 s old: dead link"
+        );
+        assert_eq!((out.cmd.u_v, out.cmd.u_w), (0.0, 0.0));
+        let from_1 = lone_robot_1(&s, 100);
+        r2.accept(from_1, 101).unwrap();
+        let out = r2.step(&state(2, 101, 0.05, 0.5));
+        let peer = out.peer.expect("rejoined");
+        assert_eq!(peer.flags & REJOINING, REJOINING);
+        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.05, 0.5));
+    }
+
+    #[test]
+    fn a_late_tick_without_the_watchdog_is_no_cut_off() {
+        let s = scenario("full");
+        let mut r = Robot::new(&s, 2).unwrap();
+        r.step(&state(2, 0, 0.0, 0.5));
+        // a skipped tick alone (real time: a late state) keeps the robot's memory
+        let out = r.step(&state(2, 5, 0.0, 0.5));
+        assert!(out.peer.is_some());
+        assert_eq!(out.peer.unwrap().flags & REJOINING, 0);
+    }
+
+    #[test]
+    fn the_group_layer_reports_its_error_against_its_own_estimate_of_the_slot() {
+        let s = scenario("full");
+        let mut r = Robot::new(&s, 2).unwrap();
+        let out = r.step(&state(2, 0, 0.02, 0.47));
+        let peer = out.peer.unwrap();
+        // ξ_2(0) is the reference's start pose, so the slot is (0, 0.5)
+        assert_eq!(out.telemetry.slot, [0.0, 0.5]);
+        assert_relative_eq!(peer.e[0], 0.02, epsilon = 1e-15);
+        assert_relative_eq!(peer.e[1], -0.03, epsilon = 1e-15);
+        // p_2(0) is the slot, and L2 tracks it
+        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.0, 0.5));
+    }
+
+    #[test]
+    fn feedforward_commands_ignore_the_measured_velocities() {
+        let s = scenario("feedforward");
+        let mut a = Robot::new(&s, 1).unwrap();
+        let mut b = Robot::new(&s, 1).unwrap();
+        for k in 0..5 {
+            let calm = state(1, k, 0.0, 0.0);
+            let mut shaken = calm;
+            (shaken.v, shaken.omega) = (0.3, -0.2);
+            assert_eq!(a.step(&calm).cmd, b.step(&shaken).cmd, "tick {k}");
+        }
+        let s = scenario("tracking-only");
+        let mut a = Robot::new(&s, 1).unwrap();
+        let mut b = Robot::new(&s, 1).unwrap();
+        let calm = state(1, 3, 0.0, 0.0);
+        let mut shaken = calm;
+        shaken.v = 0.3;
+        assert_ne!(
+            a.step(&calm).cmd,
+            b.step(&shaken).cmd,
+            "tracking-only feeds back v"
+        );
+    }
 
     #[test]
     fn a_non_finite_command_becomes_a_zero_command_marked_invalid() {
