@@ -212,6 +212,11 @@ pub struct RunArgs {
     /// Formation feedback gain κ, m⁻¹ (0 switches it off; 20 is a good value).
     #[arg(long)]
     pub kappa: Option<f64>,
+    /// Online adaptation of every robot's model σ̂ (model.md §10), `on` or `off`, in place
+    /// of the scenario's `[gains] adaptation` and every robot's own; default: the
+    /// scenario's.
+    #[arg(long, value_name = "on|off", value_parser = clap::builder::BoolishValueParser::new())]
+    pub adaptation: Option<bool>,
     /// Switch clock synchronization off: every robot runs on its own hardware clock.
     #[arg(long)]
     pub no_sync: bool,
@@ -313,6 +318,7 @@ impl Default for RunArgs {
             force: false,
             until_s: None,
             kappa: None,
+            adaptation: None,
             no_sync: false,
             no_compensation: false,
             seed: None,
@@ -422,6 +428,10 @@ pub fn scenario_for(args: &RunArgs) -> Result<Scenario, CliError> {
     if let Some(kappa) = args.kappa {
         s.gains.kappa = kappa;
     }
+    if let Some(on) = args.adaptation {
+        s.gains.adaptation = on;
+        s.robots.iter_mut().for_each(|r| r.adaptation = None);
+    }
     if let Some(seed) = args.seed {
         s.seed = seed;
     }
@@ -447,10 +457,10 @@ pub const LONG_RUN_TICKS: u64 = 1_000_000;
 
 /// About how many bytes `timeseries.csv` of `s` takes: measured ≈ 17 bytes a value
 /// (Rust's shortest round-trip form of an f64 and its comma), one value for the time,
-/// nine per robot and one per pair.
+/// thirteen per robot (nine, then its four σ̂) and one per pair.
 pub fn csv_bytes_estimate(s: &Scenario) -> u64 {
     let n = s.robots.len() as u64;
-    let values = 1 + 9 * n + n * n.saturating_sub(1) / 2;
+    let values = 1 + 13 * n + n * n.saturating_sub(1) / 2;
     s.ticks().saturating_mul(17 * values)
 }
 

@@ -58,6 +58,8 @@ pub struct Trace {
     pub e_d_mm: Vec<Vec<f64>>,
     /// max_ij |τ_i − τ_j| of the robots that reported, ms.
     pub sync_error_ms: Vec<f64>,
+    /// Per robot and parameter k: σ̂_k (NaN where the robot did not report).
+    pub sigma_hat: Vec<[Vec<f64>; 4]>,
 }
 
 /// What a finished recording holds.
@@ -99,6 +101,7 @@ impl Trace {
                 .chain(&mut self.y)
                 .chain(&mut self.v)
                 .chain(&mut self.e_d_mm)
+                .chain(self.sigma_hat.iter_mut().flatten())
             {
                 half(v);
             }
@@ -150,6 +153,12 @@ impl Recorder {
                 for (i, j) in metrics.pairs() {
                     header.push_str(&format!(",e_d{i}_{j}_mm"));
                 }
+                // the controllers' models last: σ̂ of robot i, parameter k (model.md §10)
+                for id in &ids {
+                    for k in 1..=4 {
+                        header.push_str(&format!(",sigma_hat{id}_{k}"));
+                    }
+                }
                 writeln!(w, "{header}")?;
                 Some(w)
             }
@@ -184,6 +193,7 @@ impl Recorder {
             x: vec![Vec::new(); n],
             y: vec![Vec::new(); n],
             v: vec![Vec::new(); n],
+            sigma_hat: vec![Default::default(); n],
             ..Trace::default()
         });
         self
@@ -397,6 +407,10 @@ impl Recorder {
                 tr.x[i].push(p.x);
                 tr.y[i].push(p.y);
                 tr.v[i].push(p.v);
+                let sigma_hat = robots[i].map_or([f64::NAN; 4], |r| r.sigma_hat);
+                for (series, value) in tr.sigma_hat[i].iter_mut().zip(sigma_hat) {
+                    series.push(value);
+                }
             }
             for (k, e) in e_d.iter().enumerate() {
                 tr.e_d_mm[k].push(e * 1e3);
@@ -420,6 +434,16 @@ impl Recorder {
         }
         for e in &e_d {
             line.push_str(&format!(",{}", e * 1e3));
+        }
+        for r in robots {
+            match r {
+                Some(r) => {
+                    for s in r.sigma_hat {
+                        line.push_str(&format!(",{s}"));
+                    }
+                }
+                None => line.push_str(",,,,"),
+            }
         }
         writeln!(w, "{line}")
     }

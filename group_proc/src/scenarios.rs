@@ -40,6 +40,14 @@ pub const EMBEDDED: &[Embedded] = &[
         name: "saturation",
         text: include_str!("../../scenarios/saturation.toml"),
     },
+    Embedded {
+        name: "mismatch",
+        text: include_str!("../../scenarios/mismatch.toml"),
+    },
+    Embedded {
+        name: "second-base",
+        text: include_str!("../../scenarios/second-base.toml"),
+    },
 ];
 
 /// The default scenario's name.

@@ -6,8 +6,10 @@
 //! ```
 //!
 //! u̇_k is the backward difference over one tick (u_k(−1) = 0). σ̂ is the controller's
-//! model of the base (nominal by default). Online adaptation of σ̂ is not implemented.
+//! model of the base (nominal by default); with [`Adaptation`] it learns σ̂ online
+//! from the velocity error each tick leaves (model.md §10).
 
+use crate::adaptation::{Adaptation, Regressor};
 use crate::kinematic::KinematicDemand;
 
 /// The dynamic controller and its one tick of memory.
@@ -21,6 +23,8 @@ pub struct Dynamic {
     pub sigma_hat: [f64; 4],
     /// u_k of the previous tick.
     pub prev: KinematicDemand,
+    /// Online adaptation of σ̂; `None` keeps σ̂ fixed.
+    pub adaptation: Option<Adaptation>,
 }
 
 /// A command for the base.
@@ -40,15 +44,46 @@ impl Dynamic {
             k_w,
             sigma_hat,
             prev: KinematicDemand::default(),
+            adaptation: None,
         }
     }
 
-    /// The command that makes the base's (v, ω) follow the kinematic demand.
-    pub fn command(&mut self, uk: KinematicDemand, v: f64, w: f64, dt: f64) -> Command {
+    /// The same controller learning σ̂ online (model.md §10), from σ̂ as it is now.
+    pub fn adapting(mut self, gain: [f64; 4], leak: f64) -> Self {
+        self.adaptation = Some(Adaptation {
+            gain,
+            leak,
+            nominal: self.sigma_hat,
+        });
+        self
+    }
+
+    /// The command that makes the base's (v, ω) follow the kinematic demand. With
+    /// adaptation on and `learn`, σ̂ then takes one step of the law (it acts from the
+    /// next tick's command on).
+    pub fn command(
+        &mut self,
+        uk: KinematicDemand,
+        v: f64,
+        w: f64,
+        dt: f64,
+        learn: bool,
+    ) -> Command {
         let [s1, s2, s3, s4] = self.sigma_hat;
         let th1 = (uk.v - self.prev.v) / dt + self.k_v * (uk.v - v);
         let th2 = (uk.w - self.prev.w) / dt + self.k_w * (uk.w - w);
         self.prev = uk;
+        if let Some(a) = self.adaptation.filter(|_| learn) {
+            let y = Regressor {
+                theta1: th1,
+                theta2: th2,
+                v,
+                w,
+                s_v: uk.v - v,
+                s_w: uk.w - w,
+            };
+            a.step(&mut self.sigma_hat, &y, dt);
+        }
         Command {
             v: s1 * th1 + s3 * v,
             w: s2 * th2 + s4 * w,
@@ -86,7 +121,7 @@ mod tests {
         let (mut v, mut w) = (0.0, 0.0);
         let demand = KinematicDemand { v: 0.2, w: -0.5 };
         for _ in 0..300 {
-            let cmd = d.command(demand, v, w, 0.001);
+            let cmd = d.command(demand, v, w, 0.001, true);
             base(&mut v, &mut w, cmd, 0.001);
         }
         assert_relative_eq!(v, 0.2, epsilon = 1e-3);
@@ -97,8 +132,8 @@ mod tests {
     fn steady_state_command_is_the_inverse_model() {
         let mut d = Dynamic::new(10.0, 10.0, SIGMA);
         let demand = KinematicDemand { v: 0.1, w: 0.05 };
-        d.command(demand, 0.1, 0.05, 0.01);
-        let cmd = d.command(demand, 0.1, 0.05, 0.01);
+        d.command(demand, 0.1, 0.05, 0.01, true);
+        let cmd = d.command(demand, 0.1, 0.05, 0.01, true);
         assert_relative_eq!(cmd.v, SIGMA[2] * 0.1);
         assert_relative_eq!(cmd.w, SIGMA[3] * 0.05);
         let mut ff = Dynamic::new(10.0, 10.0, SIGMA);

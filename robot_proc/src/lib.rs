@@ -7,12 +7,14 @@
 //! * [`consensus`] — extended consensus as a reference governor, θ_r (model.md §7)
 //! * [`feedback`] — formation feedback: a virtual time that slows for laggards (model.md §7)
 //! * [`kinematic`], [`dynamic`] — the tracking layer (model.md §9, §10)
+//! * [`adaptation`] — online adaptation of the dynamic controller's model σ̂ (model.md §10)
 //! * [`timesync`] — clocks and their synchronization (model.md §8)
 //! * [`links`] — the receiving side's link model: hold queues, loss, jitter, liveness
 //!   (model.md §16)
 //! * [`robot`] — one tick of the whole stack in the order of model.md §16
 //! * [`node`] — the only module that talks to iceoryx2
 
+pub mod adaptation;
 pub mod consensus;
 pub mod dynamic;
 pub mod estimator;

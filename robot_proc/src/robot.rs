@@ -17,7 +17,7 @@ use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
     Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, COMMAND_INVALID,
-    LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
+    LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -108,6 +108,8 @@ struct Decision {
     uk: KinematicDemand,
     /// The dynamic controller's command, before the finiteness check.
     cmd: Command,
+    /// The model σ̂ that command was computed with.
+    sigma_hat: [f64; 4],
     /// ξ̇_i (the reference's own rate without the group layer).
     xi_dot: Xi,
     /// The tracking error e_i = r_i − r_id, m.
@@ -150,6 +152,7 @@ impl Laws {
             .heading
             .step(&u, s_rate.norm(), run.xi.theta, self.hold_speed, self.dt);
         let target = run.governor.p;
+        let sigma_hat = run.dynamic.sigma_hat;
         let (uk, cmd) = self.track(run, &pos, state, &target, &track);
         Decision {
             slot: s,
@@ -157,6 +160,7 @@ impl Laws {
             track,
             uk,
             cmd,
+            sigma_hat,
             xi_dot,
             e,
             u,
@@ -198,6 +202,7 @@ impl Laws {
         let track = run
             .heading
             .step(&s_rate, s_rate.norm(), r.xi.theta, self.hold_speed, self.dt);
+        let sigma_hat = run.dynamic.sigma_hat;
         let (uk, cmd) = if feedforward {
             let uk = KinematicDemand {
                 v: track.v,
@@ -213,6 +218,7 @@ impl Laws {
             track,
             uk,
             cmd,
+            sigma_hat,
             xi_dot: r.xi_dot,
             e: pos - s,
             u: s_rate,
@@ -220,7 +226,9 @@ impl Laws {
     }
 
     /// L2 on a reference point: kinematic gains (held while the slot stands), kinematic
-    /// demand, dynamic command.
+    /// demand, dynamic command. σ̂ learns only from ticks whose velocities answer the
+    /// controller's own command: while the base clamps it (the limit flags of this
+    /// state), the velocity error is the clamp's, not the model's (model.md §10).
     fn track(
         &self,
         run: &mut Running,
@@ -235,7 +243,10 @@ impl Laws {
         let uk = self
             .kinematic
             .demand(pos, state.theta, target, track, &run.gains);
-        let cmd = run.dynamic.command(uk, state.v, state.omega, self.dt);
+        let learn = state.flags & (LIMITED_LINEAR | LIMITED_ANGULAR) == 0;
+        let cmd = run
+            .dynamic
+            .command(uk, state.v, state.omega, self.dt, learn);
         (uk, cmd)
     }
 }
@@ -329,7 +340,10 @@ impl Robot {
                 },
             },
             reference: Reference::new(&scenario.trajectory),
-            dynamic: Dynamic::new(g.k_v, g.k_w, base.model()),
+            dynamic: match scenario.adaptation_of(id) {
+                Some(a) => Dynamic::new(g.k_v, g.k_w, base.model()).adapting(a.gain, a.leak),
+                None => Dynamic::new(g.k_v, g.k_w, base.model()),
+            },
             clock: HardwareClock {
                 offset_s: spec.clock_offset_s,
                 drift: spec.clock_drift_ppm * 1e-6,
@@ -567,6 +581,7 @@ impl Robot {
             u_w: cmd.u_w,
             xi: run.xi.to_array(),
             slot: [d.slot.x, d.slot.y],
+            sigma_hat: d.sigma_hat,
             rejected_messages: self.inbox.rejected(),
             links: self.inbox.stats(),
         }
@@ -657,6 +672,7 @@ impl Robot {
                 u_w: 0.0,
                 xi: [state.x, state.y, state.theta],
                 slot: [state.x, state.y],
+                sigma_hat: self.dynamic.sigma_hat,
                 rejected_messages: self.inbox.rejected(),
                 links_alive: heard.links_alive,
                 links: self.inbox.stats(),

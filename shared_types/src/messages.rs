@@ -239,6 +239,9 @@ pub struct RobotTelemetry {
     pub xi: [f64; 3],
     /// Own slot r_id from ξ_i, m.
     pub slot: [f64; 2],
+    /// The dynamic controller's model σ̂1 (s), σ̂2 (s), σ̂3, σ̂4 that computed this
+    /// tick's command (fixed unless the robot adapts it, model.md §10).
+    pub sigma_hat: [f64; 4],
     /// Peer messages this robot refused so far (malformed, unknown sender, future tick).
     pub rejected_messages: u64,
     /// Bit j − 1 set: the link j → i is alive (g_ij = 1).

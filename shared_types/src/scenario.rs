@@ -210,6 +210,29 @@ pub struct Gains {
     pub kappa: f64,
     /// Slot speed below which θ_r and the kinematic gains are held, m/s. Default 0.02.
     pub hold_speed_mps: f64,
+    /// Online adaptation of the dynamic controller's model σ̂ (model.md §10). Default
+    /// off (σ̂ fixed). A robot may switch it on or off for itself.
+    pub adaptation: bool,
+    /// Γ, the adaptation gain of σ̂1, σ̂2, σ̂3, σ̂4, each ≥ 0 (0 keeps that one fixed).
+    /// Default [`ADAPTATION_GAIN`].
+    pub adaptation_gain: [f64; 4],
+    /// λ ≥ 0, the leak of the adaptation towards the starting model σ̂. Default
+    /// [`ADAPTATION_LEAK`].
+    pub adaptation_leak: f64,
+}
+
+/// The default adaptation gain Γ (model.md §10 gives the measurements behind it).
+pub const ADAPTATION_GAIN: [f64; 4] = [0.0, 0.0, 30.0, 30.0];
+/// The default adaptation leak λ (model.md §10).
+pub const ADAPTATION_LEAK: f64 = 0.0;
+
+/// One robot's adaptation law, resolved from `[gains]` and its own overrides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptationGains {
+    /// Γ per parameter.
+    pub gain: [f64; 4],
+    /// λ.
+    pub leak: f64,
 }
 
 impl Default for Gains {
@@ -224,6 +247,9 @@ impl Default for Gains {
             k_ij: 2.0,
             kappa: 0.0,
             hold_speed_mps: 0.02,
+            adaptation: false,
+            adaptation_gain: ADAPTATION_GAIN,
+            adaptation_leak: ADAPTATION_LEAK,
         }
     }
 }
@@ -468,6 +494,15 @@ pub struct RobotSpec {
     /// Hardware clock drift δ_i, parts per million. Default 0.
     #[serde(default)]
     pub clock_drift_ppm: f64,
+    /// Adaptation of σ̂ for this robot alone, on or off; default: `[gains] adaptation`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<bool>,
+    /// This robot's Γ; default: `[gains] adaptation_gain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation_gain: Option<[f64; 4]>,
+    /// This robot's λ; default: `[gains] adaptation_leak`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation_leak: Option<f64>,
 }
 
 /// Something that happens at a simulated time (model.md §14).
@@ -654,6 +689,9 @@ impl Scenario {
                     base: None,
                     clock_offset_s: 0.0,
                     clock_drift_ppm: 0.0,
+                    adaptation: None,
+                    adaptation_gain: None,
+                    adaptation_leak: None,
                 });
             }
         }
@@ -741,6 +779,7 @@ impl Scenario {
         validate_names(self, &mut check);
         validate_trajectory(&self.trajectory, &mut check);
         validate_gains(&self.gains, &mut check);
+        validate_adaptation(self, &mut check);
         validate_base("base", &self.base, &mut check);
         let l = &self.links;
         check(
@@ -1138,6 +1177,22 @@ impl Scenario {
             .unwrap_or(&self.base)
     }
 
+    /// Robot `id`'s adaptation law, if it adapts σ̂ (model.md §10): `[gains]` with the
+    /// robot's own overrides.
+    pub fn adaptation_of(&self, id: u32) -> Option<AdaptationGains> {
+        let g = &self.gains;
+        let r = self.robot(id);
+        let on = r.and_then(|r| r.adaptation).unwrap_or(g.adaptation);
+        on.then(|| AdaptationGains {
+            gain: r
+                .and_then(|r| r.adaptation_gain)
+                .unwrap_or(g.adaptation_gain),
+            leak: r
+                .and_then(|r| r.adaptation_leak)
+                .unwrap_or(g.adaptation_leak),
+        })
+    }
+
     /// The robots robot `id` hears, in increasing id order.
     pub fn neighbours(&self, id: u32) -> Vec<u32> {
         let ids = self.robot_ids();
@@ -1412,6 +1467,39 @@ fn validate_gains(g: &Gains, check: &mut impl FnMut(bool, String)) {
     }
 }
 
+/// The adaptation law's gains, scenario-wide and per robot (model.md §10): Γ ≥ 0 and
+/// λ ≥ 0, finite; and the leak's own explicit step, Γ_k λ dt, must not overshoot σ̂₀.
+fn validate_adaptation(s: &Scenario, check: &mut impl FnMut(bool, String)) {
+    let mut law = |what: &str, gain: &[f64; 4], leak: f64| {
+        check(
+            gain.iter().all(|g| g.is_finite() && (0.0..=1e6).contains(g)),
+            format!("{what}adaptation_gain = {gain:?}: every Γ must be within 0..=1e6"),
+        );
+        check(
+            leak.is_finite() && (0.0..=1e3).contains(&leak),
+            format!("{what}adaptation_leak = {leak}: λ must be within 0..=1000"),
+        );
+        let fastest = gain.iter().fold(0.0f64, |m, g| m.max(*g)) * leak * s.dt_s;
+        check(
+            !fastest.is_finite() || fastest <= 1.0,
+            format!(
+                "{what}adaptation_gain × adaptation_leak × dt_s = {fastest}: must be ≤ 1 (the leak's step must not overshoot the starting model); lower Γ or λ"
+            ),
+        );
+    };
+    let g = &s.gains;
+    law("gains.", &g.adaptation_gain, g.adaptation_leak);
+    for r in &s.robots {
+        if r.adaptation_gain.is_some() || r.adaptation_leak.is_some() {
+            law(
+                &format!("robot {}: ", r.id),
+                &r.adaptation_gain.unwrap_or(g.adaptation_gain),
+                r.adaptation_leak.unwrap_or(g.adaptation_leak),
+            );
+        }
+    }
+}
+
 fn validate_base(what: &str, b: &Base, check: &mut impl FnMut(bool, String)) {
     let meaningful = |s: &[f64; 4]| {
         SIGMA_TIME_S.contains(&s[0])
@@ -1666,6 +1754,9 @@ slot_m = [0.0, 0.5]
                 base: None,
                 clock_offset_s: 0.0,
                 clock_drift_ppm: 0.0,
+                adaptation: None,
+                adaptation_gain: None,
+                adaptation_leak: None,
             });
         }
         s.topology = Topology::Ring;

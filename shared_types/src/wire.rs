@@ -448,6 +448,7 @@ impl Fields for RobotTelemetry {
         ]);
         w.f64s(&self.xi);
         w.f64s(&self.slot);
+        w.f64s(&self.sigma_hat);
         w.u64(self.rejected_messages);
         w.u64(self.links_alive);
         for l in &self.links {
@@ -473,6 +474,7 @@ impl Fields for RobotTelemetry {
             u_w: r.f64(),
             xi: r.f64s(),
             slot: r.f64s(),
+            sigma_hat: r.f64s(),
             rejected_messages: r.u64(),
             links_alive: r.u64(),
             links: std::array::from_fn(|_| LinkStats {
@@ -513,6 +515,7 @@ impl Payload for RobotTelemetry {
         )?;
         finite("telemetry xi", &self.xi)?;
         finite("telemetry slot", &self.slot)?;
+        finite("telemetry sigma_hat", &self.sigma_hat)?;
         if self.links.iter().all(|l| l.age_max_s.is_finite()) {
             Ok(())
         } else {
@@ -743,6 +746,7 @@ mod tests {
             u_w: 0.0,
             xi: [f64::NAN; 3],
             slot: [0.0; 2],
+            sigma_hat: [1.0; 4],
             rejected_messages: 0,
             links_alive: 0,
             links: [LinkStats::default(); crate::MAX_ROBOTS],
