@@ -5,7 +5,8 @@
 //!   over the cruise (t_start + 1 s to the end of the reference);
 //! * tracking error e_Ri = ‖r_i − r_id(ξ_d(t − t_start))‖ against the true reference at
 //!   true time (m), 0 before t_start;
-//! * sync error max_ij |τ_i − τ_j| (max after the start, final), start skew, the largest
+//! * sync error max_ij |τ_i − τ_j| (max after the start, final), start skew (the spread
+//!   of the instants the robots begin to move) and the reference start skew, the largest
 //!   kinematic demand per robot, and the per-link counters the robots report.
 
 use robot_proc::reference::Reference;
@@ -163,6 +164,8 @@ pub struct RobotSummary {
     pub u_kv_max_mps: f64,
     /// First tick at which the robot had started its reference (null: never).
     pub start_tick: Option<u64>,
+    /// First tick at which the robot moved, |v| > [`MOVING_MPS`] (null: never).
+    pub motion_start_tick: Option<u64>,
     /// τ_i − t at the robot's last report: how far its synchronized clock is from true
     /// time (the `clock_reference`'s clock is true time), s.
     pub clock_error_final_s: f64,
@@ -215,10 +218,15 @@ pub struct Figures {
     pub pairs: Vec<PairSummary>,
     /// Per directed link.
     pub links: Vec<LinkSummary>,
-    /// Spread of the robots' start instants, s.
+    /// Spread of the instants at which the robots begin to move (first |v| >
+    /// [`MOVING_MPS`]), s (model.md §11).
     pub start_skew_s: f64,
     /// The same in ticks.
     pub start_skew_ticks: u64,
+    /// Spread of the instants at which the robots' references start (τ_i ≥ t_start), s.
+    pub reference_start_skew_s: f64,
+    /// The same in ticks.
+    pub reference_start_skew_ticks: u64,
     /// max_ij |τ_i − τ_j| from t_start on, s.
     pub sync_error_max_s: f64,
     /// max_ij |τ_i − τ_j| at the last tick, s.
@@ -259,6 +267,18 @@ struct PairAcc {
     shape_cruise: Series,
 }
 
+/// A robot has begun to move once its odometry's |v| exceeds this, m/s (model.md §11).
+pub const MOVING_MPS: f64 = 1e-3;
+
+/// Latest minus earliest of the ticks given (0 for none).
+fn spread(ticks: &[Option<u64>]) -> u64 {
+    let known = ticks.iter().flatten();
+    match (known.clone().min(), known.max()) {
+        (Some(lo), Some(hi)) => hi - lo,
+        _ => 0,
+    }
+}
+
 /// The sync error of one tick, max_ij |τ_i − τ_j| over the robots that reported, s.
 pub fn sync_spread(robots: &[Option<RobotTelemetry>]) -> Option<f64> {
     let taus = robots.iter().flatten().map(|r| r.tau_s);
@@ -278,6 +298,7 @@ pub struct Metrics {
     tracking: Vec<Series>,
     u_kv: Vec<f64>,
     start_tick: Vec<Option<u64>>,
+    motion_tick: Vec<Option<u64>>,
     pairs: Vec<PairAcc>,
     sync_max: f64,
     sync_last: f64,
@@ -342,6 +363,7 @@ impl Metrics {
             tracking: vec![Series::default(); n],
             u_kv: vec![0.0; n],
             start_tick: vec![None; n],
+            motion_tick: vec![None; n],
             pairs,
             sync_max: 0.0,
             sync_last: 0.0,
@@ -439,6 +461,12 @@ impl Metrics {
         for (i, e) in e_r.iter().enumerate() {
             if self.alive[i] {
                 self.tracking[i].push(*e);
+            }
+        }
+        for (i, &id) in self.ids.iter().enumerate() {
+            let moving = plant.records[id as usize - 1].v.abs() > MOVING_MPS;
+            if moving && self.motion_tick[i].is_none() {
+                self.motion_tick[i] = Some(plant.tick);
             }
         }
         let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.lambda_s).collect();
@@ -665,11 +693,8 @@ impl Metrics {
 
     /// The figures so far.
     pub fn figures(&self) -> Figures {
-        let starts: Vec<u64> = self.start_tick.iter().flatten().copied().collect();
-        let skew_ticks = match (starts.iter().min(), starts.iter().max()) {
-            (Some(lo), Some(hi)) => hi - lo,
-            _ => 0,
-        };
+        let skew_ticks = spread(&self.motion_tick);
+        let reference_skew_ticks = spread(&self.start_tick);
         let links: Vec<LinkSummary> = self.link_stats.values().cloned().collect();
         let mut events = self.events.clone();
         events.sort_by_key(|e| e.tick);
@@ -684,6 +709,7 @@ impl Metrics {
                     tracking_error_rms_m: self.tracking[i].rms(),
                     u_kv_max_mps: self.u_kv[i],
                     start_tick: self.start_tick[i],
+                    motion_start_tick: self.motion_tick[i],
                     clock_error_final_s: self.clock_error[i],
                     alive_at_end: self.alive[i],
                 })
@@ -705,6 +731,8 @@ impl Metrics {
             links,
             start_skew_s: skew_ticks as f64 * self.dt,
             start_skew_ticks: skew_ticks,
+            reference_start_skew_s: reference_skew_ticks as f64 * self.dt,
+            reference_start_skew_ticks: reference_skew_ticks,
             sync_error_max_s: self.sync_max,
             sync_error_final_s: self.sync_last,
             rejected_messages: self.rejected_plant + self.rejected_robots.iter().sum::<u64>(),

@@ -1,7 +1,8 @@
 //! SVG figures of a run in the paper's style (plotters): the robots' paths against their
 //! reference slots (the paper's Figs. 6, 9, 12, 15), the distance errors over time
-//! (Figs. 7, 10, 13, 16), the linear velocities (Figs. 8, 11, 14, 17), and the clock
-//! sync error over time.
+//! (Figs. 7, 10, 13, 16), the linear velocities (Figs. 8, 11, 14, 17), the clock
+//! sync error over time, and — where a robot adapts its model — σ̂_i(t) against the
+//! plant's σ (model.md §10).
 
 use crate::record::Trace;
 use plotters::prelude::*;
@@ -216,7 +217,91 @@ fn path_plot(
     root.present().map_err(|e| err(e.to_string()))
 }
 
-/// Writes the four figures of a run into `dir`; `label` names the run in the titles.
+/// σ̂1…σ̂4 of every robot over time, one panel per parameter, each robot's plant value
+/// σ_k as a thin dashed line of its colour (σ̂ need not reach it, model.md §10).
+fn sigma_plot(
+    path: &Path,
+    title: &str,
+    scenario: &Scenario,
+    trace: &Trace,
+) -> Result<(), PlotError> {
+    let err = |e: String| PlotError {
+        file: path.display().to_string(),
+        detail: e,
+    };
+    const NAMES: [&str; 4] = ["σ̂1 [s]", "σ̂2 [s]", "σ̂3", "σ̂4"];
+    let step = decimate(trace.t.len());
+    let (t0, t1) = (
+        trace.t.first().copied().unwrap_or(0.0),
+        trace.t.last().copied().unwrap_or(1.0).max(1e-9),
+    );
+    let root = SVGBackend::new(path, (1000, 700)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let root = root
+        .titled(title, ("sans-serif", 20))
+        .map_err(|e| err(e.to_string()))?;
+    for (k, panel) in root.split_evenly((2, 2)).iter().enumerate() {
+        let plant = |id: u32| scenario.base_of(id).sigma[k];
+        let (y0, y1) = range(
+            trace
+                .sigma_hat
+                .iter()
+                .flat_map(|s| s[k].iter().copied())
+                .chain(trace.ids.iter().map(|&id| plant(id))),
+        );
+        let mut chart = ChartBuilder::on(panel)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(t0..t1, y0..y1)
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(NAMES[k])
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for (i, &id) in trace.ids.iter().enumerate() {
+            let c = color(i);
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(t0, plant(id)), (t1, plant(id))],
+                    6,
+                    4,
+                    c.mix(0.6).stroke_width(1),
+                ))
+                .map_err(|e| err(e.to_string()))?;
+            chart
+                .draw_series(LineSeries::new(
+                    trace
+                        .t
+                        .iter()
+                        .zip(&trace.sigma_hat[i][k])
+                        .step_by(step)
+                        .filter(|(_, v)| v.is_finite())
+                        .map(|(a, b)| (*a, *b)),
+                    c.stroke_width(2),
+                ))
+                .map_err(|e| err(e.to_string()))?
+                .label(format!("robot {id} (dashed: its plant's σ)"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        if k == 0 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+/// Writes the figures of a run into `dir` (`sigma_hat.svg` only where some robot adapts
+/// its model); `label` names the run in the titles.
 pub fn write_all(
     dir: &Path,
     label: &str,
@@ -271,5 +356,20 @@ pub fn write_all(
         &trace.t,
         &[("sync error".to_owned(), trace.sync_error_ms.as_slice())],
     )?;
+    let mut files = files;
+    if trace
+        .ids
+        .iter()
+        .any(|&id| scenario.adaptation_of(id).is_some())
+    {
+        let file = dir.join("sigma_hat.svg");
+        sigma_plot(
+            &file,
+            &format!("{label}: the controllers' model σ̂ (adaptation)"),
+            scenario,
+            trace,
+        )?;
+        files.push(file);
+    }
     Ok(files)
 }

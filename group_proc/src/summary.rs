@@ -292,9 +292,10 @@ pub fn table(s: &Summary) -> String {
     }
     let _ = writeln!(
         out,
-        "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
+        "\nstart skew {:.3} s ({} ticks; references {:.3} s) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
         f.start_skew_s,
         f.start_skew_ticks,
+        f.reference_start_skew_s,
         f.sync_error_max_s * 1e3,
         f.sync_error_final_s * 1e3,
         f.rejected_messages
