@@ -72,7 +72,9 @@ fn paper_runs_every_variant_with_the_summary_contract() {
             "paper-lab full",
             "saturation tracking-only",
             "saturation full",
-            "saturation full-kappa"
+            "saturation full-kappa",
+            "mismatch full",
+            "mismatch full"
         ]
     );
     for s in runs {
@@ -125,6 +127,23 @@ fn paper_runs_every_variant_with_the_summary_contract() {
                 assert!(!l[key].is_null(), "{key} missing in {l}");
             }
         }
+    }
+}
+
+/// The two mismatch rows (model.md §10): σ̂ fixed, then adapted by every robot; the
+/// adaptive run tracks better and says which robots adapted.
+#[test]
+fn paper_shows_the_mismatch_with_fixed_and_with_adaptive_sigma_hat() {
+    let rows: Vec<&Value> = paper()
+        .iter()
+        .filter(|s| s["scenario"] == "mismatch")
+        .collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["adapting_robots"], serde_json::json!([]));
+    assert_eq!(rows[1]["adapting_robots"], serde_json::json!([1, 2, 3]));
+    let rms = |s: &Value| robots(s, "tracking_error_rms_m");
+    for ((id, fixed), (_, adaptive)) in rms(rows[0]).into_iter().zip(rms(rows[1])) {
+        assert!(adaptive < fixed, "robot {id}: rms e_R {adaptive} m against {fixed} m");
     }
 }
 

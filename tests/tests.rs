@@ -1,6 +1,7 @@
 //! The integration tests, one module per area. Multi-process tests spawn the real
 //! binaries (built once per test run by `integration::bin_dir`).
 
+mod adaptation;
 mod bench;
 mod chaos;
 mod errors;

@@ -1,5 +1,6 @@
-//! `group_proc paper`: the paper's two experiments and our saturation case, every variant
-//! as a real multi-process run, in one table with the paper's figures beside ours.
+//! `group_proc paper`: the paper's two experiments, our saturation case and the model
+//! mismatch with σ̂ fixed and adapted, every variant as a real multi-process run, in one
+//! table with the paper's figures beside ours.
 
 use crate::cli::{self, CliError, Control, RunArgs};
 use crate::summary::Summary;
@@ -21,6 +22,8 @@ pub struct PaperRun {
     pub compensation: bool,
     /// Formation feedback κ (0: off).
     pub kappa: f64,
+    /// Online adaptation of σ̂ (model.md §10).
+    pub adaptation: bool,
 }
 
 const fn variant(scenario: &'static str, control: Control, sync: bool, kappa: f64) -> PaperRun {
@@ -30,11 +33,19 @@ const fn variant(scenario: &'static str, control: Control, sync: bool, kappa: f6
         sync,
         compensation: sync,
         kappa,
+        adaptation: false,
+    }
+}
+
+const fn adaptive(scenario: &'static str) -> PaperRun {
+    PaperRun {
+        adaptation: true,
+        ..variant(scenario, Control::Full, true, 0.0)
     }
 }
 
 /// Every run of the comparison, in table order.
-pub const RUNS: [PaperRun; 8] = [
+pub const RUNS: [PaperRun; 10] = [
     variant("paper-circle", Control::Feedforward, true, 0.0),
     variant("paper-circle", Control::TrackingOnly, true, 0.0),
     variant("paper-circle", Control::Full, true, 0.0),
@@ -43,6 +54,8 @@ pub const RUNS: [PaperRun; 8] = [
     variant("saturation", Control::TrackingOnly, true, 0.0),
     variant("saturation", Control::Full, true, 0.0),
     variant("saturation", Control::Full, true, 20.0),
+    variant("mismatch", Control::Full, true, 0.0),
+    adaptive("mismatch"),
 ];
 
 /// The paper's rows (max |e_dij| mm per pair 12/13/23, max e_Ri m per robot, start).
@@ -107,10 +120,12 @@ pub fn run_all(
             kappa: Some(r.kappa),
             no_sync: !r.sync,
             no_compensation: !r.compensation,
+            adaptation: Some(r.adaptation),
             ..RunArgs::default()
         };
         let s = cli::scenario_for(&args)?;
-        let name = format!("{}--{}", s.name, crate::summary::variant(&s));
+        let adapted = if r.adaptation { "-adaptive" } else { "" };
+        let name = format!("{}--{}{adapted}", s.name, crate::summary::variant(&s));
         progress(&name);
         args.out = out.map(|d| d.join(&name));
         // the subfolders are this command's own: an earlier `paper`'s results are replaced
@@ -181,7 +196,14 @@ pub fn table(summaries: &[Summary]) -> String {
         let ed = |k: usize| f.pairs.get(k).map(|p| p.distance_error_max_mm);
         let es = |k: usize| f.pairs.get(k).map(|p| p.shape_error_max_cruise_mm);
         let er = |k: usize| f.robots.get(k).map(|r| r.tracking_error_max_m);
-        let label = if s.time_sync || s.scenario != "paper-lab" {
+        let label = if s.scenario == "mismatch" {
+            let model = if s.adapting_robots.is_empty() {
+                "fixed"
+            } else {
+                "adaptive"
+            };
+            format!("{}, {model} σ̂", s.variant)
+        } else if s.time_sync || s.scenario != "paper-lab" {
             s.variant.to_owned()
         } else {
             format!("{} no-sync", s.variant)

@@ -229,7 +229,7 @@ fn sigma_plot(
         file: path.display().to_string(),
         detail: e,
     };
-    const NAMES: [&str; 4] = ["σ̂1 [s]", "σ̂2 [s]", "σ̂3", "σ̂4"];
+    const NAMES: [&str; 4] = ["model σ1 [s]", "model σ2 [s]", "model σ3", "model σ4"];
     let step = decimate(trace.t.len());
     let (t0, t1) = (
         trace.t.first().copied().unwrap_or(0.0),

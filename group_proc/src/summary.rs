@@ -44,6 +44,8 @@ pub struct Summary {
     pub delay_compensation: bool,
     /// κ of the formation feedback (0: off).
     pub formation_feedback_kappa: f64,
+    /// The robots that adapt their model σ̂ online (model.md §10); empty: σ̂ fixed.
+    pub adapting_robots: Vec<u32>,
     /// Whether the run was interrupted (Ctrl-C) before its end.
     pub interrupted: bool,
     /// How the run ended: `completed`, `interrupted`, `plant-died`.
@@ -111,6 +113,11 @@ impl Summary {
             time_sync: scenario.sync.enabled,
             delay_compensation: scenario.links.compensation,
             formation_feedback_kappa: scenario.gains.kappa,
+            adapting_robots: scenario
+                .robot_ids()
+                .into_iter()
+                .filter(|&id| scenario.adaptation_of(id).is_some())
+                .collect(),
             interrupted: ending == Ending::Interrupted,
             ended: match ending {
                 Ending::Completed => "completed",
