@@ -128,6 +128,35 @@ mod tests {
         assert_relative_eq!(w, -0.5, epsilon = 1e-3);
     }
 
+    /// A base with 1.5 × the model's σ, explicit Euler, from rest: the velocity error
+    /// after `ticks` of a constant demand.
+    fn lag_on_a_heavier_base(mut d: Dynamic, ticks: usize, learn: bool) -> (f64, Dynamic) {
+        let heavy = SIGMA.map(|s| 1.5 * s);
+        let (mut v, mut w) = (0.0, 0.0);
+        let demand = KinematicDemand { v: 0.1, w: 0.05 };
+        for _ in 0..ticks {
+            let cmd = d.command(demand, v, w, 0.01, learn);
+            v += 0.01 * (cmd.v - heavy[2] * v) / heavy[0];
+            w += 0.01 * (cmd.w - heavy[3] * w) / heavy[1];
+        }
+        ((demand.v - v).abs() + (demand.w - w).abs(), d)
+    }
+
+    #[test]
+    fn adaptation_removes_the_lag_a_wrong_model_leaves() {
+        let fixed = Dynamic::new(10.0, 10.0, SIGMA);
+        let (lag_fixed, _) = lag_on_a_heavier_base(fixed, 3000, true);
+        let adaptive = fixed.adapting([0.0, 0.0, 300.0, 300.0], 0.0);
+        let (lag_adaptive, learned) = lag_on_a_heavier_base(adaptive, 3000, true);
+        assert!(lag_fixed > 1e-3, "{lag_fixed}");
+        assert!(lag_adaptive < lag_fixed / 10.0, "{lag_adaptive} vs {lag_fixed}");
+        assert!(learned.sigma_hat[2] > SIGMA[2] * 1.3, "{:?}", learned.sigma_hat);
+        assert_eq!(learned.sigma_hat[0], SIGMA[0], "Γ1 = 0 keeps σ̂1");
+        // not learning (the base clamped the command): σ̂ stays where it is
+        let (_, frozen) = lag_on_a_heavier_base(adaptive, 3000, false);
+        assert_eq!(frozen.sigma_hat, SIGMA);
+    }
+
     #[test]
     fn steady_state_command_is_the_inverse_model() {
         let mut d = Dynamic::new(10.0, 10.0, SIGMA);

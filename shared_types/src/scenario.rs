@@ -1648,6 +1648,52 @@ slot_m = [0.0, 0.5]
     }
 
     #[test]
+    fn adaptation_is_resolved_per_robot_over_the_scenarios_gains() {
+        let mut s = Scenario::from_toml(MINIMAL, "t").unwrap();
+        assert_eq!(s.adaptation_of(1), None, "off by default");
+        s.gains.adaptation = true;
+        s.gains.adaptation_leak = 0.5;
+        s.robots[1].adaptation_gain = Some([1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(
+            s.adaptation_of(1),
+            Some(AdaptationGains {
+                gain: ADAPTATION_GAIN,
+                leak: 0.5
+            })
+        );
+        assert_eq!(s.adaptation_of(2).unwrap().gain, [1.0, 2.0, 3.0, 4.0]);
+        s.robots[0].adaptation = Some(false);
+        assert_eq!(s.adaptation_of(1), None, "a robot may switch it off");
+        let back = Scenario::from_toml(&s.to_toml().unwrap(), "back").unwrap();
+        assert_eq!(back, s);
+    }
+
+    #[test]
+    fn bad_adaptation_gains_are_refused_per_robot_with_the_bound() {
+        let mut s = Scenario::from_toml(MINIMAL, "t").unwrap();
+        s.robots[1].adaptation_leak = Some(-1.0);
+        s.gains.adaptation_gain = [f64::INFINITY, 0.0, 0.0, 0.0];
+        let p = s.validate();
+        assert!(
+            p.iter()
+                .any(|p| p.starts_with("gains.adaptation_gain = [inf, 0.0, 0.0, 0.0]")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter()
+                .any(|p| p.starts_with("robot 2: adaptation_leak = -1: λ must be within")),
+            "{p:?}"
+        );
+        s.gains.adaptation_gain = [0.0, 0.0, 200.0, 30.0];
+        s.robots[1].adaptation_leak = Some(1.0);
+        assert!(s.validate().iter().any(|p| p.contains(
+            "robot 2: adaptation_gain × adaptation_leak × dt_s = 2: must be ≤ 1"
+        )));
+        s.robots[1].adaptation_leak = Some(0.5);
+        assert!(s.validate().is_empty(), "{:?}", s.validate());
+    }
+
+    #[test]
     fn a_formation_count_beyond_the_limit_is_refused_not_cut() {
         let text = MINIMAL.split("[[robots]]").next().unwrap().to_owned()
             + "[formation]\nkind = \"ring\"\ncount = 65\n";
