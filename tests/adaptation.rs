@@ -31,7 +31,11 @@ fn run_csv(dir: &Path, scenario: &str, extra: &[&str]) -> (Value, Vec<String>, V
         .map(str::to_owned)
         .collect();
     let rows = lines
-        .map(|l| l.split(',').map(|x| x.parse().unwrap_or(f64::NAN)).collect())
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
         .collect();
     (s, header, rows)
 }
@@ -362,8 +366,11 @@ fn bad_adaptation_settings_are_refused_clearly() {
         let path = scenario_file(&dir, "mismatch", "bad", "");
         let text = std::fs::read_to_string(&path).unwrap();
         // [gains] before the first [[robots]] table, so it is a table of its own
-        std::fs::write(&path, text.replacen("[[robots]]", &format!("{extra}\n[[robots]]"), 1))
-            .unwrap();
+        std::fs::write(
+            &path,
+            text.replacen("[[robots]]", &format!("{extra}\n[[robots]]"), 1),
+        )
+        .unwrap();
         let out = group_proc()
             .args(["run", "--in-process", "--scenario"])
             .arg(&path)

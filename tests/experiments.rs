@@ -143,7 +143,10 @@ fn paper_shows_the_mismatch_with_fixed_and_with_adaptive_sigma_hat() {
     assert_eq!(rows[1]["adapting_robots"], serde_json::json!([1, 2, 3]));
     let rms = |s: &Value| robots(s, "tracking_error_rms_m");
     for ((id, fixed), (_, adaptive)) in rms(rows[0]).into_iter().zip(rms(rows[1])) {
-        assert!(adaptive < fixed, "robot {id}: rms e_R {adaptive} m against {fixed} m");
+        assert!(
+            adaptive < fixed,
+            "robot {id}: rms e_R {adaptive} m against {fixed} m"
+        );
     }
 }
 

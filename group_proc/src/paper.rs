@@ -226,6 +226,26 @@ pub fn table(summaries: &[Summary]) -> String {
             f.sync_error_max_s * 1e3
         );
     }
+    let mismatch: Vec<String> = summaries
+        .iter()
+        .filter(|s| s.scenario == "mismatch")
+        .map(|s| {
+            let rms = s.figures.robots.iter().map(|r| r.tracking_error_rms_m);
+            let model = if s.adapting_robots.is_empty() {
+                "fixed"
+            } else {
+                "adaptive"
+            };
+            format!("{model} σ̂ {:.1} mm", rms.fold(0.0, f64::max) * 1e3)
+        })
+        .collect();
+    if !mismatch.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nmismatch: max e_R is the start step either way; the largest RMS e_R of a robot shows the lag that adaptation removes: {}.",
+            mismatch.join(", ")
+        );
+    }
     let _ = writeln!(
         out,
         "\nWhere our \"without\" differs from the paper's: under position feedback robot 2's 5 % drive loss, or robot 1's 0.3 s late start, is an along-track\n\

@@ -46,12 +46,7 @@ pub struct Regressor {
 impl Adaptation {
     /// σ̂̇ = Γ (Yᵀ s − λ (σ̂ − σ̂₀)).
     pub fn rate(&self, sigma_hat: &[f64; 4], y: &Regressor) -> [f64; 4] {
-        let yts = [
-            y.theta1 * y.s_v,
-            y.theta2 * y.s_w,
-            y.v * y.s_v,
-            y.w * y.s_w,
-        ];
+        let yts = [y.theta1 * y.s_v, y.theta2 * y.s_w, y.v * y.s_v, y.w * y.s_w];
         std::array::from_fn(|k| {
             self.gain[k] * (yts[k] - self.leak * (sigma_hat[k] - self.nominal[k]))
         })

@@ -149,8 +149,15 @@ mod tests {
         let adaptive = fixed.adapting([0.0, 0.0, 300.0, 300.0], 0.0);
         let (lag_adaptive, learned) = lag_on_a_heavier_base(adaptive, 3000, true);
         assert!(lag_fixed > 1e-3, "{lag_fixed}");
-        assert!(lag_adaptive < lag_fixed / 10.0, "{lag_adaptive} vs {lag_fixed}");
-        assert!(learned.sigma_hat[2] > SIGMA[2] * 1.3, "{:?}", learned.sigma_hat);
+        assert!(
+            lag_adaptive < lag_fixed / 10.0,
+            "{lag_adaptive} vs {lag_fixed}"
+        );
+        assert!(
+            learned.sigma_hat[2] > SIGMA[2] * 1.3,
+            "{:?}",
+            learned.sigma_hat
+        );
         assert_eq!(learned.sigma_hat[0], SIGMA[0], "Γ1 = 0 keeps σ̂1");
         // not learning (the base clamped the command): σ̂ stays where it is
         let (_, frozen) = lag_on_a_heavier_base(adaptive, 3000, false);

@@ -17,7 +17,8 @@ use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
     Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, COMMAND_INVALID,
-    LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
+    LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND,
+    TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;

@@ -1472,7 +1472,8 @@ fn validate_gains(g: &Gains, check: &mut impl FnMut(bool, String)) {
 fn validate_adaptation(s: &Scenario, check: &mut impl FnMut(bool, String)) {
     let mut law = |what: &str, gain: &[f64; 4], leak: f64| {
         check(
-            gain.iter().all(|g| g.is_finite() && (0.0..=1e6).contains(g)),
+            gain.iter()
+                .all(|g| g.is_finite() && (0.0..=1e6).contains(g)),
             format!("{what}adaptation_gain = {gain:?}: every Γ must be within 0..=1e6"),
         );
         check(
@@ -1686,9 +1687,11 @@ slot_m = [0.0, 0.5]
         );
         s.gains.adaptation_gain = [0.0, 0.0, 200.0, 30.0];
         s.robots[1].adaptation_leak = Some(1.0);
-        assert!(s.validate().iter().any(|p| p.contains(
-            "robot 2: adaptation_gain × adaptation_leak × dt_s = 2: must be ≤ 1"
-        )));
+        assert!(s
+            .validate()
+            .iter()
+            .any(|p| p
+                .contains("robot 2: adaptation_gain × adaptation_leak × dt_s = 2: must be ≤ 1")));
         s.robots[1].adaptation_leak = Some(0.5);
         assert!(s.validate().is_empty(), "{:?}", s.validate());
     }
