@@ -162,8 +162,8 @@ impl TelemetrySink for Laps {
     fn robot(&mut self, t: &RobotTelemetry) -> std::io::Result<()> {
         self.robots += 1;
         let nominal = self.nominal[t.robot as usize - 1];
-        for k in 0..4 {
-            let (lo, hi) = (PROJECTION.0 * nominal[k], PROJECTION.1 * nominal[k]);
+        for (k, n) in nominal.iter().enumerate() {
+            let (lo, hi) = (PROJECTION.0 * n, PROJECTION.1 * n);
             if !(lo..=hi).contains(&t.sigma_hat[k]) {
                 self.outside.push(format!(
                     "tick {}: robot {} σ̂{} = {}",
