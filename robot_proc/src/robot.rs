@@ -428,11 +428,14 @@ impl Robot {
 
     /// Cut off from the plant (across hosts: a link outage) long enough for its watchdog
     /// to brake the base: the robot's own state is stale and it stands behind its slot,
-    /// so it rejoins the group as a restarted process does (model.md §14).
+    /// so it rejoins the group as a restarted process does (model.md §14). The base is
+    /// the same, so the model σ̂ it learned is kept (model.md §10).
     fn notice_cut_off(&mut self, state: &PlantState) {
         let k = state.tick;
         if self.last_tick.is_some_and(|l| k > l + 1) && state.flags & WATCHDOG != 0 {
-            self.running = None;
+            if let Some(run) = self.running.take() {
+                self.dynamic.sigma_hat = run.dynamic.sigma_hat;
+            }
         }
         self.last_tick = Some(k);
     }
@@ -870,6 +873,33 @@ slot_m = [0.0, 0.5]
         let peer = out.peer.expect("rejoined");
         assert_eq!(peer.flags & REJOINING, REJOINING);
         assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.05, 0.5));
+    }
+
+    #[test]
+    fn a_robot_cut_off_keeps_the_model_it_learned() {
+        let mut s = scenario("full");
+        s.gains.adaptation = true;
+        let nominal = s.base.model();
+        let mut r = Robot::new(&s, 2).unwrap();
+        // its base answers a fifth of the speed asked: σ̂3 must grow
+        let mut learned = nominal;
+        for k in 0..50 {
+            let mut st = state(2, k, 0.0002 * k as f64, 0.5);
+            st.v = 0.02;
+            learned = r.step(&st).telemetry.sigma_hat;
+        }
+        assert!(learned[2] > nominal[2], "{learned:?}");
+        assert_eq!(learned[0], nominal[0], "Γ1 = 0 by default");
+        let mut braked = state(2, 200, 0.01, 0.5);
+        braked.flags = WATCHDOG;
+        let out = r.step(&braked);
+        assert!(out.peer.is_none(), "it waits to rejoin");
+        let kept = out.telemetry.sigma_hat;
+        assert!(kept[2] >= learned[2], "{kept:?} against {learned:?}");
+        assert_relative_eq!(kept[2], learned[2], max_relative = 0.01);
+        // a fresh process starts from the nominal model
+        let fresh = Robot::new(&s, 2).unwrap().step(&state(2, 200, 0.01, 0.5));
+        assert_eq!(fresh.telemetry.sigma_hat, nominal);
     }
 
     #[test]
