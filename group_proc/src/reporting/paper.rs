@@ -1,5 +1,6 @@
-//! `group_proc paper`: the paper's two experiments and our saturation case, every variant
-//! as a real multi-process run, in one table with the paper's figures beside ours.
+//! `group_proc paper`: the paper's two experiments, our saturation case and the model
+//! mismatch with σ̂ fixed and adapted, every variant as a real multi-process run, in one
+//! table with the paper's figures beside ours.
 
 use crate::reporting::summary::Summary;
 use crate::running::{self, RunError, RunRequest};
@@ -22,6 +23,8 @@ pub struct PaperRun {
     pub compensation: bool,
     /// Formation feedback κ (0: off).
     pub kappa: f64,
+    /// Online adaptation of σ̂ (model.md §10).
+    pub adaptation: bool,
 }
 
 const fn variant(scenario: &'static str, control: ControlMode, sync: bool, kappa: f64) -> PaperRun {
@@ -31,11 +34,19 @@ const fn variant(scenario: &'static str, control: ControlMode, sync: bool, kappa
         sync,
         compensation: sync,
         kappa,
+        adaptation: false,
+    }
+}
+
+const fn adaptive(scenario: &'static str) -> PaperRun {
+    PaperRun {
+        adaptation: true,
+        ..variant(scenario, ControlMode::Full, true, 0.0)
     }
 }
 
 /// Every run of the comparison, in table order.
-pub const RUNS: [PaperRun; 8] = [
+pub const RUNS: [PaperRun; 10] = [
     variant("paper-circle", ControlMode::Feedforward, true, 0.0),
     variant("paper-circle", ControlMode::TrackingOnly, true, 0.0),
     variant("paper-circle", ControlMode::Full, true, 0.0),
@@ -44,6 +55,8 @@ pub const RUNS: [PaperRun; 8] = [
     variant("saturation", ControlMode::TrackingOnly, true, 0.0),
     variant("saturation", ControlMode::Full, true, 0.0),
     variant("saturation", ControlMode::Full, true, 20.0),
+    variant("mismatch", ControlMode::Full, true, 0.0),
+    adaptive("mismatch"),
 ];
 
 /// The paper's rows (max |e_dij| mm per pair 12/13/23, max e_Ri m per robot, start).
@@ -106,8 +119,14 @@ pub fn run_all(
         args.overrides.kappa = Some(r.kappa);
         args.overrides.no_sync = !r.sync;
         args.overrides.no_compensation = !r.compensation;
+        args.overrides.adaptation = Some(r.adaptation);
         let s = args.scenario()?;
-        let name = format!("{}--{}", s.name, crate::reporting::summary::variant(&s));
+        let adapted = if r.adaptation { "-adaptive" } else { "" };
+        let name = format!(
+            "{}--{}{adapted}",
+            s.name,
+            crate::reporting::summary::variant(&s)
+        );
         progress(&name);
         args.out = out.map(|d| d.join(&name));
         // the subfolders are this command's own: an earlier `paper`'s results are replaced
@@ -178,7 +197,14 @@ pub fn table(summaries: &[Summary]) -> String {
         let ed = |k: usize| f.pairs.get(k).map(|p| p.distance_error_max_mm);
         let es = |k: usize| f.pairs.get(k).map(|p| p.shape_error_max_cruise_mm);
         let er = |k: usize| f.robots.get(k).map(|r| r.tracking_error_max_m);
-        let label = if s.time_sync || s.scenario != "paper-lab" {
+        let label = if s.scenario == "mismatch" {
+            let model = if s.adapting_robots.is_empty() {
+                "fixed"
+            } else {
+                "adaptive"
+            };
+            format!("{}, {model} σ̂", s.variant)
+        } else if s.time_sync || s.scenario != "paper-lab" {
             s.variant.to_owned()
         } else {
             format!("{} no-sync", s.variant)
@@ -199,6 +225,26 @@ pub fn table(summaries: &[Summary]) -> String {
             cell(er(2), 3),
             f.start_skew_s,
             f.sync_error_max_s * 1e3
+        );
+    }
+    let mismatch: Vec<String> = summaries
+        .iter()
+        .filter(|s| s.scenario == "mismatch")
+        .map(|s| {
+            let rms = s.figures.robots.iter().map(|r| r.tracking_error_rms_m);
+            let model = if s.adapting_robots.is_empty() {
+                "fixed"
+            } else {
+                "adaptive"
+            };
+            format!("{model} σ̂ {:.1} mm", rms.fold(0.0, f64::max) * 1e3)
+        })
+        .collect();
+    if !mismatch.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nmismatch: max e_R is the start step either way; the largest RMS e_R of a robot shows the lag that adaptation removes: {}.",
+            mismatch.join(", ")
         );
     }
     let _ = writeln!(

@@ -44,6 +44,8 @@ pub struct Summary {
     pub delay_compensation: bool,
     /// κ of the formation feedback (0: off).
     pub formation_feedback_kappa: f64,
+    /// The robots that adapt their model σ̂ online (model.md §10); empty: σ̂ fixed.
+    pub adapting_robots: Vec<u32>,
     /// Whether the run was interrupted (Ctrl-C) before its end.
     pub interrupted: bool,
     /// How the run ended: `completed`, `interrupted`, `plant-died`, `host-lost`.
@@ -177,6 +179,11 @@ impl Summary {
             time_sync: scenario.sync.enabled,
             delay_compensation: scenario.links.compensation,
             formation_feedback_kappa: scenario.gains.kappa,
+            adapting_robots: scenario
+                .robot_ids()
+                .into_iter()
+                .filter(|&id| scenario.adaptation_of(id).is_some())
+                .collect(),
             interrupted: ending == Ending::Interrupted,
             ended: ending.into(),
             shortened,
@@ -248,9 +255,10 @@ pub fn table(s: &Summary) -> String {
     let f = &s.figures;
     let _ = writeln!(
         out,
-        "\nstart skew {:.3} s ({} ticks) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
+        "\nstart skew {:.3} s ({} ticks; references {:.3} s) · sync error max {:.2} ms after the start, {:.3} ms at the end · {} messages refused",
         f.start_skew_s,
         f.start_skew_ticks,
+        f.reference_start_skew_s,
         f.sync_error_max_s * 1e3,
         f.sync_error_final_s * 1e3,
         f.rejected_messages

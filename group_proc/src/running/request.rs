@@ -31,6 +31,8 @@ pub struct Overrides {
     pub until_s: Option<f64>,
     /// The formation feedback gain κ, m⁻¹.
     pub kappa: Option<f64>,
+    /// Adaptation of σ̂ on or off for every robot (their own settings replaced).
+    pub adaptation: Option<bool>,
     /// The link model's seed.
     pub seed: Option<u64>,
     /// The tick, s.
@@ -54,6 +56,10 @@ impl Overrides {
         }
         if let Some(kappa) = self.kappa {
             s.gains.kappa = kappa;
+        }
+        if let Some(on) = self.adaptation {
+            s.gains.adaptation = on;
+            s.robots.iter_mut().for_each(|r| r.adaptation = None);
         }
         if let Some(seed) = self.seed {
             s.seed = seed;
@@ -233,10 +239,10 @@ pub const LONG_RUN_TICKS: u64 = 1_000_000;
 
 /// About how many bytes `timeseries.csv` of `s` takes: measured ≈ 17 bytes a value
 /// (Rust's shortest round-trip form of an f64 and its comma), one value for the time,
-/// nine per robot and one per pair.
+/// thirteen per robot (nine, then its four σ̂) and one per pair.
 pub fn csv_bytes_estimate(s: &Scenario) -> u64 {
     let n = s.robots.len() as u64;
-    let values = 1 + 9 * n + n * n.saturating_sub(1) / 2;
+    let values = 1 + 13 * n + n * n.saturating_sub(1) / 2;
     s.ticks().saturating_mul(17 * values)
 }
 
