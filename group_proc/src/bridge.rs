@@ -637,7 +637,6 @@ fn inbound_loop(
     let mut next_status = Instant::now();
 
     let ticks = scenario.ticks();
-    let name = &placement.hosts[plan.host].name;
     let result = (|| -> Result<(), BridgeError> {
         loop {
             // on the way out: what is queued still goes in, and a last report follows
@@ -712,11 +711,7 @@ fn inbound_loop(
                         let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
                         // the first few, then one in a thousand: a flood stays readable
                         if n < 5 || n % 1000 == 0 {
-                            eprintln!(
-                                "bridge {name}: dropped frame {} on {}: {why}",
-                                n + 1,
-                                route.key(run)
-                            );
+                            tracing::warn!("dropped frame {} on {}: {why}", n + 1, route.key(run));
                         }
                         n
                     }

@@ -7,6 +7,7 @@ use crate::scenarios::{self, LoadError, EMBEDDED};
 use crate::summary::{self, RunFacts, Summary};
 use crate::supervisor::{self, Ending, ProcessOptions, Progress, RestartPolicy, SupervisorError};
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use shared_types::log::Verbosity;
 use shared_types::scenario::{ControlMode, Scenario, ScenarioError};
 use shared_types::transport::{WaitStrategy, Waiter};
 use std::path::PathBuf;
@@ -22,6 +23,14 @@ pub struct Cli {
     /// What to do.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Say more on stderr: -v every process's start and stop and what the supervisor
+    /// does, -vv everything; lines in full (UTC time, level, process, robot). `RUST_LOG`
+    /// adds filter directives (e.g. `robot_proc=trace,zenoh=debug`).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Say nothing on stderr but errors (the report on stdout stays).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
 }
 
 /// The subcommands.
@@ -91,6 +100,9 @@ pub enum Command {
         /// s (it died, or the link to it is down for good).
         #[arg(long, default_value_t = 30.0)]
         orphan_timeout_s: f64,
+        /// Write the agent's log and its runs' bridge and robot logs into this folder.
+        #[arg(long)]
+        log_dir: Option<PathBuf>,
     },
     /// One host's bridge between its iceoryx2 domain and Zenoh (started by the
     /// supervisor and by `group_proc host`).
@@ -249,6 +261,10 @@ pub struct RunArgs {
     /// its pid and state), again every as long, and record a `stall` event, s.
     #[arg(long, default_value_t = 5.0, value_parser = positive_seconds)]
     pub stall_timeout_s: f64,
+    /// The run's iceoryx2 service prefix (1-40 of a-z, 0-9, _; not one a live run
+    /// uses): every service is `<prefix>/…`, to find with `iox2`. Default: a fresh one.
+    #[arg(long)]
+    pub prefix: Option<String>,
 }
 
 /// A duration in seconds: finite, > 0 and at most a day.
@@ -324,6 +340,7 @@ impl Default for RunArgs {
             wait: WaitArg::Block,
             spin_us: 30,
             stall_timeout_s: supervisor::DEFAULT_STALL_TIMEOUT.as_secs_f64(),
+            prefix: None,
         }
     }
 }
@@ -352,6 +369,9 @@ pub enum CliError {
     /// The benchmark failed: exit code 1.
     #[error("bench: {0}")]
     Bench(String),
+    /// `--prefix` cannot be used (bad characters, reserved, in use): exit code 2.
+    #[error(transparent)]
+    Prefix(#[from] crate::prefix::PrefixError),
     /// A figure could not be drawn: exit code 1.
     #[error(transparent)]
     Plot(#[from] PlotError),
@@ -384,6 +404,7 @@ impl CliError {
             CliError::Load(_)
             | CliError::Scenario(_)
             | CliError::Usage(_)
+            | CliError::Prefix(_)
             | CliError::OutDir { .. } => 2,
             // a folder we may not write into is bad input too
             CliError::Out(crate::stale::OutError::Io { source, .. }) => {
@@ -474,9 +495,14 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
                 .to_owned(),
         ));
     }
+    if args.prefix.is_some() && args.in_process {
+        return Err(CliError::Usage(
+            "--prefix names the services of a multi-process run; --in-process has none".to_owned(),
+        ));
+    }
     if s.ticks() > LONG_RUN_TICKS {
-        eprintln!(
-            "group_proc: a long run: {} ticks ({:.0} s simulated){}",
+        tracing::info!(
+            "a long run: {} ticks ({:.0} s simulated){}",
             s.ticks(),
             s.ticks() as f64 * s.dt_s,
             match &args.out {
@@ -502,6 +528,9 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     };
     if let Some(dir) = &args.out {
         prepare_out_dir(dir, &s.to_toml()?)?;
+        if let Err(e) = crate::logs::open_run_log(dir) {
+            tracing::warn!("{e}");
+        }
     }
     crate::limits::ensure_descriptors(&s, args.in_process)?;
     let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
@@ -529,10 +558,25 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         })?;
         (Ending::Completed, String::new())
     } else {
+        let prefix = match &args.prefix {
+            Some(p) => {
+                let (prefix, removed) = crate::prefix::claim(p)?;
+                if removed > 0 {
+                    tracing::info!(
+                        "removed {removed} files and folders a dead run of prefix {prefix} left"
+                    );
+                }
+                Some(prefix)
+            }
+            None => None,
+        };
         let opts = ProcessOptions {
             interrupt,
             progress: match args.progress {
                 ProgressArg::Auto if args.json => Progress::Off,
+                ProgressArg::Auto if shared_types::log::verbosity() == Verbosity::Quiet => {
+                    Progress::Off
+                }
                 ProgressArg::Auto => Progress::Terminal,
                 ProgressArg::Lines => Progress::Lines,
                 ProgressArg::Off => Progress::Off,
@@ -548,12 +592,14 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
             },
             realtime: args.realtime,
             stall_timeout: std::time::Duration::from_secs_f64(args.stall_timeout_s),
+            prefix,
+            out: args.out.clone(),
         };
         // what runs whose processes all died left behind
         let cleaned = crate::stale::clean(false);
         if !cleaned.paths.is_empty() {
-            eprintln!(
-                "group_proc: removed {} files and folders ({:.1} MB) left by {} dead run(s)",
+            tracing::info!(
+                "removed {} files and folders ({:.1} MB) left by {} dead run(s)",
                 cleaned.paths.len(),
                 cleaned.bytes as f64 / 1e6,
                 cleaned.runs.len()
@@ -569,6 +615,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
+    tracing::debug!("run ended: {ending:?} after {wall:.3} s wall");
     let recorded = recorder.finish().map_err(out_err(&csv_path))?;
     let facts = RunFacts {
         in_process: args.in_process,
@@ -680,8 +727,8 @@ pub fn main(cli: Cli) -> u8 {
             run(&args, interrupt).map(|o| {
                 print_report(args.json, &o.summary, summary::table);
                 if o.summary.lost_rows > 0 {
-                    eprintln!(
-                        "group_proc: {} rows were lost (the recorder fell behind the real-time plant); the record is incomplete",
+                    tracing::error!(
+                        "{} rows were lost (the recorder fell behind the real-time plant); the record is incomplete",
                         o.summary.lost_rows
                     );
                 }
@@ -709,7 +756,7 @@ pub fn main(cli: Cli) -> u8 {
             };
             if let Some(r) = b.robots {
                 if let Err(e) = check_bench_robots(&r) {
-                    eprintln!("group_proc: {e}");
+                    tracing::error!("{e}");
                     return e.exit_code();
                 }
                 opts.robots = r;
@@ -778,6 +825,7 @@ pub fn main(cli: Cli) -> u8 {
             listen,
             once,
             orphan_timeout_s,
+            log_dir,
         } => {
             let interrupt = Arc::new(AtomicBool::new(false));
             let flag = interrupt.clone();
@@ -790,6 +838,7 @@ pub fn main(cli: Cli) -> u8 {
                 interrupt,
                 orphan_timeout: std::time::Duration::try_from_secs_f64(orphan_timeout_s)
                     .unwrap_or(std::time::Duration::from_secs(30)),
+                log_dir,
             })
             .map_err(|e| CliError::Runtime(e.to_string()))
         }
@@ -848,11 +897,13 @@ pub fn main(cli: Cli) -> u8 {
             Err(e) => Err(e.into()),
         },
     };
-    match result {
+    let code = match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("group_proc: {e}");
+            tracing::error!("{e}");
             e.exit_code()
         }
-    }
+    };
+    tracing::debug!("exiting with code {code}");
+    code
 }

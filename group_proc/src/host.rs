@@ -54,11 +54,13 @@ pub struct AgentOptions {
     pub orphan_timeout: Duration,
     /// Set on Ctrl-C / SIGTERM.
     pub interrupt: Arc<AtomicBool>,
+    /// Where the agent's runs' bridge and robots write their logs (`--log-dir`).
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// A launch request that cannot be served.
 fn refuse(query: &zenoh::query::Query, why: String) {
-    eprintln!("group_proc host: refused a launch: {why}");
+    tracing::warn!("refused a launch: {why}");
     let _ = query.reply_err(why).wait();
 }
 
@@ -74,10 +76,7 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
             key: key.clone(),
             detail: e.to_string(),
         })?;
-    eprintln!(
-        "group_proc host {}: listening on {}; waiting for a run",
-        opts.name, opts.listen
-    );
+    tracing::info!("listening on {}; waiting for a run", opts.listen);
     loop {
         if opts.interrupt.load(Ordering::SeqCst) {
             return Ok(130);
@@ -114,7 +113,7 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
         if opts.once {
             return Ok(0);
         }
-        eprintln!("group_proc host {}: waiting for a run", opts.name);
+        tracing::info!("waiting for a run");
     }
 }
 
@@ -186,6 +185,8 @@ fn serve_run(
             spin_us: p.request.spin_us,
             realtime: p.request.realtime,
             host: Some(opts.name.clone()),
+            verbosity: shared_types::log::verbosity().as_str().to_owned(),
+            log_dir: opts.log_dir.clone(),
         }
         .to_args();
         let mut local = HostPart::new(p.prefix.clone(), run_dir);
@@ -212,10 +213,7 @@ fn serve_run(
     };
     let _ = query.reply(query.key_expr().clone(), "started").wait();
     drop(query);
-    eprintln!(
-        "group_proc host {}: run {} started: bridge and robots {:?}",
-        opts.name, p.run, p.robots
-    );
+    tracing::info!("run {} started: bridge and robots {:?}", p.run, p.robots);
 
     // what ends the run early: the supervisor's stop, or its token's disappearance
     let stop = Arc::new(AtomicBool::new(false));
@@ -265,10 +263,7 @@ fn serve_run(
             // 0: ran to the end; 3: stopped when asked
             let success = status.success() || status.code() == Some(3);
             if !success {
-                eprintln!(
-                    "group_proc host {}: robot_proc {id} died ({status})",
-                    opts.name
-                );
+                tracing::warn!("robot_proc {id} died ({status})");
             }
             let _ = net::put_json(
                 session,
@@ -287,10 +282,7 @@ fn serve_run(
         if let Some(status) = local.table.poll(Role::Bridge) {
             if bridge_restarts < BRIDGE_RESTARTS {
                 bridge_restarts += 1;
-                eprintln!(
-                    "group_proc host {}: the bridge died ({status}); starting it again",
-                    opts.name
-                );
+                tracing::warn!("the bridge died ({status}); starting it again");
                 local.table.restart(Role::Bridge)?;
             }
         }
@@ -299,10 +291,7 @@ fn serve_run(
             break;
         }
         if stop.load(Ordering::SeqCst) {
-            eprintln!(
-                "group_proc host {}: the supervisor stopped run {}",
-                opts.name, p.run
-            );
+            tracing::info!("the supervisor stopped run {}", p.run);
             break;
         }
         let orphaned = lost
@@ -311,15 +300,16 @@ fn serve_run(
             .and_then(|l| *l)
             .is_some_and(|at| at.elapsed() > opts.orphan_timeout);
         if orphaned {
-            eprintln!(
-                "group_proc host {}: the supervisor of run {} has not been heard for {:?}; stopping its processes",
-                opts.name, p.run, opts.orphan_timeout
+            tracing::info!(
+                "the supervisor of run {} has not been heard for {:?}; stopping its processes",
+                p.run,
+                opts.orphan_timeout
             );
             break;
         }
     }
     drop(local);
     let _ = net::put_json(session, &status_key, &AgentStatus::Done);
-    eprintln!("group_proc host {}: run {} ended", opts.name, p.run);
+    tracing::info!("run {} ended", p.run);
     Ok(interrupted)
 }

@@ -18,6 +18,8 @@
 //! * [`netns`] — two hosts on one machine, for tests and benchmarks
 //! * [`remote`] — the supervisor's side of the other hosts
 //! * [`stale`] — run folders and their locks, dead runs' leftovers, `--out` locks
+//! * [`prefix`] — a `--prefix` chosen by the user, checked and claimed
+//! * [`logs`] — which process a command logs as, and where
 
 pub mod bench;
 pub mod bridge;
@@ -25,12 +27,14 @@ pub mod cli;
 pub mod engine;
 pub mod host;
 pub mod limits;
+pub mod logs;
 pub mod metrics;
 pub mod net;
 pub mod netns;
 pub mod node;
 pub mod paper;
 pub mod plot;
+pub mod prefix;
 pub mod procs;
 pub mod record;
 pub mod remote;

@@ -15,5 +15,6 @@ fn main() -> ExitCode {
     }
     shared_types::transport::quiet_logs();
     let cli = group_proc::cli::Cli::parse();
+    group_proc::logs::init(&cli);
     ExitCode::from(group_proc::cli::main(cli))
 }

@@ -49,8 +49,8 @@ pub fn open(
     connect: &[String],
     lease_ms: u64,
 ) -> Result<zenoh::Session, NetError> {
-    // RUST_LOG=zenoh=debug shows Zenoh's own view (connections, retries); silent otherwise
-    zenoh::try_init_log_from_env();
+    // RUST_LOG=zenoh=debug shows Zenoh's own view (connections, retries) through this
+    // process's log (shared_types::log); silent otherwise
     let mut c = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     let settings: [(&'static str, String); 12] = [

@@ -53,6 +53,7 @@ impl std::fmt::Display for Role {
 /// A child process and, once reaped, how it ended.
 pub struct Proc {
     child: Child,
+    name: String,
     status: Option<ExitStatus>,
 }
 
@@ -71,8 +72,10 @@ impl Proc {
                 name: name.to_owned(),
                 source,
             })?;
+        tracing::debug!(pid = child.id(), "started {name}");
         Ok(Proc {
             child,
+            name: name.to_owned(),
             status: None,
         })
     }
@@ -86,6 +89,7 @@ impl Proc {
     pub fn poll(&mut self) -> Option<ExitStatus> {
         if self.status.is_none() {
             if let Ok(Some(s)) = self.child.try_wait() {
+                tracing::debug!(pid = self.child.id(), "{} ended: {s}", self.name);
                 self.status = Some(s);
             }
         }
@@ -106,6 +110,7 @@ impl Proc {
         self.signal(nix::sys::signal::Signal::SIGKILL);
         if self.status.is_none() {
             self.status = self.child.wait().ok();
+            tracing::debug!(pid = self.child.id(), "{} killed", self.name);
         }
     }
 
@@ -152,6 +157,7 @@ impl ProcessTable {
     /// Starts `role` as `bin args`, remembering how for [`ProcessTable::restart`].
     pub fn spawn(&mut self, role: Role, bin: &Path, args: Vec<String>) -> Result<(), SpawnError> {
         let p = Proc::spawn(bin, &role.to_string(), &args)?;
+        tracing::trace!(pid = p.pid(), "{role}: {}", args.join(" "));
         self.procs.insert(role, p);
         self.commands.insert(role, (bin.to_path_buf(), args));
         Ok(())

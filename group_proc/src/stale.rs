@@ -36,7 +36,7 @@ use std::path::{Path, PathBuf};
 /// The name of the lock file in a run's folder.
 pub const LOCK_FILE: &str = "lock";
 /// Run folders are named `formation-<prefix>`.
-const RUN_DIR_PREFIX: &str = "formation-";
+pub(crate) const RUN_DIR_PREFIX: &str = "formation-";
 /// The lock file of an `--out` folder.
 pub const OUT_LOCK_FILE: &str = ".formation.lock";
 /// The files that say an `--out` folder holds a run's results.
@@ -135,7 +135,7 @@ impl Drop for RunDir {
 
 /// Whether the lock file in run folder `dir` is held by someone (or cannot be probed:
 /// someone else's folder, say). A folder without a lock file is not held.
-fn held(dir: &Path) -> bool {
+pub(crate) fn held(dir: &Path) -> bool {
     match open_lock_file(&dir.join(LOCK_FILE), false, false) {
         Ok(file) => match Flock::lock(file, FlockArg::LockExclusiveNonblock) {
             Ok(_probe) => false,
@@ -191,8 +191,16 @@ fn process_alive(pid: u32) -> bool {
 }
 
 /// The values of `--prefix` and `--run` on the command lines of every live process.
-fn prefixes_in_use() -> BTreeSet<String> {
-    let mut out = BTreeSet::new();
+pub(crate) fn prefixes_in_use() -> BTreeSet<String> {
+    processes_with_prefixes()
+        .into_iter()
+        .map(|(_, p)| p)
+        .collect()
+}
+
+/// Every live process with `--prefix` or `--run` on its command line, with the value.
+pub(crate) fn processes_with_prefixes() -> Vec<(u32, String)> {
+    let mut out = Vec::new();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return out;
     };
@@ -211,7 +219,7 @@ fn prefixes_in_use() -> BTreeSet<String> {
             }
         }
         if !found.is_empty() && process_alive(pid) {
-            out.extend(found);
+            out.extend(found.into_iter().map(|p| (pid, p)));
         }
     }
     out
@@ -223,7 +231,7 @@ fn config_of(prefix: &str) -> Option<Config> {
 }
 
 /// Whether a node of iceoryx2 prefix `prefix` is alive, or cannot be told dead.
-fn nodes_alive(prefix: &str) -> bool {
+pub(crate) fn nodes_alive(prefix: &str) -> bool {
     let Some(config) = config_of(prefix) else {
         return false;
     };
@@ -239,7 +247,7 @@ fn nodes_alive(prefix: &str) -> bool {
 
 /// Removes the resources of every dead iceoryx2 node of prefix `prefix` with
 /// iceoryx2's own cleanup.
-fn remove_dead_nodes(prefix: &str) {
+pub(crate) fn remove_dead_nodes(prefix: &str) {
     let Some(config) = config_of(prefix) else {
         return;
     };

@@ -178,6 +178,12 @@ pub struct ProcessOptions {
     /// How long the run may go without a new row before the supervisor says what the
     /// plant waits for (and again every as long).
     pub stall_timeout: Duration,
+    /// The run's service prefix (`--prefix`, checked by [`crate::prefix::claim`]);
+    /// without it a fresh one ([`RunPrefix::unique`]).
+    pub prefix: Option<RunPrefix>,
+    /// The `--out` folder: every process logs into its `logs/`, and the run's iceoryx2
+    /// configuration goes into it too.
+    pub out: Option<PathBuf>,
 }
 
 /// The barriers of a scenario: after tick k, kill these, start those (their restart
@@ -214,7 +220,7 @@ pub fn run_processes(
     let robot_bin = sibling("robot_proc")?;
     let placement = scenario.placement.as_ref();
     // across hosts, every host has its own iceoryx2 prefix; `run` names the whole run
-    let run_prefix = RunPrefix::unique();
+    let run_prefix = opts.prefix.clone().unwrap_or_else(RunPrefix::unique);
     let prefix = match placement {
         Some(_) => shared_types::placement::try_host_prefix(&run_prefix, 0)?,
         None => run_prefix.clone(),
@@ -235,9 +241,25 @@ pub fn run_processes(
         spin_us: opts.waiter.spin.as_micros() as u64,
         realtime: opts.realtime,
         host: placement.map(|p| p.first().name.clone()),
+        verbosity: shared_types::log::verbosity().as_str().to_owned(),
+        log_dir: opts.out.as_deref().map(shared_types::log::dir_in),
     }
     .to_args();
     std::fs::write(&scenario_file, scenario.to_toml()?).map_err(io(&scenario_file))?;
+    // `cd DIR && iox2 service list` (DIR: the run's folder, or --out) sees this run
+    let mut config = transport::write_config(&dir, &prefix)?;
+    if let Some(out) = &opts.out {
+        config = transport::write_config(out, &prefix)?;
+    }
+    tracing::info!(
+        "service prefix {prefix}; inspect the live run with `cd {} && iox2 service list` ({})",
+        config
+            .parent()
+            .and_then(Path::parent)
+            .unwrap_or(&dir)
+            .display(),
+        transport::CONFIG_FILE
+    );
 
     let ids = scenario.robot_ids();
     let node = SupervisorNode::open(
@@ -345,8 +367,8 @@ impl Supervision<'_> {
             self.node.drain(recorder)?;
             let tick = recorder.rows();
             recorder.plant_died();
-            eprintln!(
-                "group_proc: plant_proc died at tick {tick} ({}); the run ends there",
+            tracing::error!(
+                "plant_proc died at tick {tick} ({}); the run ends there",
                 plant.map(describe).unwrap_or_default()
             );
             return Ok(Some(Ending::PlantDied(tick)));
@@ -410,10 +432,7 @@ impl Supervision<'_> {
             } else {
                 format!("near tick {}", recorder.rows())
             };
-            eprintln!(
-                "group_proc: robot_proc {id} died ({}) {when}",
-                describe(status)
-            );
+            tracing::warn!("robot_proc {id} died ({}) {when}", describe(status));
             self.deaths.push((id, describe(status)));
             recorder.robot_died(id).map_err(DrainError::Record)?;
             self.node.cleanup_dead_nodes();
@@ -439,18 +458,15 @@ impl Supervision<'_> {
             return Ok(None);
         };
         if self.bridge_restarts >= BRIDGE_RESTARTS {
-            eprintln!(
-                "group_proc: the bridge died ({}) {} times; the run ends",
+            tracing::error!(
+                "the bridge died ({}) {} times; the run ends",
                 describe(status),
                 self.bridge_restarts
             );
             return Ok(Some(Ending::HostLost));
         }
         self.bridge_restarts += 1;
-        eprintln!(
-            "group_proc: the bridge died ({}); starting it again",
-            describe(status)
-        );
+        tracing::warn!("the bridge died ({}); starting it again", describe(status));
         self.table.restart(Role::Bridge)?;
         Ok(None)
     }
@@ -476,8 +492,8 @@ impl Supervision<'_> {
             };
             if !success {
                 self.node.drain(recorder)?;
-                eprintln!(
-                    "group_proc: robot_proc {robot} on host {host} died ({status}) near tick {}",
+                tracing::warn!(
+                    "robot_proc {robot} on host {host} died ({status}) near tick {}",
                     recorder.rows()
                 );
                 self.deaths.push((robot, status));
@@ -514,8 +530,8 @@ impl Supervision<'_> {
             r.stop();
         }
         if since.elapsed() > REMOTE_FINISH + STOP_GRACE * 2 {
-            eprintln!(
-                "group_proc: a host did not report its part of the run over (its processes may still run there)"
+            tracing::error!(
+                "a host did not report its part of the run over (its processes may still run there)"
             );
             return Some(Ending::HostLost);
         }
@@ -543,8 +559,8 @@ impl Supervision<'_> {
         } else {
             format!("host {} unreachable", down.join(", "))
         };
-        eprintln!(
-            "group_proc: {what} for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
+        tracing::error!(
+            "{what} for {HOST_LOST_LIMIT:?}; a lockstep run cannot go on without its robots, so it ends at tick {}",
             recorder.rows()
         );
         Some(Ending::HostLost)
@@ -557,8 +573,8 @@ impl Supervision<'_> {
             return;
         };
         let (robot, what) = self.waiting_for(recorder);
-        eprintln!(
-            "group_proc: no progress for {:.1} s at tick {}: {what}",
+        tracing::warn!(
+            "no progress for {:.1} s at tick {}: {what}",
             self.stall.quiet_for().as_secs_f64(),
             recorder.rows()
         );

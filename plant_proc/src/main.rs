@@ -3,6 +3,7 @@
 use clap::Parser;
 use plant_proc::node;
 use shared_types::child::ChildArgs;
+use shared_types::log::Identity;
 use std::process::ExitCode;
 
 /// The plant simulator of a formation run: every robot's base (RK4, limits, watchdog,
@@ -17,15 +18,21 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     shared_types::transport::quiet_logs();
+    args.run.init_log(Identity::process("plant_proc"));
+    tracing::debug!(prefix = %args.run.prefix, "started");
     let outcome = args
         .run
         .load()
         .map_err(anyhow::Error::from)
         .and_then(|(scenario, ctx)| Ok(node::run(&scenario, &ctx)?));
     match outcome {
-        Ok(o) => o.exit_code(),
+        Ok(o) => {
+            tracing::debug!("exiting: {o}");
+            o.exit_code()
+        }
         Err(e) => {
-            eprintln!("plant_proc: {e:#}");
+            tracing::error!("{e:#}");
+            tracing::debug!("exiting: failed (exit 1)");
             ExitCode::FAILURE
         }
     }

@@ -3,6 +3,7 @@
 use clap::Parser;
 use robot_proc::node;
 use shared_types::child::ChildArgs;
+use shared_types::log::Identity;
 use std::process::ExitCode;
 
 /// One robot of a formation run: reference, group layer and tracking layer, talking to
@@ -20,15 +21,21 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     shared_types::transport::quiet_logs();
+    args.run.init_log(Identity::robot(args.robot));
+    tracing::debug!(prefix = %args.run.prefix, "started");
     let outcome = args
         .run
         .load()
         .map_err(anyhow::Error::from)
         .and_then(|(scenario, ctx)| Ok(node::run(&scenario, &ctx, args.robot)?));
     match outcome {
-        Ok(o) => o.exit_code(),
+        Ok(o) => {
+            tracing::debug!("exiting: {o}");
+            o.exit_code()
+        }
         Err(e) => {
-            eprintln!("robot_proc {}: {e:#}", args.robot);
+            tracing::error!("{e:#}");
+            tracing::debug!("exiting: failed (exit 1)");
             ExitCode::FAILURE
         }
     }

@@ -110,6 +110,14 @@ pub struct ChildArgs {
     /// `[placement]`.
     #[arg(long)]
     pub host: Option<String>,
+    /// How much to say on stderr: quiet, normal, verbose, trace (the supervisor's `-q`,
+    /// default, `-v`, `-vv`).
+    #[arg(long, default_value = "normal")]
+    pub verbosity: String,
+    /// The folder of the run's log files (`--out DIR`'s `logs/`); without it this process
+    /// logs to stderr only.
+    #[arg(long)]
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// A child's command line that cannot be used.
@@ -135,6 +143,9 @@ pub enum ChildError {
     /// Unknown wait strategy.
     #[error("unknown wait strategy {0:?}: use block, spin-then-block or poll")]
     Wait(String),
+    /// Unknown verbosity.
+    #[error(transparent)]
+    Verbosity(#[from] crate::log::UnknownVerbosity),
 }
 
 impl ChildArgs {
@@ -162,7 +173,21 @@ impl ChildArgs {
         if let Some(h) = &self.host {
             a.extend(["--host".to_owned(), h.clone()]);
         }
+        a.extend(["--verbosity".to_owned(), self.verbosity.clone()]);
+        if let Some(d) = &self.log_dir {
+            a.extend(["--log-dir".to_owned(), d.display().to_string()]);
+        }
         a
+    }
+
+    /// Starts this process's log ([`crate::log::init`]) as `identity`, at the
+    /// verbosity and into the log folder this command line gives. A log that cannot be
+    /// set up is a warning; the process goes on without its file.
+    pub fn init_log(&self, identity: crate::log::Identity) {
+        let verbosity = crate::log::Verbosity::parse(&self.verbosity).unwrap_or_default();
+        if let Err(e) = crate::log::init(identity, verbosity, self.log_dir.as_deref()) {
+            tracing::warn!("{e}");
+        }
     }
 
     /// Ties this process to its supervisor ([`tie_to_parent`]), holds the termination
@@ -180,6 +205,7 @@ impl ChildArgs {
         let scenario = crate::scenario::Scenario::from_toml(&text, &path)?;
         let strategy = crate::transport::WaitStrategy::parse(&self.wait)
             .ok_or_else(|| ChildError::Wait(self.wait.clone()))?;
+        crate::log::Verbosity::parse(&self.verbosity)?;
         let ctx = RunContext {
             prefix: crate::services::RunPrefix::new(&self.prefix)?,
             supervisor_pid: self.supervisor_pid,
@@ -214,6 +240,15 @@ pub enum Outcome {
     Stopped,
 }
 
+impl std::fmt::Display for Outcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Outcome::Finished => "finished (exit 0)",
+            Outcome::Stopped => "stopped (exit 3)",
+        })
+    }
+}
+
 impl Outcome {
     /// The exit code the supervisor reads: 0 for a finished run, 3 for a stop.
     pub fn exit_code(&self) -> std::process::ExitCode {
@@ -246,6 +281,8 @@ mod tests {
                 spin_us: 17,
                 realtime,
                 host: host.map(str::to_owned),
+                verbosity: "verbose".into(),
+                log_dir: pid.map(|_| "/tmp/out/logs".into()),
             };
             let line = std::iter::once("robot_proc".to_owned()).chain(args.to_args());
             let back = Wrapper::try_parse_from(line).unwrap().child;

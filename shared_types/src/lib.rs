@@ -4,11 +4,14 @@
 //! * [`services`] — the service names of one run, built from its prefix,
 //! * [`geometry`] — angle wrapping and the nalgebra views of the payloads,
 //! * [`scenario`] — the TOML scenario format and its resolution into run parameters,
-//! * [`transport`] — the iceoryx2 plumbing every process shares (config, ports, waits).
+//! * [`transport`] — the iceoryx2 plumbing every process shares (config, ports, waits),
+//! * [`log`] — every process's log: stderr and its file (`tracing`).
 
 #[cfg(feature = "ipc")]
 pub mod child;
 pub mod geometry;
+#[cfg(feature = "ipc")]
+pub mod log;
 pub mod messages;
 pub mod placement;
 pub mod scenario;

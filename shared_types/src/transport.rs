@@ -64,6 +64,14 @@ pub enum IpcError {
         /// iceoryx2's reason.
         detail: String,
     },
+    /// The run's iceoryx2 configuration file could not be written: check the folder.
+    #[error("cannot write the iceoryx2 configuration {path}: {detail}")]
+    ConfigFile {
+        /// The file.
+        path: String,
+        /// Why.
+        detail: String,
+    },
 }
 
 /// QoS of one kind of publish/subscribe service.
@@ -173,6 +181,38 @@ pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
         detail: format!("prefix {prefix:?} is not a valid file name: {e:?}"),
     })?;
     Ok(cfg)
+}
+
+/// Where `iox2` (iceoryx2's command-line tool) looks for its configuration, relative to
+/// the folder it runs in: `cd DIR && iox2 service list` sees the run whose
+/// [`config_toml`] is written there.
+pub const CONFIG_FILE: &str = "config/iceoryx2.toml";
+
+/// The iceoryx2 configuration of a run ([`config`]) as the TOML file iceoryx2 reads
+/// (`Config::from_file`, and `iox2` from [`CONFIG_FILE`]).
+pub fn config_toml(prefix: &RunPrefix) -> Result<String, IpcError> {
+    let cfg = config(prefix)?;
+    toml::to_string(&cfg).map_err(|e| IpcError::ConfigFile {
+        path: CONFIG_FILE.to_owned(),
+        detail: e.to_string(),
+    })
+}
+
+/// Writes the run's iceoryx2 configuration into `dir`/[`CONFIG_FILE`]; returns its path.
+pub fn write_config(
+    dir: &std::path::Path,
+    prefix: &RunPrefix,
+) -> Result<std::path::PathBuf, IpcError> {
+    let path = dir.join(CONFIG_FILE);
+    let io = |e: std::io::Error| IpcError::ConfigFile {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    };
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(io)?;
+    }
+    std::fs::write(&path, config_toml(prefix)?).map_err(io)?;
+    Ok(path)
 }
 
 /// A service kept open (see [`Transport::hold_service`]); dropping it lets it go.
