@@ -14,11 +14,25 @@ fn paper() -> &'static [Value] {
     static RUNS: OnceLock<Vec<Value>> = OnceLock::new();
     RUNS.get_or_init(|| {
         let out = group_proc().args(["paper", "--json"]).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        // stderr is not a terminal here: still one progress line per run, in order
+        let progress: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("paper: run "))
+            .collect();
+        assert_eq!(progress.len(), group_proc::paper::RUNS.len(), "{stderr}");
+        for (k, line) in progress.iter().enumerate() {
+            let head = format!(
+                "paper: run {} of {}: ",
+                k + 1,
+                group_proc::paper::RUNS.len()
+            );
+            assert!(
+                line.starts_with(&head) && line.contains(" done, "),
+                "{line}"
+            );
+        }
         let v = summary(&out.stdout);
         v.as_array().expect("a JSON array").clone()
     })

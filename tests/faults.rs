@@ -135,9 +135,9 @@ fn a_killed_robot_is_braked_and_the_survivors_keep_their_formation() {
     assert!(e12 <= 5.0, "e_d12 {e12} mm");
     let last = r.csv.len() - 1;
     assert!(
-        r.value(last, "v3").abs() < 1e-3,
+        r.value(last, "v3_m_s").abs() < 1e-3,
         "robot 3 still moves: {}",
-        r.value(last, "v3")
+        r.value(last, "v3_m_s")
     );
     assert_eq!(r.value(last, "alive3"), 0.0);
     assert_eq!(r.value(2999, "alive3"), 1.0);

@@ -219,14 +219,18 @@ fn a_diverged_controller_sends_zero_commands_and_the_run_goes_on_in_both_modes()
         .map(|v| v.parse().unwrap())
         .collect();
     let column = |name: &str| last[header.iter().position(|h| *h == name).unwrap()];
-    for name in ["x2", "y2", "theta2", "v2", "w2"] {
+    for name in ["x2_m", "y2_m", "theta2_rad", "v2_m_s", "w2_rad_s"] {
         assert!(column(name).is_finite(), "{name} = {}", column(name));
     }
     assert!(
-        column("x_ref2").is_nan(),
+        column("x_ref2_m").is_nan(),
         "robot 2's reference is its NaN estimate"
     );
-    assert!(column("v2").abs() < 1e-3, "braked: v2 = {}", column("v2"));
+    assert!(
+        column("v2_m_s").abs() < 1e-3,
+        "braked: v2 = {}",
+        column("v2_m_s")
+    );
     assert_eq!(column("alive2"), 1.0);
 }
 

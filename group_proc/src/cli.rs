@@ -627,10 +627,11 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         ending,
         service_prefix: prefix,
     };
+    let events = recorded.figures.events.clone();
     let summary = Summary::new(&s, facts, recorded.figures);
     if let (Some(dir), Some(trace)) = (&args.out, &recorded.trace) {
         let label = format!("{} · {}", s.name, summary::variant(&s));
-        plot::write_all(dir, &label, &s, trace)?;
+        plot::write_all(dir, &label, &s, trace, &events)?;
     }
     if let Some(dir) = &args.out {
         let file = dir.join("summary.json");
@@ -809,10 +810,11 @@ pub fn main(cli: Cli) -> u8 {
                 })
         }
         Command::Paper { json, out } => {
-            let quiet = json || !std::io::IsTerminal::is_terminal(&std::io::stderr());
-            crate::paper::run_all(out.as_deref(), |name| {
+            // one line per run, on a terminal or not (a CI log shows where it is)
+            let quiet = shared_types::log::verbosity() == Verbosity::Quiet;
+            crate::paper::run_all(out.as_deref(), |line| {
                 if !quiet {
-                    eprintln!("running {name} …");
+                    eprintln!("{line}");
                 }
             })
             .map(|all| {

@@ -93,13 +93,14 @@ const PAPER: [PaperRow; 4] = [
 ];
 
 /// Runs every variant as a multi-process run; with `out`, each writes its files and
-/// figures into `out/<scenario>--<variant>/`. `progress` gets a line per run.
+/// figures into `out/<scenario>--<variant>/`. `progress` gets a line as each run ends
+/// ([`progress_line`]).
 pub fn run_all(
     out: Option<&Path>,
     mut progress: impl FnMut(&str),
 ) -> Result<Vec<Summary>, CliError> {
     let mut summaries = Vec::new();
-    for r in RUNS {
+    for (k, r) in RUNS.iter().enumerate() {
         let mut args = RunArgs {
             scenario: r.scenario.to_owned(),
             control: Some(r.control),
@@ -111,13 +112,25 @@ pub fn run_all(
         };
         let s = cli::scenario_for(&args)?;
         let name = format!("{}--{}", s.name, crate::summary::variant(&s));
-        progress(&name);
         args.out = out.map(|d| d.join(&name));
         // the subfolders are this command's own: an earlier `paper`'s results are replaced
         args.force = true;
-        summaries.push(cli::run(&args, Arc::new(AtomicBool::new(false)))?.summary);
+        let started = std::time::Instant::now();
+        let summary = cli::run(&args, Arc::new(AtomicBool::new(false)))?.summary;
+        progress(&progress_line(k + 1, &name, &summary, started.elapsed()));
+        summaries.push(summary);
     }
     Ok(summaries)
+}
+
+/// The line `paper` prints when run `k` (from 1) of [`RUNS`] is done.
+pub fn progress_line(k: usize, name: &str, s: &Summary, wall: std::time::Duration) -> String {
+    format!(
+        "paper: run {k} of {}: {name} done, {} ticks in {:.1} s",
+        RUNS.len(),
+        s.ticks,
+        wall.as_secs_f64()
+    )
 }
 
 fn cell(v: Option<f64>, digits: usize) -> String {

@@ -1,14 +1,18 @@
 //! SVG figures of a run in the paper's style (plotters): the robots' paths against their
 //! reference slots (the paper's Figs. 6, 9, 12, 15), the distance errors over time
 //! (Figs. 7, 10, 13, 16), the linear velocities (Figs. 8, 11, 14, 17), and the clock
-//! sync error over time.
+//! sync error over time, on a log scale (it spans a start offset of hundreds of ms and a
+//! residual of µs). Every time plot marks t_start and every event of the run: the
+//! scenario's actuator faults and what the run recorded (kills, deaths, restarts,
+//! watchdog brakes, links lost and found, …), each a dashed line with its label.
 
+use crate::metrics::RunEvent;
 use crate::record::Trace;
 use plotters::prelude::*;
 use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
 use shared_types::geometry::Vec2;
-use shared_types::scenario::Scenario;
+use shared_types::scenario::{Event, Scenario};
 use std::path::{Path, PathBuf};
 
 /// A figure could not be drawn or written.
@@ -53,39 +57,86 @@ fn color(i: usize) -> RGBColor {
     COLORS[i % COLORS.len()]
 }
 
-/// One time-series figure: `series` as (label, values over `t`).
-fn time_plot(
-    path: &Path,
-    title: &str,
-    y_label: &str,
+/// A moment marked on the time plots: t_start, or an event.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mark {
+    /// Simulated time, s.
+    pub t_s: f64,
+    /// What happened (`t_start`, `kill 2`, `link-down 1←3`, `efficiency 2 = 0.95`).
+    pub label: String,
+}
+
+/// At most this many marks carry their label on a plot (a lossy run's link events can
+/// be hundreds); every mark is drawn, and the rest are counted in the legend.
+const MAX_LABELS: usize = 12;
+
+/// The marks of a run: t_start, the scenario's actuator events (its kills and restarts
+/// are among the recorded events), and every recorded event, in time order; marks at
+/// one instant share one label.
+pub fn marks(scenario: &Scenario, events: &[RunEvent]) -> Vec<Mark> {
+    let mut all = vec![Mark {
+        t_s: scenario.t_start_s,
+        label: "t_start".to_owned(),
+    }];
+    for e in &scenario.events {
+        let label = match e {
+            Event::Efficiency { robot, value, .. } => format!("efficiency {robot} = {value}"),
+            Event::VMax { robot, value, .. } => format!("v_max {robot} = {value} m/s"),
+            Event::Kill { .. } | Event::Restart { .. } => continue,
+        };
+        all.push(Mark {
+            t_s: e.t_s(),
+            label,
+        });
+    }
+    for e in events {
+        let who = match (e.from, &e.host) {
+            (Some(from), _) => format!("{}←{from}", e.robot),
+            (None, Some(h)) => h.clone(),
+            (None, None) if e.robot == 0 => "plant".to_owned(),
+            (None, None) => e.robot.to_string(),
+        };
+        all.push(Mark {
+            t_s: e.t_s,
+            label: format!("{} {who}", e.kind.as_str()),
+        });
+    }
+    all.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    let mut merged: Vec<Mark> = Vec::new();
+    for m in all {
+        match merged.last_mut() {
+            Some(last) if last.t_s == m.t_s => {
+                last.label.push_str(", ");
+                last.label.push_str(&m.label);
+            }
+            _ => merged.push(m),
+        }
+    }
+    merged
+}
+
+/// The y axis of a time plot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Scale {
+    Linear,
+    /// Logarithmic: values ≤ 0 cannot be drawn there.
+    Log,
+}
+
+/// Draws the series, the marks and the legend on a chart of either scale.
+fn draw_time_chart<'a, DB: DrawingBackend + 'a, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     t: &[f64],
-    series: &[(String, &[f64])],
-) -> Result<(), PlotError> {
-    let err = |e: String| PlotError {
-        file: path.display().to_string(),
-        detail: e,
-    };
+    series: &[(String, Vec<f64>)],
+    marks: &[Mark],
+    (t_lo, t_hi, y_lo, y_hi): (f64, f64, f64, f64),
+    log: bool,
+) -> Result<(), String>
+where
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
     let step = decimate(t.len());
-    let (y0, y1) = range(series.iter().flat_map(|(_, v)| v.iter().copied()));
-    let (t0, t1) = (
-        t.first().copied().unwrap_or(0.0),
-        t.last().copied().unwrap_or(1.0).max(1e-9),
-    );
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(t0..t1, y0..y1)
-        .map_err(|e| err(e.to_string()))?;
-    chart
-        .configure_mesh()
-        .x_desc("t [s]")
-        .y_desc(y_label)
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
     for (i, (label, values)) in series.iter().enumerate() {
         let c = color(i);
         chart
@@ -96,16 +147,158 @@ fn time_plot(
                     .map(|(a, b)| (*a, *b)),
                 c.stroke_width(2),
             ))
-            .map_err(|e| err(e.to_string()))?
+            .map_err(|e| e.to_string())?
             .label(label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    let shown: Vec<&Mark> = marks
+        .iter()
+        .filter(|m| m.t_s >= t_lo && m.t_s <= t_hi)
+        .collect();
+    let grey = RGBColor(0x55, 0x55, 0x55);
+    for (k, m) in shown.iter().enumerate() {
+        // a dashed vertical line, drawn as short segments
+        let dashes = 40;
+        for d in (0..dashes).step_by(2) {
+            let at = |f: f64| {
+                if log {
+                    y_lo * (y_hi / y_lo).powf(f)
+                } else {
+                    y_lo + (y_hi - y_lo) * f
+                }
+            };
+            let (a, b) = (d as f64 / dashes as f64, (d + 1) as f64 / dashes as f64);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(m.t_s, at(a)), (m.t_s, at(b))],
+                    grey.stroke_width(1),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
+        if k < MAX_LABELS {
+            // staggered below the top, so that neighbouring labels do not overlap
+            let f = 0.97 - 0.06 * (k % 4) as f64;
+            let y = if log {
+                y_lo * (y_hi / y_lo).powf(f)
+            } else {
+                y_lo + (y_hi - y_lo) * f
+            };
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    m.label.clone(),
+                    (m.t_s, y),
+                    ("sans-serif", 12).into_font().color(&grey),
+                )))
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    if shown.len() > MAX_LABELS {
+        let more = format!("{} more events, unlabelled", shown.len() - MAX_LABELS);
+        chart
+            .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+            .map_err(|e| e.to_string())?
+            .label(more)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(1))
+            });
     }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| err(e.to_string()))?;
+        .map_err(|e| e.to_string())
+}
+
+/// One time-series figure: `series` as (label, values over `t`), with `marks`; on a log
+/// scale only positive values can be drawn: zeros are drawn at the axis' floor, a
+/// decade under the smallest positive value, and the axis says so; a series that is
+/// identically zero is drawn on a linear axis that says so.
+fn time_plot(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    t: &[f64],
+    series: &[(String, &[f64])],
+    marks: &[Mark],
+    scale: Scale,
+) -> Result<(), PlotError> {
+    let err = |e: String| PlotError {
+        file: path.display().to_string(),
+        detail: e,
+    };
+    let values = || series.iter().flat_map(|(_, v)| v.iter().copied());
+    let (t0, t1) = (
+        t.first().copied().unwrap_or(0.0),
+        t.last().copied().unwrap_or(1.0).max(1e-9),
+    );
+    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70);
+    let positive =
+        values()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .fold(None, |lo: Option<(f64, f64)>, v| match lo {
+                None => Some((v, v)),
+                Some((a, b)) => Some((a.min(v), b.max(v))),
+            });
+    let zero = values().all(|v| !v.is_finite() || v == 0.0);
+    let owned = |f: &dyn Fn(f64) -> f64| -> Vec<(String, Vec<f64>)> {
+        series
+            .iter()
+            .map(|(l, v)| (l.clone(), v.iter().map(|x| f(*x)).collect()))
+            .collect()
+    };
+    match (scale, positive) {
+        (Scale::Log, Some((lo, hi))) if !zero => {
+            let floor = lo / 10.0;
+            let top = if hi > floor { hi * 2.0 } else { floor * 100.0 };
+            let has_zeros = values().any(|v| v.is_finite() && v <= 0.0);
+            let y_desc = if has_zeros {
+                format!("{y_label}, log scale (0 drawn at {floor:.0e})")
+            } else {
+                format!("{y_label}, log scale")
+            };
+            let mut chart = builder
+                .build_cartesian_2d(t0..t1, (floor..top).log_scale())
+                .map_err(|e| err(e.to_string()))?;
+            chart
+                .configure_mesh()
+                .x_desc("t [s]")
+                .y_desc(y_desc)
+                .y_label_formatter(&|v| format!("{v:.0e}"))
+                .draw()
+                .map_err(|e| err(e.to_string()))?;
+            let clamped = owned(&|x| if x.is_finite() && x <= 0.0 { floor } else { x });
+            draw_time_chart(&mut chart, t, &clamped, marks, (t0, t1, floor, top), true)
+                .map_err(err)?;
+        }
+        _ => {
+            let (y0, y1, y_desc) = if zero {
+                (-1.0, 1.0, format!("{y_label}: identically 0"))
+            } else {
+                let (y0, y1) = range(values());
+                (y0, y1, y_label.to_owned())
+            };
+            let mut chart = builder
+                .build_cartesian_2d(t0..t1, y0..y1)
+                .map_err(|e| err(e.to_string()))?;
+            let mut mesh = chart.configure_mesh();
+            mesh.x_desc("t [s]").y_desc(y_desc);
+            if zero {
+                // no tick labels that would pretend a scale ("-0.0 … 0.0")
+                mesh.y_labels(3).y_label_formatter(&|v| format!("{v:.0}"));
+            }
+            mesh.draw().map_err(|e| err(e.to_string()))?;
+            let same = owned(&|x| x);
+            draw_time_chart(&mut chart, t, &same, marks, (t0, t1, y0, y1), false).map_err(err)?;
+        }
+    }
     root.present().map_err(|e| err(e.to_string()))
 }
 
@@ -216,13 +409,17 @@ fn path_plot(
     root.present().map_err(|e| err(e.to_string()))
 }
 
-/// Writes the four figures of a run into `dir`; `label` names the run in the titles.
+/// Writes the four figures of a run into `dir`; `label` names the run in the titles,
+/// `events` are the run's recorded events (marked with t_start and the scenario's
+/// actuator events on every time plot).
 pub fn write_all(
     dir: &Path,
     label: &str,
     scenario: &Scenario,
     trace: &Trace,
+    events: &[RunEvent],
 ) -> Result<Vec<PathBuf>, PlotError> {
+    let marks = marks(scenario, events);
     let files: Vec<PathBuf> = [
         "trajectories",
         "distance_errors",
@@ -250,6 +447,8 @@ pub fn write_all(
         "e_d [mm]",
         &trace.t,
         &pairs,
+        &marks,
+        Scale::Linear,
     )?;
     let speeds: Vec<(String, &[f64])> = trace
         .ids
@@ -263,6 +462,8 @@ pub fn write_all(
         "v [m/s]",
         &trace.t,
         &speeds,
+        &marks,
+        Scale::Linear,
     )?;
     time_plot(
         &files[3],
@@ -270,6 +471,80 @@ pub fn write_all(
         "max |τ_i − τ_j| [ms]",
         &trace.t,
         &[("sync error".to_owned(), trace.sync_error_ms.as_slice())],
+        &marks,
+        Scale::Log,
     )?;
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::Recorder;
+
+    /// Runs embedded scenario `name` in process and writes its figures into a fresh
+    /// folder; returns the folder.
+    fn figures_of(name: &str) -> PathBuf {
+        let s = crate::scenarios::load(name).unwrap();
+        let mut recorder = Recorder::new(&s, None).unwrap().with_trace();
+        crate::engine::run(&s, None, &mut recorder).unwrap();
+        let recorded = recorder.finish().unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("formation-test-plot-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let trace = recorded.trace.as_ref().unwrap();
+        write_all(&dir, name, &s, trace, &recorded.figures.events).unwrap();
+        dir
+    }
+
+    fn svg(dir: &Path, name: &str) -> String {
+        std::fs::read_to_string(dir.join(format!("{name}.svg"))).unwrap()
+    }
+
+    #[test]
+    fn the_time_plots_mark_t_start_and_every_event() {
+        let dir = figures_of("kill-restart");
+        for name in ["distance_errors", "velocities", "sync_error"] {
+            let text = svg(&dir, name);
+            for label in ["t_start", "kill 2", "restart 2", "efficiency 2 = 0.95"] {
+                assert!(text.contains(label), "{name}.svg lacks {label:?}");
+            }
+            assert!(text.contains("link-down 1←2"), "{name}.svg: the link event");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn sync_error_is_on_a_log_scale_and_says_when_it_is_identically_zero() {
+        let lab = figures_of("paper-lab");
+        let text = svg(&lab, "sync_error");
+        assert!(text.contains("log scale"), "paper-lab's sync error");
+        assert!(!text.contains("identically 0"));
+        // decades, not a linear ruler
+        assert!(
+            text.contains("1e2") && text.contains("1e-1"),
+            "decade labels"
+        );
+        let circle = figures_of("paper-circle");
+        let text = svg(&circle, "sync_error");
+        assert!(
+            text.contains("identically 0"),
+            "paper-circle's sync error is 0"
+        );
+        assert!(!text.contains("-0.0"), "no tick labels pretending a scale");
+        for d in [lab, circle] {
+            let _ = std::fs::remove_dir_all(&d);
+        }
+    }
+
+    #[test]
+    fn marks_at_one_instant_share_a_label_and_come_in_time_order() {
+        let s = crate::scenarios::load("kill-restart").unwrap();
+        let m = marks(&s, &[]);
+        let t: Vec<f64> = m.iter().map(|m| m.t_s).collect();
+        assert!(t.windows(2).all(|w| w[0] < w[1]), "{t:?}");
+        assert_eq!(m[0].label, "t_start");
+        assert!(m.iter().any(|m| m.label == "efficiency 2 = 0.95"));
+    }
 }

@@ -108,6 +108,45 @@ impl Trace {
     }
 }
 
+/// The per-robot columns of `timeseries.csv`, in order, with their units: each is
+/// named `<name><robot id>_<unit>` (`x2_m`, `v2_m_s`), `alive<id>` (0 or 1) has none.
+pub const ROBOT_COLUMNS: [(&str, &str); 9] = [
+    ("x", "m"),
+    ("y", "m"),
+    ("theta", "rad"),
+    ("v", "m_s"),
+    ("w", "rad_s"),
+    ("x_ref", "m"),
+    ("y_ref", "m"),
+    ("e_R", "m"),
+    ("alive", ""),
+];
+
+/// The name of robot `id`'s column `name` (one of [`ROBOT_COLUMNS`]): `x2_m`, `alive2`.
+pub fn robot_column(name: &str, id: u32) -> String {
+    match ROBOT_COLUMNS.iter().find(|(n, _)| *n == name) {
+        Some((_, "")) | None => format!("{name}{id}"),
+        Some((_, unit)) => format!("{name}{id}_{unit}"),
+    }
+}
+
+/// The header row of `timeseries.csv`: `t_s`, every robot's [`ROBOT_COLUMNS`], then
+/// `e_d<i>_<j>_mm` per pair — one row, the unit the last part of each name (a
+/// reader such as pandas takes it as it is).
+pub fn header(ids: &[u32], pairs: &[(u32, u32)]) -> String {
+    let mut header = String::from("t_s");
+    for &id in ids {
+        for (name, _) in ROBOT_COLUMNS {
+            header.push(',');
+            header.push_str(&robot_column(name, id));
+        }
+    }
+    for (i, j) in pairs {
+        header.push_str(&format!(",e_d{i}_{j}_mm"));
+    }
+    header
+}
+
 /// Assembles rows, writes the CSV, feeds the metrics.
 pub struct Recorder {
     ids: Vec<u32>,
@@ -139,18 +178,8 @@ impl Recorder {
         let csv = match csv {
             Some(path) => {
                 let mut w = BufWriter::new(File::create(path)?);
-                let mut header = String::from("t_s");
-                for id in &ids {
-                    for col in [
-                        "x", "y", "theta", "v", "w", "x_ref", "y_ref", "e_R", "alive",
-                    ] {
-                        header.push_str(&format!(",{col}{id}"));
-                    }
-                }
-                for (i, j) in metrics.pairs() {
-                    header.push_str(&format!(",e_d{i}_{j}_mm"));
-                }
-                writeln!(w, "{header}")?;
+                let pairs: Vec<(u32, u32)> = metrics.pairs().collect();
+                writeln!(w, "{}", header(&ids, &pairs))?;
                 Some(w)
             }
             None => None,
@@ -487,6 +516,17 @@ mod tests {
             self.robots.push(*t);
             Ok(())
         }
+    }
+
+    #[test]
+    fn the_csv_header_names_every_column_with_its_unit() {
+        assert_eq!(
+            header(&[1, 2], &[(1, 2)]),
+            "t_s,x1_m,y1_m,theta1_rad,v1_m_s,w1_rad_s,x_ref1_m,y_ref1_m,e_R1_m,alive1,\
+             x2_m,y2_m,theta2_rad,v2_m_s,w2_rad_s,x_ref2_m,y_ref2_m,e_R2_m,alive2,e_d1_2_mm"
+        );
+        assert_eq!(robot_column("v", 7), "v7_m_s");
+        assert_eq!(robot_column("alive", 7), "alive7");
     }
 
     fn scenario(ticks: u64) -> Scenario {
