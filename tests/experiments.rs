@@ -1,7 +1,7 @@
 //! The paper's experiments side by side with ours (`group_proc paper`), time sync, the
 //! link model and the estimator's delay compensation.
 
-use group_proc::scenarios;
+use group_proc::running::scenarios;
 use integration::{capture, group_proc, run_json, summary, temp_dir};
 use robot_proc::reference::Reference;
 use serde_json::Value;
@@ -21,12 +21,16 @@ fn paper() -> &'static [Value] {
             .lines()
             .filter(|l| l.starts_with("paper: run "))
             .collect();
-        assert_eq!(progress.len(), group_proc::paper::RUNS.len(), "{stderr}");
+        assert_eq!(
+            progress.len(),
+            group_proc::reporting::paper::RUNS.len(),
+            "{stderr}"
+        );
         for (k, line) in progress.iter().enumerate() {
             let head = format!(
                 "paper: run {} of {}: ",
                 k + 1,
-                group_proc::paper::RUNS.len()
+                group_proc::reporting::paper::RUNS.len()
             );
             assert!(
                 line.starts_with(&head) && line.contains(" done, "),

@@ -31,7 +31,7 @@ fn main() -> ExitCode {
             o.exit_code()
         }
         Err(e) => {
-            tracing::error!("{e:#}");
+            tracing::error!("{}", shared_types::child::explain(e.as_ref()));
             tracing::debug!("exiting: failed (exit 1)");
             ExitCode::FAILURE
         }

@@ -85,6 +85,22 @@ impl RunContext {
     }
 }
 
+/// An error and its causes for a person, each said once: our messages already name
+/// their cause ("cannot read x.toml: No such file or directory"), and printing the
+/// whole chain would say it twice.
+pub fn explain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let said = c.to_string();
+        if !text.contains(&said) {
+            text = format!("{text}: {said}");
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// The command line every child process of a run takes from the supervisor.
 #[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct ChildArgs {
@@ -97,9 +113,9 @@ pub struct ChildArgs {
     /// Exit when this process (the supervisor) is no longer our parent.
     #[arg(long)]
     pub supervisor_pid: Option<u32>,
-    /// How to wait for messages: block, spin-then-block, poll.
-    #[arg(long, default_value = "block")]
-    pub wait: String,
+    /// How to wait for messages.
+    #[arg(long, value_enum, default_value_t = crate::transport::WaitStrategy::Block)]
+    pub wait: crate::transport::WaitStrategy,
     /// Spin budget of spin-then-block, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
@@ -112,8 +128,8 @@ pub struct ChildArgs {
     pub host: Option<String>,
     /// How much to say on stderr: quiet, normal, verbose, trace (the supervisor's `-q`,
     /// default, `-v`, `-vv`).
-    #[arg(long, default_value = "normal")]
-    pub verbosity: String,
+    #[arg(long, value_enum, default_value_t = crate::log::Verbosity::Normal)]
+    pub verbosity: crate::log::Verbosity,
     /// The folder of the run's log files (`--out DIR`'s `logs/`); without it this process
     /// logs to stderr only.
     #[arg(long)]
@@ -140,12 +156,6 @@ pub enum ChildError {
     /// `--host` names no host of the placement, or the scenario has none.
     #[error("--host {0:?}: the scenario's [placement] has no such host")]
     Host(String),
-    /// Unknown wait strategy.
-    #[error("unknown wait strategy {0:?}: use block, spin-then-block or poll")]
-    Wait(String),
-    /// Unknown verbosity.
-    #[error(transparent)]
-    Verbosity(#[from] crate::log::UnknownVerbosity),
 }
 
 impl ChildArgs {
@@ -163,7 +173,7 @@ impl ChildArgs {
         }
         a.extend([
             "--wait".to_owned(),
-            self.wait.clone(),
+            self.wait.as_str().to_owned(),
             "--spin-us".to_owned(),
             self.spin_us.to_string(),
         ]);
@@ -173,7 +183,7 @@ impl ChildArgs {
         if let Some(h) = &self.host {
             a.extend(["--host".to_owned(), h.clone()]);
         }
-        a.extend(["--verbosity".to_owned(), self.verbosity.clone()]);
+        a.extend(["--verbosity".to_owned(), self.verbosity.as_str().to_owned()]);
         if let Some(d) = &self.log_dir {
             a.extend(["--log-dir".to_owned(), d.display().to_string()]);
         }
@@ -184,8 +194,7 @@ impl ChildArgs {
     /// verbosity and into the log folder this command line gives. A log that cannot be
     /// set up is a warning; the process goes on without its file.
     pub fn init_log(&self, identity: crate::log::Identity) {
-        let verbosity = crate::log::Verbosity::parse(&self.verbosity).unwrap_or_default();
-        if let Err(e) = crate::log::init(identity, verbosity, self.log_dir.as_deref()) {
+        if let Err(e) = crate::log::init(identity, self.verbosity, self.log_dir.as_deref()) {
             tracing::warn!("{e}");
         }
     }
@@ -203,15 +212,12 @@ impl ChildArgs {
             source,
         })?;
         let scenario = crate::scenario::Scenario::from_toml(&text, &path)?;
-        let strategy = crate::transport::WaitStrategy::parse(&self.wait)
-            .ok_or_else(|| ChildError::Wait(self.wait.clone()))?;
-        crate::log::Verbosity::parse(&self.verbosity)?;
         let ctx = RunContext {
             prefix: crate::services::RunPrefix::new(&self.prefix)?,
             supervisor_pid: self.supervisor_pid,
             run_dir: self.scenario.parent().map(std::path::Path::to_path_buf),
             waiter: crate::transport::Waiter {
-                strategy,
+                strategy: self.wait,
                 spin: std::time::Duration::from_micros(self.spin_us),
             },
             realtime: self.realtime,
@@ -262,6 +268,17 @@ impl Outcome {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let read = ChildError::Read {
+            path: "x.toml".into(),
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        };
+        let text = explain(&read);
+        assert_eq!(text.matches("not found").count(), 1, "{text}");
+        assert!(text.starts_with("cannot read x.toml"), "{text}");
+    }
     use clap::Parser;
 
     #[derive(Parser)]
@@ -277,11 +294,11 @@ mod tests {
                 scenario: "/tmp/formation-x/scenario.toml".into(),
                 prefix: "fm_1_2_3_".into(),
                 supervisor_pid: pid,
-                wait: "spin-then-block".into(),
+                wait: crate::transport::WaitStrategy::SpinThenBlock,
                 spin_us: 17,
                 realtime,
                 host: host.map(str::to_owned),
-                verbosity: "verbose".into(),
+                verbosity: crate::log::Verbosity::Verbose,
                 log_dir: pid.map(|_| "/tmp/out/logs".into()),
             };
             let line = std::iter::once("robot_proc".to_owned()).chain(args.to_args());

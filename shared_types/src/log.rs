@@ -34,7 +34,7 @@ use tracing_subscriber::Layer;
 pub const OUR_CRATES: [&str; 4] = ["group_proc", "plant_proc", "robot_proc", "shared_types"];
 
 /// How much a process says on stderr (`-q`, default, `-v`, `-vv`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, clap::ValueEnum)]
 pub enum Verbosity {
     /// `-q`: errors only.
     Quiet,
@@ -46,11 +46,6 @@ pub enum Verbosity {
     /// `-vv`: `trace`, in full.
     Trace,
 }
-
-/// A verbosity that is none of `quiet`, `normal`, `verbose`, `trace`.
-#[derive(Debug, thiserror::Error)]
-#[error("unknown verbosity {0:?}: use quiet, normal, verbose or trace")]
-pub struct UnknownVerbosity(pub String);
 
 impl Verbosity {
     /// From the counts of `-v` and `-q` on a command line (`-q` wins).
@@ -70,17 +65,6 @@ impl Verbosity {
             Verbosity::Normal => "normal",
             Verbosity::Verbose => "verbose",
             Verbosity::Trace => "trace",
-        }
-    }
-
-    /// The inverse of [`Verbosity::as_str`].
-    pub fn parse(name: &str) -> Result<Self, UnknownVerbosity> {
-        match name {
-            "quiet" => Ok(Verbosity::Quiet),
-            "normal" => Ok(Verbosity::Normal),
-            "verbose" => Ok(Verbosity::Verbose),
-            "trace" => Ok(Verbosity::Trace),
-            _ => Err(UnknownVerbosity(name.to_owned())),
         }
     }
 
@@ -378,7 +362,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn flags_map_to_verbosities_and_names_round_trip() {
+    fn flags_map_to_verbosities_and_names_are_the_command_lines() {
         assert_eq!(Verbosity::from_flags(0, false), Verbosity::Normal);
         assert_eq!(Verbosity::from_flags(1, false), Verbosity::Verbose);
         assert_eq!(Verbosity::from_flags(3, false), Verbosity::Trace);
@@ -389,9 +373,9 @@ mod tests {
             Verbosity::Verbose,
             Verbosity::Trace,
         ] {
-            assert_eq!(Verbosity::parse(v.as_str()).unwrap(), v);
+            let parsed = <Verbosity as clap::ValueEnum>::from_str(v.as_str(), false);
+            assert_eq!(parsed, Ok(v));
         }
-        assert!(Verbosity::parse("loud").is_err());
     }
 
     #[test]

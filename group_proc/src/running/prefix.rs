@@ -8,7 +8,7 @@
 //! Files of an earlier run with the same prefix whose processes are all dead are
 //! removed, as `group_proc clean` does for generated prefixes.
 
-use crate::stale;
+use super::stale;
 use shared_types::services::{InvalidPrefix, RunPrefix};
 use shared_types::transport::{self, ICEORYX2_ROOT};
 use std::path::PathBuf;

@@ -6,8 +6,8 @@
 //! scenario's actuator faults and what the run recorded (kills, deaths, restarts,
 //! watchdog brakes, links lost and found, …), each a dashed line with its label.
 
-use crate::metrics::RunEvent;
-use crate::record::Trace;
+use crate::reporting::metrics::RunEvent;
+use crate::running::record::Trace;
 use plotters::prelude::*;
 use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
@@ -480,14 +480,14 @@ pub fn write_all(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::Recorder;
+    use crate::running::record::Recorder;
 
     /// Runs embedded scenario `name` in process and writes its figures into a fresh
     /// folder; returns the folder.
     fn figures_of(name: &str) -> PathBuf {
-        let s = crate::scenarios::load(name).unwrap();
+        let s = crate::running::scenarios::load(name).unwrap();
         let mut recorder = Recorder::new(&s, None).unwrap().with_trace();
-        crate::engine::run(&s, None, &mut recorder).unwrap();
+        crate::running::engine::run(&s, None, &mut recorder).unwrap();
         let recorded = recorder.finish().unwrap();
         let dir =
             std::env::temp_dir().join(format!("formation-test-plot-{name}-{}", std::process::id()));
@@ -540,7 +540,7 @@ mod tests {
 
     #[test]
     fn marks_at_one_instant_share_a_label_and_come_in_time_order() {
-        let s = crate::scenarios::load("kill-restart").unwrap();
+        let s = crate::running::scenarios::load("kill-restart").unwrap();
         let m = marks(&s, &[]);
         let t: Vec<f64> = m.iter().map(|m| m.t_s).collect();
         assert!(t.windows(2).all(|w| w[0] < w[1]), "{t:?}");
