@@ -11,6 +11,7 @@ mod hostile;
 mod hosts;
 mod inspect;
 mod lossless;
+mod messages_doc;
 mod model_doc;
 mod processes;
 mod stale;

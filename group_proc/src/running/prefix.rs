@@ -6,7 +6,8 @@
 //! run's: neither may start with the other. Prefixes starting `fm_` are the generated
 //! ones ([`RunPrefix::unique`]), and `iox2_` is iceoryx2's default; both are reserved.
 //! Files of an earlier run with the same prefix whose processes are all dead are
-//! removed, as `group_proc clean` does for generated prefixes.
+//! removed, as `group_proc clean` does for generated prefixes (`clean` itself knows only
+//! those: a run with a chosen prefix killed whole is cleaned up by the next run with it).
 
 use super::stale;
 use shared_types::services::{InvalidPrefix, RunPrefix};
