@@ -275,8 +275,12 @@ impl Heard {
         // history, with no notification (a look at an empty subscriber is a read of
         // shared memory, no system call)
         transport::drain(&ports.control, &ports.control_name, |m| match m.kind {
-            control_kind::STOP => self.stop = true,
+            control_kind::STOP => {
+                tracing::debug!(tick = m.tick, "the supervisor asks to stop");
+                self.stop = true;
+            }
             control_kind::ROBOT_GONE => {
+                tracing::debug!(tick = m.tick, "robot {} is gone", m.robot);
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.back.remove(&m.robot);
@@ -285,6 +289,7 @@ impl Heard {
             // the old process died and a fresh one is starting (one message, so a
             // death before the first tick never lets the plant start without it)
             control_kind::ROBOT_BACK => {
+                tracing::debug!(tick = m.tick, "robot {} comes back", m.robot);
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.dead.remove(&m.robot);
@@ -404,6 +409,11 @@ fn run_ticks(
         event_ids::STARTED,
         &ports.supervisor_name,
     )?;
+    tracing::debug!(
+        robots = all.len(),
+        realtime = ctx.realtime,
+        "every robot is ready: ticking"
+    );
 
     // the clock: lockstep waits for every command; real time keeps the wall clock's
     // deadlines, start + k·dt, and applies what has come when a deadline passes
@@ -515,6 +525,7 @@ fn run_ticks(
 
         // the supervisor's barrier: kills at k, restarts at k + 1
         if plant.barrier_after(k) {
+            tracing::debug!(tick = k, "at a barrier: waiting for the supervisor");
             transport::notify(
                 &ports.supervisor,
                 event_ids::BARRIER,
@@ -540,6 +551,7 @@ fn run_ticks(
         plant.advance();
     }
     transport::notify(&ports.supervisor, event_ids::DONE, &ports.supervisor_name)?;
+    tracing::debug!(ticks = scenario.ticks(), "ran the last tick");
     // nobody leaves before the last row is recorded: a process gone before the
     // supervisor took its samples would take them along
     await_last_rows(&ports, plant, &mut heard, ctx, scenario.ticks(), &check)
