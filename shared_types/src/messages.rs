@@ -29,7 +29,7 @@ pub const COMMAND_INVALID: u32 = 1 << 0;
 
 /// What the plant tells robot i at the start of tick k (service `state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -58,7 +58,7 @@ pub struct PlantState {
 
 /// The velocity command robot i sends to its base for tick k (service `cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -247,6 +247,32 @@ pub struct RobotTelemetry {
     pub links: [LinkStats; MAX_ROBOTS],
 }
 
+impl RobotTelemetry {
+    /// An all-zero record of robot `robot` (the starting point for filling one in).
+    pub fn empty(robot: u32) -> Self {
+        Self {
+            tick: 0,
+            robot,
+            flags: 0,
+            clock_s: 0.0,
+            tau_s: 0.0,
+            lambda_s: 0.0,
+            x_ref: 0.0,
+            y_ref: 0.0,
+            theta_ref: 0.0,
+            u_kv: 0.0,
+            u_kw: 0.0,
+            u_v: 0.0,
+            u_w: 0.0,
+            xi: [0.0; 3],
+            slot: [0.0; 2],
+            rejected_messages: 0,
+            links_alive: 0,
+            links: [LinkStats::default(); MAX_ROBOTS],
+        }
+    }
+}
+
 /// One robot's row inside [`PlantTelemetry`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -310,17 +336,34 @@ pub struct PlantTelemetry {
     pub records: [PlantRobotRecord; MAX_ROBOTS],
 }
 
-/// What a [`ControlMessage`] asks for.
-pub mod control_kind {
+/// What a [`ControlMessage`] asks for; on the wire its `kind` is the code (1..=4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlKind {
     /// The run is over: finish the current tick and exit cleanly.
-    pub const STOP: u32 = 1;
+    Stop = 1,
     /// Robot `robot` died (its process is gone): do not wait for it any more.
-    pub const ROBOT_GONE: u32 = 2;
+    RobotGone = 2,
     /// Robot `robot`'s process died and a fresh one was started: do not wait for the
     /// dead one; take the new one back once it is ready.
-    pub const ROBOT_BACK: u32 = 3;
+    RobotBack = 3,
     /// The supervisor releases the barrier of tick `tick`.
-    pub const RELEASE: u32 = 4;
+    Release = 4,
+}
+
+impl ControlKind {
+    /// Every kind, in code order.
+    pub const ALL: [ControlKind; 4] = [
+        ControlKind::Stop,
+        ControlKind::RobotGone,
+        ControlKind::RobotBack,
+        ControlKind::Release,
+    ];
+
+    /// The kind a wire code names, if any.
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| *k as u32 == code)
+    }
 }
 
 /// Supervisor → the plant and the robots (service `record/ack`): every row up to (not
@@ -340,14 +383,14 @@ pub struct RecordAck {
 
 /// Supervisor → every process (service `control`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
     type_name("formation::ControlMessage")
 )]
 pub struct ControlMessage {
-    /// One of [`control_kind`].
+    /// A [`ControlKind`]'s code (read it with [`ControlMessage::kind`]).
     pub kind: u32,
     /// The robot concerned (1-based), 0 for all.
     pub robot: u32,
@@ -355,9 +398,26 @@ pub struct ControlMessage {
     pub tick: u64,
 }
 
+impl ControlMessage {
+    /// A message of `kind` about `robot` (0: everyone) from tick `tick`.
+    pub fn new(kind: ControlKind, robot: u32, tick: u64) -> Self {
+        Self {
+            kind: kind as u32,
+            robot,
+            tick,
+        }
+    }
+
+    /// What the message asks for; `Err(code)` for a code no kind has (a newer sender,
+    /// or a corrupt message): the receiver says so rather than ignoring it silently.
+    pub fn kind(&self) -> Result<ControlKind, u32> {
+        ControlKind::from_code(self.kind).ok_or(self.kind)
+    }
+}
+
 /// `group_proc bench`: a plant state stamped when it was sent (service `bench/state/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -375,7 +435,7 @@ pub struct BenchState {
 /// `group_proc bench`: the answer, stamped when the state arrived (service
 /// `bench/cmd/i`).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
@@ -441,4 +501,22 @@ pub struct BridgeStatus {
     pub reserved: u32,
     /// Entry k is host k of the placement.
     pub entries: [BridgeHostStatus; crate::placement::MAX_HOSTS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_kinds_round_trip_through_their_codes_and_unknown_codes_are_named() {
+        for k in ControlKind::ALL {
+            assert_eq!(ControlMessage::new(k, 2, 7).kind(), Ok(k));
+        }
+        let odd = ControlMessage {
+            kind: 77,
+            robot: 0,
+            tick: 0,
+        };
+        assert_eq!(odd.kind(), Err(77));
+    }
 }
