@@ -4,6 +4,7 @@
 
 mod bench;
 mod hosts;
+mod logs;
 mod paper;
 mod run;
 mod scenarios;
@@ -30,6 +31,14 @@ pub struct Cli {
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
+    /// Say more on stderr: -v every process's start and stop and what the supervisor
+    /// does, -vv everything; lines in full (UTC time, level, process, robot). `RUST_LOG`
+    /// adds filter directives (e.g. `robot_proc=trace,zenoh=debug`).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Say nothing on stderr but errors (the report on stdout stays).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
 }
 
 /// The subcommands.
@@ -132,6 +141,7 @@ fn interrupt_flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
 
 /// Runs the command line; returns the exit code.
 pub fn main(cli: Cli) -> u8 {
+    logs::init(&cli);
     let result = match cli.command {
         Command::Run(args) => run::main(&args),
         Command::Paper(args) => paper::main(&args),
@@ -148,13 +158,15 @@ pub fn main(cli: Cli) -> u8 {
             Ok(0)
         }
     };
-    match result {
+    let code = match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("group_proc: {e}");
+            tracing::error!("{e}");
             e.exit_code()
         }
-    }
+    };
+    tracing::debug!("exiting with code {code}");
+    code
 }
 
 #[cfg(test)]

@@ -18,10 +18,11 @@ pub struct PaperArgs {
 
 /// `group_proc paper`.
 pub fn main(args: &PaperArgs) -> Result<u8, CliError> {
-    let quiet = args.json || !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let all = paper::run_all(args.out.as_deref(), |name| {
+    // one line per run, on a terminal or not (a CI log shows where it is)
+    let quiet = shared_types::log::verbosity() == shared_types::log::Verbosity::Quiet;
+    let all = paper::run_all(args.out.as_deref(), |line| {
         if !quiet {
-            eprintln!("running {name} …");
+            eprintln!("{line}");
         }
     })?;
     print_report(args.json, &all, |a| paper::table(a));

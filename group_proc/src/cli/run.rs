@@ -7,6 +7,7 @@ use crate::running::scenarios;
 use crate::running::supervisor::{Progress, RestartPolicy, DEFAULT_STALL_TIMEOUT};
 use crate::running::{self, RunRequest};
 use clap::Args;
+use shared_types::log::Verbosity;
 use shared_types::scenario::ControlMode;
 use shared_types::transport::{WaitStrategy, Waiter};
 use std::path::PathBuf;
@@ -92,6 +93,10 @@ pub struct RunArgs {
     #[arg(long, default_value_t = DEFAULT_STALL_TIMEOUT.as_secs_f64(),
           value_parser = positive_seconds)]
     pub stall_timeout_s: f64,
+    /// The run's iceoryx2 service prefix (1-40 of a-z, 0-9, _; not one a live run uses):
+    /// every service is `<prefix>/…`, to find with `iox2` [default: a fresh one].
+    #[arg(long)]
+    pub prefix: Option<String>,
 }
 
 /// A duration in seconds: finite, > 0 and at most a day.
@@ -126,6 +131,9 @@ impl RunArgs {
             // the updating line would interleave with the JSON a script reads
             progress: match self.progress {
                 Progress::Auto if self.json => Progress::Off,
+                Progress::Auto if shared_types::log::verbosity() == Verbosity::Quiet => {
+                    Progress::Off
+                }
                 p => p,
             },
             restart_policy: self.restart_policy,
@@ -135,6 +143,7 @@ impl RunArgs {
                 spin: Duration::from_micros(self.spin_us),
             },
             stall_timeout: Duration::from_secs_f64(self.stall_timeout_s),
+            prefix: self.prefix.clone(),
         }
     }
 }
@@ -144,8 +153,8 @@ pub fn main(args: &RunArgs) -> Result<u8, CliError> {
     let outcome = running::run(&args.request(), interrupt_flag())?;
     print_report(args.json, &outcome.summary, summary::table);
     if outcome.summary.lost_rows > 0 {
-        eprintln!(
-            "group_proc: {} rows were lost (the recorder fell behind the real-time plant); the record is incomplete",
+        tracing::error!(
+            "{} rows were lost (the recorder fell behind the real-time plant); the record is incomplete",
             outcome.summary.lost_rows
         );
     }

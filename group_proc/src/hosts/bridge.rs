@@ -941,9 +941,8 @@ impl<'a> InboundSide<'a> {
             Err(Delivery::Rejected(why)) => {
                 let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
                 if n < 5 || n % 1000 == 0 {
-                    let name = &self.link.placement.hosts[self.link.plan.host].name;
-                    eprintln!(
-                        "bridge {name}: dropped frame {} on {}: {why}",
+                    tracing::warn!(
+                        "dropped frame {} on {}: {why}",
                         n + 1,
                         r.route.key(self.link.run)
                     );

@@ -9,10 +9,12 @@
 //! * [`record`] — rows of `timeseries.csv`
 //! * [`limits`] — the file descriptors a run needs
 //! * [`stale`] — run folders and their locks, dead runs' leftovers, `--out` locks
+//! * [`prefix`] — a `--prefix` chosen by the user, checked and claimed
 
 pub mod engine;
 pub mod limits;
 pub mod node;
+pub mod prefix;
 pub mod procs;
 pub mod record;
 pub mod request;
