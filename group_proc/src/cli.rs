@@ -500,8 +500,10 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         }
         None => None,
     };
+    let scenario_toml = s.to_toml()?;
+    let provenance = crate::provenance::Provenance::now(&scenario_toml);
     if let Some(dir) = &args.out {
-        prepare_out_dir(dir, &s.to_toml()?)?;
+        prepare_out_dir(dir, &scenario_toml)?;
     }
     crate::limits::ensure_descriptors(&s, args.in_process)?;
     let csv = args.out.as_ref().map(|d| d.join("timeseries.csv"));
@@ -516,6 +518,23 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
     }
     if args.realtime && !args.in_process {
         recorder = recorder.closing_late_rows();
+    }
+    if let Some(dir) = &args.out {
+        let path = dir.join("run.mcap");
+        let info = crate::mcap_record::RunInfo {
+            realtime: args.realtime,
+            in_process: args.in_process,
+        };
+        let mcap = crate::mcap_record::McapRecording::create(
+            &path,
+            &s,
+            &recorder.pairs(),
+            &provenance,
+            &scenario_toml,
+            &info,
+        )
+        .map_err(out_err(&path))?;
+        recorder = recorder.with_sink(Box::new(mcap));
     }
     let started = Instant::now();
     let (ending, prefix) = if args.in_process {
@@ -569,7 +588,7 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         (done.ending, done.prefix.to_string())
     };
     let wall = started.elapsed().as_secs_f64();
-    let recorded = recorder.finish().map_err(out_err(&csv_path))?;
+    let (recorded, sinks) = recorder.finish_rows().map_err(out_err(&csv_path))?;
     let facts = RunFacts {
         in_process: args.in_process,
         realtime: args.realtime,
@@ -579,16 +598,22 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         wall_time_s: wall,
         ending,
         service_prefix: prefix,
+        provenance,
     };
     let summary = Summary::new(&s, facts, recorded.figures);
     if let (Some(dir), Some(trace)) = (&args.out, &recorded.trace) {
         let label = format!("{} · {}", s.name, summary::variant(&s));
         plot::write_all(dir, &label, &s, trace)?;
     }
+    let summary_json = serde_json::to_string_pretty(&summary).unwrap_or_default() + "\n";
     if let Some(dir) = &args.out {
         let file = dir.join("summary.json");
-        let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
-        std::fs::write(&file, text + "\n").map_err(out_err(&file))?;
+        std::fs::write(&file, &summary_json).map_err(out_err(&file))?;
+    }
+    for sink in sinks {
+        // (the file the error names is in its message)
+        sink.finish(Some(&summary_json))
+            .map_err(out_err(std::path::Path::new("run.mcap")))?;
     }
     Ok(RunOutcome { summary, ending })
 }

@@ -7,6 +7,9 @@
 //! * [`procs`] — the process table: spawn, reap, stop with a grace, restart
 //! * [`engine`] — the in-process lockstep engine
 //! * [`record`] — rows of `timeseries.csv`
+//! * [`channels`] — the channels of `run.mcap` and the live view, and the messages of a row
+//! * [`mcap_record`] — `run.mcap`
+//! * [`provenance`] — version, commit, command line, time, machine, scenario hash
 //! * [`metrics`] — model.md §11
 //! * [`paper`] — the paper's experiments side by side with ours
 //! * [`plot`] — the SVG figures of a run
@@ -21,10 +24,12 @@
 
 pub mod bench;
 pub mod bridge;
+pub mod channels;
 pub mod cli;
 pub mod engine;
 pub mod host;
 pub mod limits;
+pub mod mcap_record;
 pub mod metrics;
 pub mod net;
 pub mod netns;
@@ -32,6 +37,7 @@ pub mod node;
 pub mod paper;
 pub mod plot;
 pub mod procs;
+pub mod provenance;
 pub mod record;
 pub mod remote;
 pub mod scenarios;

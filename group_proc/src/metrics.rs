@@ -653,6 +653,11 @@ impl Metrics {
         self.links_prev[i] = Some(now);
     }
 
+    /// The events so far, in the order they were recorded.
+    pub fn events(&self) -> &[RunEvent] {
+        &self.events
+    }
+
     /// Deadline misses the plant reported last.
     pub fn deadline_misses(&self) -> u64 {
         self.last_plant.map_or(0, |p| p.1)

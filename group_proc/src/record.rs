@@ -14,6 +14,15 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
 
+/// Something that takes the rows of a run as they are written (`run.mcap`, the live
+/// view), besides the CSV.
+pub trait RowSink {
+    /// One row, in tick order.
+    fn row(&mut self, row: &crate::channels::Row) -> io::Result<()>;
+    /// The run is over; `summary_json` is its summary.json, if it got that far.
+    fn finish(self: Box<Self>, summary_json: Option<&str>) -> io::Result<()>;
+}
+
 /// Something that takes a run's telemetry.
 pub trait TelemetrySink {
     /// The plant's record of one tick.
@@ -128,6 +137,10 @@ pub struct Recorder {
     /// Per robot: rows up to this tick are not held back for its record (its process
     /// died).
     excused: Vec<Option<u64>>,
+    /// Where rows go besides the CSV.
+    sinks: Vec<Box<dyn RowSink>>,
+    /// Events already handed to the sinks.
+    events_sent: usize,
 }
 
 impl Recorder {
@@ -169,7 +182,20 @@ impl Recorder {
             incomplete: 0,
             newest_plant: None,
             excused: vec![None; n],
+            sinks: Vec::new(),
+            events_sent: 0,
         })
+    }
+
+    /// Also hands every row to `sink`.
+    pub fn with_sink(mut self, sink: Box<dyn RowSink>) -> Self {
+        self.sinks.push(sink);
+        self
+    }
+
+    /// The pairs (i, j), in column order.
+    pub fn pairs(&self) -> Vec<(u32, u32)> {
+        self.metrics.pairs().collect()
     }
 
     /// Also keeps the series the plots need, in memory.
@@ -389,6 +415,21 @@ impl Recorder {
         let e_d = self.metrics.distance_errors(plant);
         self.metrics.push(plant, robots, &e_r, &e_d);
         self.written += 1;
+        if !self.sinks.is_empty() {
+            let events = &self.metrics.events()[self.events_sent..];
+            let row = crate::channels::Row {
+                plant,
+                robots,
+                e_r: &e_r,
+                e_d: &e_d,
+                sync_spread_s: crate::metrics::sync_spread(robots),
+                events,
+            };
+            for sink in &mut self.sinks {
+                sink.row(&row)?;
+            }
+            self.events_sent += events.len();
+        }
         let keep = self.trace.as_mut().is_some_and(Trace::keep_next);
         if let Some(tr) = self.trace.as_mut().filter(|_| keep) {
             tr.t.push(t);
@@ -425,19 +466,34 @@ impl Recorder {
     }
 
     /// Writes what is left (rows some robot never reported, with its fields empty),
-    /// flushes the file and returns what was recorded.
-    pub fn finish(mut self) -> io::Result<Recorded> {
+    /// flushes the file, finishes the sinks and returns what was recorded.
+    pub fn finish(self) -> io::Result<Recorded> {
+        let (recorded, sinks) = self.finish_rows()?;
+        for sink in sinks {
+            sink.finish(None)?;
+        }
+        Ok(recorded)
+    }
+
+    /// As [`Recorder::finish`], but hands the sinks back unfinished, for the caller to
+    /// finish with the run's summary.
+    pub fn finish_rows(mut self) -> io::Result<(Recorded, Vec<Box<dyn RowSink>>)> {
         self.write_ready(true)?;
         if let Some(w) = self.csv.as_mut() {
             w.flush()?;
         }
-        Ok(Recorded {
+        let sinks = std::mem::take(&mut self.sinks);
+        Ok((self.recorded(), sinks))
+    }
+
+    fn recorded(self) -> Recorded {
+        Recorded {
             figures: self.metrics.figures(),
             rows: self.written,
             trace: self.trace,
             lost_rows: self.lost,
             incomplete_rows: self.incomplete,
-        })
+        }
     }
 }
 

@@ -51,6 +51,9 @@ pub struct Summary {
     /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
     /// empty in process.
     pub service_prefix: String,
+    /// Where the results come from: version, commit, command line, start time (UTC),
+    /// machine, SHA-256 of the resolved scenario.
+    pub provenance: crate::provenance::Provenance,
     /// The figures.
     #[serde(flatten)]
     pub figures: Figures,
@@ -75,6 +78,8 @@ pub struct RunFacts {
     pub ending: Ending,
     /// The run's iceoryx2 prefix (empty in process).
     pub service_prefix: String,
+    /// Where the results come from.
+    pub provenance: crate::provenance::Provenance,
 }
 
 impl Summary {
@@ -89,6 +94,7 @@ impl Summary {
             wall_time_s,
             ending,
             service_prefix,
+            provenance,
         } = run;
         Self {
             scenario: scenario.name.clone(),
@@ -119,6 +125,7 @@ impl Summary {
                 Ending::HostLost => "host-lost",
             },
             service_prefix,
+            provenance,
             figures,
         }
     }
