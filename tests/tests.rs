@@ -12,5 +12,6 @@ mod hosts;
 mod lossless;
 mod model_doc;
 mod processes;
+mod recording;
 mod stale;
 mod validation;

@@ -122,7 +122,10 @@ pub struct Catalogue {
     t_start: f64,
     dt: f64,
     specs: Vec<ChannelSpec>,
-    path_sent: bool,
+    /// The scenario's name.
+    scenario: String,
+    /// The first row's messages (the path, the opening event) went out.
+    opened: bool,
 }
 
 impl Catalogue {
@@ -151,8 +154,14 @@ impl Catalogue {
             t_start: s.t_start_s,
             dt: s.dt_s,
             specs,
-            path_sent: false,
+            scenario: s.name.clone(),
+            opened: false,
         }
+    }
+
+    /// The tick, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
     }
 
     /// Every channel, in index order.
@@ -221,9 +230,9 @@ impl Catalogue {
             });
         }
         push(self.global(Global::Tf), ns, &FrameTransforms { transforms });
+        let first = !self.opened;
         let mut entities = vec![self.graph(plant, stamp)];
-        if !self.path_sent {
-            self.path_sent = true;
+        if first {
             entities.push(self.path(stamp));
         }
         push(
@@ -234,6 +243,10 @@ impl Catalogue {
                 entities,
             },
         );
+        if first {
+            self.opened = true;
+            push(self.global(Global::Events), ns, &self.opening(stamp));
+        }
         for e in row.events {
             push(self.global(Global::Events), nanos(e.t_s), &Log::of(e));
         }
@@ -275,6 +288,35 @@ impl Catalogue {
                 let telemetry = TelemetryJson::of(r, &self.hears[i]);
                 push(self.robot(i, PerRobot::Telemetry), ns, &telemetry);
             }
+        }
+    }
+
+    /// Only the events of a row (the live view's rows between two display frames).
+    pub fn events(&self, row: &Row, out: &mut Vec<Outgoing>) {
+        for e in row.events {
+            out.push(Outgoing {
+                channel: self.global(Global::Events),
+                log_time_ns: nanos(e.t_s),
+                data: serde_json::to_vec(&Log::of(e)).unwrap_or_default(),
+            });
+        }
+    }
+
+    /// The first `/events` message: what runs.
+    fn opening(&self, timestamp: Time) -> Log {
+        Log {
+            timestamp,
+            level: 2,
+            message: format!(
+                "{}: {} robots, dt {} s, reference from t_start = {} s",
+                self.scenario,
+                self.ids.len(),
+                self.dt,
+                self.t_start
+            ),
+            name: "run-start".to_owned(),
+            file: String::new(),
+            line: 0,
         }
     }
 

@@ -117,6 +117,14 @@ pub enum Command {
         #[arg(long)]
         dry_run: bool,
     },
+    /// Re-run a recording (`run --out DIR` writes DIR/run.mcap) in lockstep and report
+    /// whether every recorded state is reproduced bit for bit (a real-time recording:
+    /// the lockstep figures and the largest deviation). An altered or damaged file is
+    /// refused with the reason (exit code 2); a lockstep recording not reproduced exits 1.
+    Replay {
+        /// The recording, DIR/run.mcap.
+        file: PathBuf,
+    },
     /// Check a scenario file and explain every problem in it.
     Validate {
         /// The scenario file (TOML) or an embedded scenario's name.
@@ -203,6 +211,17 @@ pub struct RunArgs {
     /// writes into is refused, and one holding a finished run's results needs --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Serve the run's channels (those of run.mcap) live over the Foxglove WebSocket
+    /// protocol on ADDR (default 127.0.0.1:8765; port 0: any free port, printed), for
+    /// Foxglove's "Open connection". Lockstep is shown at display rate (30 Hz of wall
+    /// time), real time at full rate.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::live::DEFAULT_ADDR)]
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// With --foxglove: hold the run until clients have subscribed to every channel
+    /// (for scripted clients; Foxglove subscribes only to what its panels show).
+    #[arg(long, requires = "foxglove")]
+    pub foxglove_wait: bool,
     /// Replace the results of an earlier run in the --out folder.
     #[arg(long, requires = "out")]
     pub force: bool,
@@ -310,6 +329,8 @@ impl Default for RunArgs {
             in_process: false,
             json: false,
             out: None,
+            foxglove: None,
+            foxglove_wait: false,
             force: false,
             until_s: None,
             kappa: None,
@@ -337,6 +358,9 @@ pub enum CliError {
     /// A bridge or host agent failed while running: exit code 1.
     #[error("{0}")]
     Runtime(String),
+    /// The live view cannot serve (the port is taken): exit code 2.
+    #[error("{0}")]
+    Live(String),
     /// Options that do not go together: exit code 2.
     #[error("{0}")]
     Usage(String),
@@ -384,6 +408,7 @@ impl CliError {
             CliError::Load(_)
             | CliError::Scenario(_)
             | CliError::Usage(_)
+            | CliError::Live(_)
             | CliError::OutDir { .. } => 2,
             // a folder we may not write into is bad input too
             CliError::Out(crate::stale::OutError::Io { source, .. }) => {
@@ -536,6 +561,19 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         .map_err(out_err(&path))?;
         recorder = recorder.with_sink(Box::new(mcap));
     }
+    if let Some(addr) = args.foxglove {
+        let live = crate::live::LiveView::start(addr, &s, &recorder.pairs(), args.realtime)
+            .map_err(|e| CliError::Live(e.to_string()))?;
+        eprintln!(
+            "group_proc: live view on ws://{} (Foxglove: Open connection → Foxglove WebSocket)",
+            live.addr()
+        );
+        if args.foxglove_wait {
+            live.wait_for_subscribers(&interrupt)
+                .map_err(|e| CliError::Live(e.to_string()))?;
+        }
+        recorder = recorder.with_sink(Box::new(live));
+    }
     let started = Instant::now();
     let (ending, prefix) = if args.in_process {
         engine::run(&s, None, &mut recorder).map_err(|e| match e {
@@ -610,10 +648,14 @@ pub fn run(args: &RunArgs, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, Cli
         let file = dir.join("summary.json");
         std::fs::write(&file, &summary_json).map_err(out_err(&file))?;
     }
+    let mcap_path = args
+        .out
+        .as_ref()
+        .map(|d| d.join("run.mcap"))
+        .unwrap_or_default();
     for sink in sinks {
-        // (the file the error names is in its message)
         sink.finish(Some(&summary_json))
-            .map_err(out_err(std::path::Path::new("run.mcap")))?;
+            .map_err(out_err(&mcap_path))?;
     }
     Ok(RunOutcome { summary, ending })
 }
@@ -838,6 +880,7 @@ pub fn main(cli: Cli) -> u8 {
             println!("{}", report.total());
             Ok(0)
         }
+        Command::Replay { file } => Ok(crate::replay::main(&file)),
         Command::Scenarios => {
             for e in EMBEDDED {
                 let description = Scenario::from_toml(e.text, e.name)

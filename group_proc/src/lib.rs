@@ -9,6 +9,8 @@
 //! * [`record`] — rows of `timeseries.csv`
 //! * [`channels`] — the channels of `run.mcap` and the live view, and the messages of a row
 //! * [`mcap_record`] — `run.mcap`
+//! * [`live`] — `run --foxglove`: the same channels over the Foxglove WebSocket protocol
+//! * [`replay`] — `group_proc replay`: re-run a recording and compare it to the bit
 //! * [`provenance`] — version, commit, command line, time, machine, scenario hash
 //! * [`metrics`] — model.md §11
 //! * [`paper`] — the paper's experiments side by side with ours
@@ -29,6 +31,7 @@ pub mod cli;
 pub mod engine;
 pub mod host;
 pub mod limits;
+pub mod live;
 pub mod mcap_record;
 pub mod metrics;
 pub mod net;
@@ -40,6 +43,7 @@ pub mod procs;
 pub mod provenance;
 pub mod record;
 pub mod remote;
+pub mod replay;
 pub mod scenarios;
 pub mod stale;
 pub mod summary;

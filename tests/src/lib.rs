@@ -284,3 +284,42 @@ impl Progress {
         self.lines
     }
 }
+
+/// A Python interpreter that has the `mcap` package (PyPI), the independent reader the
+/// recording tests check `run.mcap` with. Made once, as a virtual environment in the
+/// target folder (`target/py-mcap`), and reused while it has the package: the first
+/// test run needs PyPI, later ones nothing.
+pub fn python_with_mcap() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| {
+        let venv = bin_dir()
+            .parent()
+            .expect("the target folder")
+            .join("py-mcap");
+        let python = venv.join("bin").join("python");
+        let has_mcap = || {
+            Command::new(&python)
+                .args(["-c", "import mcap.reader"])
+                .output()
+                .is_ok_and(|o| o.status.success())
+        };
+        if !has_mcap() {
+            let made = Command::new("python3")
+                .args(["-m", "venv"])
+                .arg(&venv)
+                .status()
+                .expect("python3 (CPython with venv) is needed by the recording tests");
+            assert!(made.success(), "python3 -m venv {} failed", venv.display());
+            let installed = Command::new(venv.join("bin").join("pip"))
+                .args(["install", "--quiet", "--disable-pip-version-check", "mcap"])
+                .status()
+                .expect("run pip");
+            assert!(installed.success(), "pip install mcap failed");
+            assert!(
+                has_mcap(),
+                "the mcap package does not import after pip install"
+            );
+        }
+        python
+    })
+}
