@@ -9,6 +9,7 @@ mod faults;
 mod fidelity;
 mod hostile;
 mod hosts;
+mod live;
 mod lossless;
 mod model_doc;
 mod processes;

@@ -73,6 +73,8 @@ impl ServerListener for Subscriptions {
 
 /// The live view of one run: a WebSocket server and the run's channels.
 pub struct LiveView {
+    /// The channels' context: the server holds it weakly, so it lives here.
+    _context: Arc<Context>,
     server: Option<foxglove::WebSocketServerHandle>,
     channels: Vec<Arc<RawChannel>>,
     catalogue: Catalogue,
@@ -125,6 +127,7 @@ impl LiveView {
             })?;
         let bound = SocketAddr::new(addr.ip(), server.port());
         Ok(Self {
+            _context: ctx,
             server: Some(server),
             channels,
             catalogue,
