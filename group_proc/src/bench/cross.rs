@@ -10,7 +10,7 @@
 //! under paper-lab at 100 Hz.
 
 use super::BenchError;
-use crate::netns::Netns;
+use crate::hosts::netns::Netns;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -117,6 +117,12 @@ fn p(v: &serde_json::Value, p50: &str, p99: &str) -> P50P99 {
 }
 
 /// Runs the cross-host benchmark: real-time runs of `run_s` seconds.
+///
+/// Long on purpose: it is the measurement protocol, read top to bottom — set up the
+/// two hosts, one-host run, two-host run with the bridges' CPU sampled in its steady
+/// part, idle bridges — and each step's figures feed the next step's report fields;
+/// split, the order of the protocol would be spread over functions that only make
+/// sense in this order.
 pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport, BenchError> {
     let err = |e: String| BenchError::Peer(e);
     let exe = std::env::current_exe().map_err(|e| err(e.to_string()))?;
@@ -143,7 +149,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
         format!("tcp/{}:{}", addrs[1], ports[1]),
         format!("tcp/{}:{}", addrs[1], ports[2]),
     );
-    let lab = crate::scenarios::load("paper-lab").map_err(|e| err(e.to_string()))?;
+    let lab = crate::running::scenarios::load("paper-lab").map_err(|e| err(e.to_string()))?;
     let mut across = lab.clone();
     across.placement = Some(shared_types::placement::Placement {
         hosts: vec![

@@ -3,7 +3,7 @@
 //! (Figs. 7, 10, 13, 16), the linear velocities (Figs. 8, 11, 14, 17), and the clock
 //! sync error over time.
 
-use crate::record::Trace;
+use crate::running::record::Trace;
 use plotters::prelude::*;
 use robot_proc::reference::Reference;
 use robot_proc::structure::slot;
@@ -110,6 +110,10 @@ fn time_plot(
 }
 
 /// The robots' paths and their reference slots in the plane.
+///
+/// Over 80 lines because plotters builds a figure as one chain of calls on the same
+/// chart (axes, then each robot's path, slot trail, start and end markers, the legend);
+/// pieces of it would each need the chart's full generic type in their signature.
 fn path_plot(
     path: &Path,
     title: &str,

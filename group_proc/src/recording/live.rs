@@ -6,8 +6,8 @@
 //! row goes out only when 1/30 s of wall time has passed since the last one sent (and
 //! the first and every event always): the display rate, not the simulation's.
 
-use crate::channels::{Catalogue, Outgoing, Row};
-use crate::record::RowSink;
+use crate::recording::channels::{Catalogue, Outgoing, Row};
+use crate::running::record::RowSink;
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use shared_types::scenario::Scenario;

@@ -16,7 +16,7 @@
 //! compares them to the bit) or *timing* (wall-clock measurements: `/plant/timing` and
 //! the supervisor's `stall`/`plant-stall` events, which replay does not compare).
 
-use crate::metrics::{EventKind, RunEvent};
+use crate::reporting::metrics::{EventKind, RunEvent};
 use robot_proc::reference::Reference;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -941,7 +941,7 @@ mod tests {
     use super::*;
 
     fn catalogue() -> Catalogue {
-        let s = crate::scenarios::load("paper-circle").unwrap();
+        let s = crate::running::scenarios::load("paper-circle").unwrap();
         Catalogue::new(&s, &[(1, 2), (1, 3), (2, 3)])
     }
 

@@ -14,9 +14,9 @@
 //! real-time recording is not expected to be: its replay reports the lockstep figures
 //! and the largest deviation of a robot's position from the lockstep run.
 
-use crate::channels::{self, Catalogue, Log, Outgoing, RobotStateJson, Row};
-use crate::mcap_record::{PROVENANCE, RUN, SCENARIO_ATTACHMENT};
-use crate::record::{Recorder, RowSink};
+use crate::recording::channels::{self, Catalogue, Log, Outgoing, RobotStateJson, Row};
+use crate::recording::mcap_record::{PROVENANCE, RUN, SCENARIO_ATTACHMENT};
+use crate::running::record::{Recorder, RowSink};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use shared_types::scenario::{Scenario, ScenarioError};
 use std::cell::RefCell;
@@ -57,7 +57,7 @@ pub enum ReplayError {
     },
     /// The re-run itself failed. Exit code 1.
     #[error("the re-run failed: {0}")]
-    Run(#[from] crate::engine::EngineError),
+    Run(#[from] crate::running::engine::EngineError),
 }
 
 impl ReplayError {
@@ -125,7 +125,7 @@ pub fn read(path: &Path) -> Result<Recording, ReplayError> {
         .get(PROVENANCE)
         .ok_or_else(|| refused("no provenance record: not a recording of group_proc".to_owned()))?;
     let recorded_hash = p.get("scenario_sha256").map(String::as_str);
-    let hash = crate::provenance::sha256_hex(recording.scenario_toml.as_bytes());
+    let hash = crate::recording::provenance::sha256_hex(recording.scenario_toml.as_bytes());
     if recorded_hash != Some(hash.as_str()) {
         return Err(refused(format!(
             "the embedded scenario's SHA-256 is {hash}, its provenance records {}",
@@ -360,7 +360,7 @@ pub struct Replay {
     /// What the comparison found.
     pub comparison: Comparison,
     /// The lockstep re-run's figures.
-    pub figures: crate::metrics::Figures,
+    pub figures: crate::reporting::metrics::Figures,
     /// Wall time of the re-run, s.
     pub wall_time_s: f64,
 }
@@ -374,7 +374,8 @@ pub fn replay(recording: &Recording, path: &Path) -> Result<Replay, ReplayError>
             source,
         }
     })?;
-    let mut recorder = Recorder::new(&scenario, None).map_err(crate::engine::EngineError::from)?;
+    let mut recorder =
+        Recorder::new(&scenario, None).map_err(crate::running::engine::EngineError::from)?;
     let catalogue = Catalogue::new(&scenario, &recorder.pairs());
     let state: HashMap<String, bool> = catalogue
         .specs()
@@ -421,10 +422,10 @@ pub fn replay(recording: &Recording, path: &Path) -> Result<Replay, ReplayError>
         result: result.clone(),
     }));
     let started = std::time::Instant::now();
-    crate::engine::run(&scenario, Some(ticks), &mut recorder)?;
+    crate::running::engine::run(&scenario, Some(ticks), &mut recorder)?;
     let recorded = recorder
         .finish()
-        .map_err(crate::engine::EngineError::from)?;
+        .map_err(crate::running::engine::EngineError::from)?;
     let comparison = result.borrow().clone();
     Ok(Replay {
         realtime: recording.realtime(),

@@ -13,9 +13,9 @@
 //! line, machine, commit) and summary.json's wall time. Real time: publish time is the
 //! wall clock (ns since the Unix epoch) when the row was recorded.
 
-use crate::channels::{Catalogue, Outgoing, Row};
-use crate::provenance::{Provenance, GIT_COMMIT, VERSION};
-use crate::record::RowSink;
+use crate::recording::channels::{Catalogue, Outgoing, Row};
+use crate::recording::provenance::{Provenance, GIT_COMMIT, VERSION};
+use crate::running::record::RowSink;
 use shared_types::scenario::Scenario;
 use std::collections::BTreeMap;
 use std::fs::File;
