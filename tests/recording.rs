@@ -73,8 +73,8 @@ fn lockstep_recordings_differ_only_in_their_provenance() {
             &["--scenario", "paper-lab", "--until-s", "6", "--in-process"],
         );
     }
-    let ra = group_proc::replay::read(&a.join("run.mcap")).expect("read a");
-    let rb = group_proc::replay::read(&b.join("run.mcap")).expect("read b");
+    let ra = group_proc::recording::replay::read(&a.join("run.mcap")).expect("read a");
+    let rb = group_proc::recording::replay::read(&b.join("run.mcap")).expect("read b");
     assert!(ra.messages.len() > 1000, "{}", ra.messages.len());
     assert!(ra.messages == rb.messages, "the messages differ");
     assert_eq!(ra.scenario_toml, rb.scenario_toml);
@@ -165,5 +165,65 @@ fn replay_refuses_an_altered_recording_with_the_reason() {
     }
     // and the original still replays
     assert_eq!(replay(&dir.join("run.mcap")).status.code(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A recording rewritten with one robot pose nudged by 1e-9 m — every CRC valid, so it
+/// is not refused — is not reproduced: replay exits 1 and names that message.
+#[test]
+fn replay_names_the_first_recorded_state_it_does_not_reproduce() {
+    let dir = temp_dir("mcap-changed");
+    record(
+        &dir,
+        &[
+            "--scenario",
+            "paper-circle",
+            "--until-s",
+            "1",
+            "--in-process",
+        ],
+    );
+    let original = dir.join("run.mcap");
+    let bytes = std::fs::read(&original).expect("read run.mcap");
+    let recording = group_proc::recording::replay::read(&original).expect("a good recording");
+    let changed = dir.join("changed.mcap");
+    let file = std::io::BufWriter::new(std::fs::File::create(&changed).expect("create"));
+    let mut w = mcap::Writer::new(file).expect("writer");
+    for (name, metadata) in &recording.metadata {
+        w.write_metadata(&mcap::records::Metadata {
+            name: name.clone(),
+            metadata: metadata.clone(),
+        })
+        .expect("metadata");
+    }
+    w.attach(&mcap::Attachment {
+        log_time: 0,
+        create_time: 0,
+        name: "scenario.toml".to_owned(),
+        media_type: "application/toml".to_owned(),
+        data: recording.scenario_toml.as_bytes().into(),
+    })
+    .expect("attachment");
+    let target = 50 * 10_000_000; // tick 50, t = 0.5 s
+    for m in mcap::MessageStream::new(&bytes).expect("stream") {
+        let mut m = m.expect("message");
+        if m.channel.topic == "/robot2/pose" && m.log_time == target {
+            let mut v: serde_json::Value = serde_json::from_slice(&m.data).expect("JSON");
+            let x = v["pose"]["position"]["x"].as_f64().expect("x");
+            v["pose"]["position"]["x"] = serde_json::json!(x + 1e-9);
+            m.data = serde_json::to_vec(&v).expect("JSON").into();
+        }
+        w.write(&m).expect("write");
+    }
+    w.finish().expect("finish");
+    drop(w);
+    let out = replay(&changed);
+    let stdout = text(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}{}", text(&out.stderr));
+    assert!(stdout.contains("NOT reproduced bit for bit"), "{stdout}");
+    assert!(
+        stdout.contains("first difference: /robot2/pose at t = 0.5 s differs"),
+        "{stdout}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

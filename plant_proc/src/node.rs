@@ -492,7 +492,7 @@ fn run_ticks(
         record.stalls = clock.stalls;
         // percentiles walk the histogram: refreshed now and then, and on the last tick
         let last = k + 1 == scenario.ticks();
-        if k % 128 == 0 || last {
+        if k.is_multiple_of(128) || last {
             latency.refresh();
         }
         latency.fill(&mut record);

@@ -89,7 +89,7 @@ pub struct Recorded {
 impl Trace {
     /// Whether the next row is one to keep; thins the series when they are full.
     fn keep_next(&mut self) -> bool {
-        let keep = self.rows % self.stride == 0;
+        let keep = self.rows.is_multiple_of(self.stride);
         self.rows += 1;
         if keep && self.t.len() >= TRACE_POINTS {
             self.stride *= 2;
@@ -111,7 +111,7 @@ impl Trace {
             {
                 half(v);
             }
-            return (self.rows - 1) % self.stride == 0;
+            return (self.rows - 1).is_multiple_of(self.stride);
         }
         keep
     }
