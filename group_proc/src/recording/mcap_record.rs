@@ -54,11 +54,11 @@ pub struct McapRecording {
     out: Vec<Outgoing>,
 }
 
-/// An MCAP error as an I/O error naming the file (the CLI reports it as a failed
-/// output).
+/// An MCAP error as an I/O error naming the file: the run reports it as a failed
+/// output, and a full disk must say that run.mcap, not the CSV, could not be written.
 fn io_err(path: &Path) -> impl Fn(mcap::McapError) -> io::Error + '_ {
     move |e| match e {
-        mcap::McapError::Io(e) => e,
+        mcap::McapError::Io(e) => io::Error::new(e.kind(), format!("{}: {e}", path.display())),
         e => io::Error::other(format!("{}: {e}", path.display())),
     }
 }
