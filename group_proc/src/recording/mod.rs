@@ -2,6 +2,7 @@
 //! the same channels live, where the results come from, and `replay`.
 //!
 //! * [`channels`] — the channels (topics, schemas) and the messages of one row
+//! * [`schemas`] — the messages' JSON types: Foxglove's well-known ones and ours
 //! * [`mcap_record`] — `run.mcap`, written as rows come
 //! * [`live`] — `run --foxglove`: the channels over the Foxglove WebSocket protocol
 //! * [`provenance`] — version, commit, command line, start time, machine, scenario hash
@@ -12,6 +13,7 @@ pub mod live;
 pub mod mcap_record;
 pub mod provenance;
 pub mod replay;
+pub mod schemas;
 
 use crate::running::record::Recorder;
 use shared_types::scenario::Scenario;
