@@ -505,6 +505,7 @@ impl Fields for RobotTelemetry {
         v.f64("telemetry u_w", &mut self.u_w, Rule::Finite);
         v.f64s("telemetry xi", &mut self.xi, Rule::Finite);
         v.f64s("telemetry slot", &mut self.slot, Rule::Finite);
+        v.f64s("telemetry sigma_hat", &mut self.sigma_hat, Rule::Finite);
         v.u64("telemetry rejected", &mut self.rejected_messages, Rule::Any);
         v.u64("telemetry links alive", &mut self.links_alive, Rule::Any);
         for l in &mut self.links {
@@ -729,6 +730,7 @@ mod tests {
             u_w: 0.0,
             xi: [f64::NAN; 3],
             slot: [0.0; 2],
+            sigma_hat: [1.0; 4],
             rejected_messages: 0,
             links_alive: 0,
             links: [LinkStats::default(); crate::MAX_ROBOTS],
@@ -844,7 +846,7 @@ mod tests {
         assert_eq!(every_float_is_checked(VelocityCommand::default(), 0), 2);
         assert_eq!(
             every_float_is_checked(RobotTelemetry::empty(2), 2),
-            10 + 3 + 2 + crate::MAX_ROBOTS
+            10 + 3 + 2 + 4 + crate::MAX_ROBOTS
         );
         assert_eq!(every_float_is_checked(BridgeHostStatus::default(), 0), 4);
     }

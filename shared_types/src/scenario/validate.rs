@@ -19,6 +19,7 @@ impl Scenario {
         validate_names(self, &mut check);
         validate_trajectory(&self.trajectory, &mut check);
         validate_gains(&self.gains, &mut check);
+        validate_adaptation(self, &mut check);
         validate_base("base", &self.base, &mut check);
         self.validate_links(&mut check);
         let ids = self.validate_robots(&mut check);
@@ -653,6 +654,40 @@ fn validate_gains(g: &Gains, check: &mut impl FnMut(bool, String)) {
             v.is_finite() && (0.0..=1e6).contains(&v),
             format!("gains.{name} = {v}: must be ≥ 0 (and at most 1e6)"),
         );
+    }
+}
+
+/// The adaptation law's gains, scenario-wide and per robot (model.md §10): Γ ≥ 0 and
+/// λ ≥ 0, finite; and the leak's own explicit step, Γ_k λ dt, must not overshoot σ̂₀.
+fn validate_adaptation(s: &Scenario, check: &mut impl FnMut(bool, String)) {
+    let mut law = |what: &str, gain: &[f64; 4], leak: f64| {
+        check(
+            gain.iter()
+                .all(|g| g.is_finite() && (0.0..=1e6).contains(g)),
+            format!("{what}adaptation_gain = {gain:?}: every Γ must be within 0..=1e6"),
+        );
+        check(
+            leak.is_finite() && (0.0..=1e3).contains(&leak),
+            format!("{what}adaptation_leak = {leak}: λ must be within 0..=1000"),
+        );
+        let fastest = gain.iter().fold(0.0f64, |m, g| m.max(*g)) * leak * s.dt_s;
+        check(
+            !fastest.is_finite() || fastest <= 1.0,
+            format!(
+                "{what}adaptation_gain × adaptation_leak × dt_s = {fastest}: must be ≤ 1 (the leak's step must not overshoot the starting model); lower Γ or λ"
+            ),
+        );
+    };
+    let g = &s.gains;
+    law("gains.", &g.adaptation_gain, g.adaptation_leak);
+    for r in &s.robots {
+        if r.adaptation_gain.is_some() || r.adaptation_leak.is_some() {
+            law(
+                &format!("robot {}: ", r.id),
+                &r.adaptation_gain.unwrap_or(g.adaptation_gain),
+                r.adaptation_leak.unwrap_or(g.adaptation_leak),
+            );
+        }
     }
 }
 
