@@ -456,6 +456,8 @@ pub struct TelemetryJson {
     pub xi: [f64; 3],
     /// Own slot r_id, m.
     pub slot: [f64; 2],
+    /// The dynamic controller's model σ̂1 (s), σ̂2 (s), σ̂3, σ̂4 (model.md §10).
+    pub sigma_hat: [f64; 4],
     /// Peer messages refused so far.
     pub rejected_messages: u64,
     /// Live links (Σ_j g_ij).
@@ -485,6 +487,7 @@ impl TelemetryJson {
             u_w: r.u_w,
             xi: r.xi,
             slot: r.slot,
+            sigma_hat: r.sigma_hat,
             rejected_messages: r.rejected_messages,
             links_alive: r.links_alive.count_ones(),
             links: hears
