@@ -489,7 +489,7 @@ impl<'a> Node<'a> {
         record.deadline_misses = self.misses;
         record.stalls = self.clock.stalls;
         // percentiles walk the histogram: refreshed now and then, and on the last tick
-        if k % 128 == 0 || last {
+        if k.is_multiple_of(128) || last {
             self.latency.refresh();
         }
         self.latency.fill(&mut record);

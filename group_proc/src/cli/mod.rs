@@ -6,6 +6,7 @@ mod bench;
 mod hosts;
 mod logs;
 mod paper;
+mod replay;
 mod run;
 mod scenarios;
 
@@ -50,6 +51,11 @@ pub enum Command {
     /// Run the paper's experiments and ours, every variant as a multi-process run, and
     /// print our figures beside the paper's.
     Paper(paper::PaperArgs),
+    /// Re-run a recording (`run --out DIR` writes DIR/run.mcap) in lockstep and report
+    /// whether every recorded state is reproduced bit for bit (a real-time recording:
+    /// the lockstep figures and the largest deviation). An altered or damaged file is
+    /// refused with the reason (exit code 2); a lockstep recording not reproduced exits 1.
+    Replay(replay::ReplayArgs),
     /// List the embedded scenarios.
     Scenarios,
     /// Check a scenario file and explain every problem in it (exit code 2 if any).
@@ -145,6 +151,7 @@ pub fn main(cli: Cli) -> u8 {
     let result = match cli.command {
         Command::Run(args) => run::main(&args),
         Command::Paper(args) => paper::main(&args),
+        Command::Replay(args) => Ok(replay::main(&args)),
         Command::Scenarios => scenarios::list(),
         Command::Validate(args) => scenarios::validate(&args),
         Command::Clean(args) => scenarios::clean(&args),

@@ -30,11 +30,23 @@ pub struct RunArgs {
     #[arg(long)]
     pub json: bool,
     /// Write into this folder: timeseries.csv (one row per tick, as the run goes),
+    /// run.mcap (every signal, for Foxglove; `group_proc replay` re-runs it),
     /// summary.json, the resolved scenario.toml and the SVG figures (paths, errors,
     /// commands, clock sync). One run at a time: a folder another run writes into is
     /// refused, and one holding a finished run's results needs --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Serve the run's channels (those of run.mcap) live over the Foxglove WebSocket
+    /// protocol on ADDR [default: 127.0.0.1:8765; port 0: any free port, printed], for
+    /// Foxglove's "Open connection". Lockstep is shown at display rate (30 Hz of wall
+    /// time), real time at full rate.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::recording::live::DEFAULT_ADDR)]
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// With --foxglove: hold the run until clients have subscribed to every channel
+    /// (for scripted clients; Foxglove subscribes only to what its panels show).
+    #[arg(long, requires = "foxglove")]
+    pub foxglove_wait: bool,
     /// Replace the results of an earlier run in the --out folder.
     #[arg(long, requires = "out")]
     pub force: bool,
@@ -144,6 +156,8 @@ impl RunArgs {
             },
             stall_timeout: Duration::from_secs_f64(self.stall_timeout_s),
             prefix: self.prefix.clone(),
+            foxglove: self.foxglove,
+            foxglove_wait: self.foxglove_wait,
         }
     }
 }

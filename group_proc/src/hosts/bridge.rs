@@ -940,7 +940,7 @@ impl<'a> InboundSide<'a> {
             Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
             Err(Delivery::Rejected(why)) => {
                 let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
-                if n < 5 || n % 1000 == 0 {
+                if n < 5 || n.is_multiple_of(1000) {
                     tracing::warn!(
                         "dropped frame {} on {}: {why}",
                         n + 1,

@@ -56,6 +56,9 @@ pub struct Summary {
     /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
     /// empty in process.
     pub service_prefix: String,
+    /// Where the results come from: version, commit, command line, start time (UTC),
+    /// machine, SHA-256 of the resolved scenario.
+    pub provenance: crate::recording::provenance::Provenance,
     /// The figures.
     #[serde(flatten)]
     pub figures: Figures,
@@ -138,6 +141,8 @@ pub struct RunFacts {
     pub service_prefix: String,
     /// Stopped before the scenario's own end.
     pub shortened: bool,
+    /// Where the results come from.
+    pub provenance: crate::recording::provenance::Provenance,
 }
 
 impl Summary {
@@ -153,6 +158,7 @@ impl Summary {
             ending,
             service_prefix,
             shortened,
+            provenance,
         } = run;
         Self {
             scenario: scenario.name.clone(),
@@ -188,6 +194,7 @@ impl Summary {
             ended: ending.into(),
             shortened,
             service_prefix,
+            provenance,
             figures,
         }
     }

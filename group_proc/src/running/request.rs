@@ -100,6 +100,10 @@ pub struct RunRequest {
     /// The run's service prefix (`--prefix`, checked by [`super::prefix::claim`]);
     /// without it a fresh one.
     pub prefix: Option<String>,
+    /// Serve the run live over the Foxglove WebSocket protocol on this address.
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// Hold the run until every live channel has a subscriber.
+    pub foxglove_wait: bool,
 }
 
 impl RunRequest {
@@ -122,6 +126,8 @@ impl RunRequest {
             },
             stall_timeout: supervisor::DEFAULT_STALL_TIMEOUT,
             prefix: None,
+            foxglove: None,
+            foxglove_wait: false,
         }
     }
 
@@ -187,6 +193,10 @@ pub enum RunError {
         /// Why it cannot be used.
         reason: String,
     },
+    /// The recording or the live view cannot start: exit code 2 for a live view that
+    /// cannot serve (the port is taken), 1 for a recording that cannot be written.
+    #[error(transparent)]
+    Recording(#[from] crate::recording::OutputError),
     /// Writing an output failed: exit code 1.
     #[error("cannot write {path}: {source}")]
     Output {
@@ -211,7 +221,8 @@ impl RunError {
             | RunError::Scenario(_)
             | RunError::Usage(_)
             | RunError::Prefix(_)
-            | RunError::OutDir { .. } => 2,
+            | RunError::OutDir { .. }
+            | RunError::Recording(crate::recording::OutputError::Live(_)) => 2,
             // a folder we may not write into is bad input too
             RunError::Out(OutError::Io { source, .. }) if !refused(source) => 1,
             RunError::Out(_) => 2,
@@ -281,8 +292,10 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
     }
     say_if_long(&s, request.out.is_some());
     // held until the run's last file is written
+    let scenario_toml = s.to_toml()?;
+    let provenance = crate::recording::provenance::Provenance::now(&scenario_toml);
     let _out_lock = match &request.out {
-        Some(dir) => Some(prepare_out_dir(dir, &s.to_toml()?, request.force)?),
+        Some(dir) => Some(prepare_out_dir(dir, &scenario_toml, request.force)?),
         None => None,
     };
     if let Some(dir) = &request.out {
@@ -301,6 +314,21 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
     if request.realtime && !request.in_process {
         recorder = recorder.closing_late_rows();
     }
+    let outputs = crate::recording::Outputs {
+        out: request.out.as_deref(),
+        foxglove: request.foxglove,
+        foxglove_wait: request.foxglove_wait,
+        realtime: request.realtime,
+        in_process: request.in_process,
+    };
+    recorder = crate::recording::attach(
+        recorder,
+        &s,
+        &scenario_toml,
+        &provenance,
+        &outputs,
+        &interrupt,
+    )?;
     let started = Instant::now();
     let (ending, prefix) = if request.in_process {
         engine::run(&s, None, &mut recorder).map_err(|e| match e {
@@ -314,7 +342,7 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
     };
     let wall = started.elapsed().as_secs_f64();
     tracing::debug!("run ended: {ending:?} after {wall:.3} s wall");
-    let recorded = recorder.finish().map_err(output_error(&csv_path))?;
+    let (recorded, sinks) = recorder.finish_rows().map_err(output_error(&csv_path))?;
     let facts = RunFacts {
         in_process: request.in_process,
         realtime: request.realtime,
@@ -325,6 +353,7 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         ending,
         service_prefix: prefix,
         shortened,
+        provenance,
     };
     let events = recorded.figures.events.clone();
     let summary = Summary::new(&s, facts, recorded.figures);
@@ -332,10 +361,17 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         let label = format!("{} · {}", s.name, summary::variant(&s));
         plot::write_all(dir, &label, &s, trace, &events)?;
     }
+    let summary_json = serde_json::to_string_pretty(&summary).unwrap_or_default() + "\n";
     if let Some(dir) = &request.out {
         let file = dir.join("summary.json");
-        let text = serde_json::to_string_pretty(&summary).unwrap_or_default();
-        std::fs::write(&file, text + "\n").map_err(output_error(&file))?;
+        std::fs::write(&file, &summary_json).map_err(output_error(&file))?;
+    }
+    // run.mcap ends with summary.json attached; the live view stops serving
+    let mcap = request.out.as_ref().map(|d| d.join("run.mcap"));
+    for sink in sinks {
+        sink.finish(Some(&summary_json)).map_err(output_error(
+            mcap.as_deref().unwrap_or(Path::new("run.mcap")),
+        ))?;
     }
     Ok(RunOutcome { summary, ending })
 }
