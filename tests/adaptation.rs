@@ -51,7 +51,7 @@ fn column(header: &[String], name: &str) -> usize {
 fn tracking_after(header: &[String], rows: &[Vec<f64>], from: f64) -> Vec<f64> {
     (1..=3)
         .map(|id| {
-            let c = column(header, &format!("e_R{id}"));
+            let c = column(header, &format!("e_R{id}_m"));
             rows.iter()
                 .filter(|r| r[0] >= from)
                 .map(|r| r[c])
