@@ -1,5 +1,5 @@
 //! The benchmark is not a test; this only checks that a minimal one runs and that its
-//! JSON has every field (`group_proc bench --json`).
+//! JSON has every field and row, the floor rows included (`group_proc bench --json`).
 
 use integration::{group_proc, summary};
 
@@ -48,11 +48,22 @@ fn a_minimal_bench_runs_and_reports_every_field() {
             }
             assert!(r[series]["p50"].as_f64() <= r[series]["max"].as_f64());
         }
-        let lockstep = &r["lockstep_ticks_per_s"];
+        let (lockstep, of_floor) = (&r["lockstep_ticks_per_s"], &r["lockstep_of_floor"]);
         match r["transport"].as_str().unwrap() {
-            "iceoryx2" | "in-process" => assert!(lockstep.as_f64().unwrap() > 0.0, "{r}"),
-            _ => assert!(lockstep.is_null(), "{r}"),
+            "iceoryx2" | "in-process" => {
+                assert!(lockstep.as_f64().unwrap() > 0.0, "{r}");
+                assert!(of_floor.as_f64().unwrap() > 0.0, "{r}");
+            }
+            _ => assert!(lockstep.is_null() && of_floor.is_null(), "{r}"),
         }
     }
+    // one floor row for N = 3 (paper-circle's N too), at least 100 barrier ticks
+    let floor = b["floor"].as_array().unwrap();
+    assert_eq!(floor.len(), 1, "{floor:?}");
+    assert_eq!(floor[0]["robots"], 3);
+    assert!(floor[0]["ticks"].as_u64().unwrap() >= 100);
+    assert!(floor[0]["ticks_per_s"].as_f64().unwrap() > 0.0);
+    assert!(floor[0]["tick_us"]["p50"].as_f64() <= floor[0]["tick_us"]["max"].as_f64());
     assert!(b["default_wait"].as_array().unwrap().len() == 2);
+    assert!(b["default_wait_of_floor"].as_array().unwrap().len() == 2);
 }

@@ -8,10 +8,14 @@
 //! * over iceoryx2, UDP on loopback and Unix datagram sockets (what a user would
 //!   otherwise pick), and as plain calls in one process (the floor); for N robot
 //!   processes, each answering every state;
-//! * lockstep throughput of the whole runtime (plant + N robot processes) for the same N;
+//! * lockstep throughput of the whole runtime (plant + N robot processes) for the same N,
+//!   beside its floor ([`floor`]: the same processes and controller step through the
+//!   minimal shared-memory barrier, one futex wake per tick), and as a fraction of it;
 //! * the CPU a real-time run of 32 robots takes, blocking and spinning.
 
+pub mod floor;
 mod link;
+mod shm_barrier;
 mod throughput;
 mod wire;
 
@@ -134,6 +138,9 @@ pub struct BenchResult {
     /// Lockstep throughput of the runtime for this N and wait (iceoryx2 and in-process
     /// rows only; null for the socket baselines, which the runtime does not run over).
     pub lockstep_ticks_per_s: Option<f64>,
+    /// `lockstep_ticks_per_s` over the floor row's ticks/s for the same N (null where
+    /// either is missing).
+    pub lockstep_of_floor: Option<f64>,
 }
 
 /// The whole benchmark.
@@ -147,11 +154,25 @@ pub struct BenchReport {
     pub cpu_time_s: f64,
     /// Every combination.
     pub results: Vec<BenchResult>,
+    /// The floor per group size: the minimal shared-memory barrier (lockstep runs only).
+    pub floor: Vec<floor::FloorResult>,
     /// Real-time runs of a large group, per wait strategy.
     pub realtime_cost: Vec<RealtimeCost>,
     /// paper-circle lockstep ticks/s for block and spin-then-block: what chose the
     /// default `--wait`.
     pub default_wait: Vec<(String, f64)>,
+    /// The same figures over the floor of paper-circle's group size.
+    pub default_wait_of_floor: Vec<(String, f64)>,
+}
+
+impl BenchReport {
+    /// The floor's ticks/s for `n` robots, if measured.
+    pub fn floor_of(&self, n: u32) -> Option<f64> {
+        self.floor
+            .iter()
+            .find(|f| f.robots == n)
+            .map(|f| f.ticks_per_s)
+    }
 }
 
 /// A state for robot `id` when nothing else matters (the stop message).
@@ -288,6 +309,7 @@ fn measure_processes(
         one_way_us: Percentiles::of(&one_way),
         cycle_us: Percentiles::of(&cycle),
         lockstep_ticks_per_s: None,
+        lockstep_of_floor: None,
     })
 }
 
@@ -319,6 +341,7 @@ fn measure_in_process(n: u32, opts: &BenchOptions) -> BenchResult {
         one_way_us: Percentiles::of(&one_way),
         cycle_us: Percentiles::of(&cycle),
         lockstep_ticks_per_s: None,
+        lockstep_of_floor: None,
     }
 }
 
@@ -388,8 +411,13 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         Ok(path)
     };
     let mut results = Vec::new();
+    let mut floors = Vec::new();
     for &n in &opts.robots {
         let file = scenario_file(n)?;
+        if opts.lockstep_s > 0.0 {
+            progress(&format!("floor N={n}"));
+            floors.push(floor::measure(n, opts.budget)?);
+        }
         for &w in &opts.waits {
             let waiter = Waiter {
                 strategy: w,
@@ -436,11 +464,19 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         }
     }
     let mut default_wait = Vec::new();
+    let mut paper_n = None;
     if opts.lockstep_s > 0.0 {
         let paper = crate::running::scenarios::EMBEDDED[0].name;
         let file = dir.join("paper-circle.toml");
-        let text = crate::running::scenarios::load(paper)
-            .map_err(|e| Box::new(RunError::from(e)))?
+        let scenario =
+            crate::running::scenarios::load(paper).map_err(|e| Box::new(RunError::from(e)))?;
+        let n = scenario.robots.len() as u32;
+        paper_n = Some(n);
+        if !floors.iter().any(|f: &floor::FloorResult| f.robots == n) {
+            progress(&format!("floor N={n}"));
+            floors.push(floor::measure(n, opts.budget)?);
+        }
+        let text = scenario
             .to_toml()
             .map_err(|e| BenchError::Peer(e.to_string()))?;
         std::fs::write(&file, text).map_err(|e| BenchError::Peer(e.to_string()))?;
@@ -457,14 +493,29 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(BenchReport {
+    let mut report = BenchReport {
         machine: machine(),
         wall_time_s: t0.elapsed().as_secs_f64(),
         cpu_time_s: throughput::cpu_time_s() - cpu0,
         results,
+        floor: floors,
         realtime_cost,
+        default_wait_of_floor: Vec::new(),
         default_wait,
-    })
+    };
+    for i in 0..report.results.len() {
+        let r = &report.results[i];
+        let of = r.lockstep_ticks_per_s.zip(report.floor_of(r.robots));
+        report.results[i].lockstep_of_floor = of.map(|(t, f)| t / f);
+    }
+    if let Some(f) = paper_n.and_then(|n| report.floor_of(n)) {
+        report.default_wait_of_floor = report
+            .default_wait
+            .iter()
+            .map(|(w, t)| (w.clone(), t / f))
+            .collect();
+    }
+    Ok(report)
 }
 
 /// The benchmark as tables.
@@ -473,13 +524,13 @@ pub fn table(r: &BenchReport) -> String {
     let _ = writeln!(out, "{}\n", r.machine);
     let _ = writeln!(
         out,
-        "{:<11} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10}",
-        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep"
+        "{:<11} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7}",
+        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor"
     );
     let _ = writeln!(
         out,
-        "{:<11} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10}",
-        "", "", "", "µs", "µs", "ticks/s"
+        "{:<11} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7}",
+        "", "", "", "µs", "µs", "ticks/s", ""
     );
     for x in &r.results {
         let p = |v: &Percentiles| {
@@ -490,14 +541,30 @@ pub fn table(r: &BenchReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<11} {:<16} {:>3} │ {} │ {} │ {:>10}",
+            "{:<11} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7}",
             x.transport,
             x.wait,
             x.robots,
             p(&x.one_way_us),
             p(&x.cycle_us),
             x.lockstep_ticks_per_s
-                .map_or("—".to_owned(), |t| format!("{t:.0}"))
+                .map_or("—".to_owned(), |t| format!("{t:.0}")),
+            x.lockstep_of_floor
+                .map_or("—".to_owned(), |f| format!("{f:.3}"))
+        );
+    }
+    if !r.floor.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nfloor: plant + N processes, one shared mapping, one futex wake per tick, the real controller step"
+        );
+    }
+    for f in &r.floor {
+        let t = &f.tick_us;
+        let _ = writeln!(
+            out,
+            "floor N={:<3} {:>10.0} ticks/s over {} ticks; tick µs p50 {:.1} p90 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}",
+            f.robots, f.ticks_per_s, f.ticks, t.p50, t.p90, t.p99, t.p999, t.max
         );
     }
     for c in &r.realtime_cost {
@@ -514,7 +581,15 @@ pub fn table(r: &BenchReport) -> String {
         );
     }
     for (w, tps) in &r.default_wait {
-        let _ = writeln!(out, "paper-circle lockstep, --wait {w}: {tps:.0} ticks/s");
+        let of = r
+            .default_wait_of_floor
+            .iter()
+            .find(|(v, _)| v == w)
+            .map_or(String::new(), |(_, f)| format!(" = {f:.3} of the floor"));
+        let _ = writeln!(
+            out,
+            "paper-circle lockstep, --wait {w}: {tps:.0} ticks/s{of}"
+        );
     }
     let _ = writeln!(
         out,

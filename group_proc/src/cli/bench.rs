@@ -126,6 +126,31 @@ pub struct BenchPeerArgs {
     pub supervisor_pid: Option<u32>,
 }
 
+/// Options of `bench-floor`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchFloorArgs {
+    /// This robot's id.
+    #[arg(long)]
+    pub robot: u32,
+    /// Robots in the group.
+    #[arg(long)]
+    pub robots: u32,
+    /// The shared mapping the plant made.
+    #[arg(long)]
+    pub mapping: PathBuf,
+    /// Exit when this process is no longer our parent.
+    #[arg(long)]
+    pub supervisor_pid: Option<u32>,
+}
+
+/// `group_proc bench-floor`: one robot of the floor (the minimal shared-memory barrier).
+pub fn floor_peer(args: &BenchFloorArgs) -> Result<u8, CliError> {
+    shared_types::child::die_with_parent(args.supervisor_pid);
+    bench::floor::peer(args.robot, args.robots, &args.mapping, args.supervisor_pid)
+        .map(|()| 0)
+        .map_err(|e| CliError::Bench(e.to_string()))
+}
+
 /// `group_proc bench-peer`: one robot of a latency measurement.
 pub fn peer(args: &BenchPeerArgs) -> Result<u8, CliError> {
     shared_types::child::die_with_parent(args.supervisor_pid);

@@ -72,6 +72,9 @@ pub enum Command {
     /// One robot process of `bench` (started by it, not by hand).
     #[command(hide = true)]
     BenchPeer(bench::BenchPeerArgs),
+    /// One robot process of `bench`'s floor (started by it, not by hand).
+    #[command(hide = true)]
+    BenchFloor(bench::BenchFloorArgs),
     /// One host's bridge between its iceoryx2 domain and Zenoh (started by the
     /// supervisor and by `group_proc host`, not by hand).
     #[command(hide = true)]
@@ -140,6 +143,7 @@ pub fn main(cli: Cli) -> u8 {
         Command::Clean(args) => scenarios::clean(&args),
         Command::Bench(args) => bench::main(args),
         Command::BenchPeer(args) => bench::peer(&args),
+        Command::BenchFloor(args) => bench::floor_peer(&args),
         Command::Host(args) => hosts::agent(args),
         Command::Bridge(args) => hosts::bridge(&args),
         Command::Completions { shell } => {
