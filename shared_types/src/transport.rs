@@ -580,7 +580,8 @@ pub enum WaitStrategy {
     /// Poll the data for a bounded budget, then block: the wake-up of a blocked process
     /// costs tens of µs; a short spin catches a reply that is about to come.
     SpinThenBlock,
-    /// Poll until the data comes (or the timeout): for dedicated cores only.
+    /// Poll the data in shared memory until it comes (or the timeout), with a look at
+    /// the events that carry none every [`POLL_LOOK`]: for dedicated cores only.
     Poll,
 }
 
@@ -594,6 +595,11 @@ impl WaitStrategy {
         }
     }
 }
+
+/// How often `--wait poll` looks at a listener for events that carry no data (a robot's
+/// ready call, say) while it polls: those wait at most this long, or to the end of the
+/// wait; every other turn of the poll reads shared memory only.
+pub const POLL_LOOK: Duration = Duration::from_millis(50);
 
 /// A wait strategy with its spin budget.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -630,6 +636,14 @@ impl Waiter {
             WaitStrategy::Poll => timeout,
         };
         if !budget.is_zero() {
+            // how often the spin looks for events that carry no data (ready calls): the
+            // look is system calls (iceoryx2's try_wait reads the event's socket), so a
+            // poll makes it rarely — between looks it reads shared memory only (`ready`,
+            // and the clock, which the vDSO reads without a system call)
+            let look_every = match self.strategy {
+                WaitStrategy::Poll => POLL_LOOK,
+                _ => Duration::from_millis(1),
+            };
             let start = std::time::Instant::now();
             let mut looked = start;
             while start.elapsed() < budget {
@@ -639,9 +653,7 @@ impl Waiter {
                 if ready() {
                     return Ok(true);
                 }
-                // once a millisecond, look for events that carry no data (control,
-                // ready): a system call on every turn would slow the spin itself
-                if looked.elapsed() >= Duration::from_millis(1) {
+                if looked.elapsed() >= look_every {
                     looked = std::time::Instant::now();
                     if listener.take_ids(&mut on_id)? {
                         return Ok(true);
