@@ -45,6 +45,11 @@ pub struct RunArgs {
     /// [default: the scenario's; 0 in the shipped ones but saturation's `kappa` variant].
     #[arg(long, allow_negative_numbers = true)]
     pub kappa: Option<f64>,
+    /// Online adaptation of every robot's model σ̂ (model.md §10), `on` or `off`, in place
+    /// of the scenario's `[gains] adaptation` and every robot's own [default: the
+    /// scenario's].
+    #[arg(long, value_name = "on|off", value_parser = clap::builder::BoolishValueParser::new())]
+    pub adaptation: Option<bool>,
     /// Switch clock synchronization off: every robot runs on its own hardware clock.
     #[arg(long)]
     pub no_sync: bool,
@@ -108,6 +113,7 @@ impl RunArgs {
                 control: self.control,
                 until_s: self.until_s,
                 kappa: self.kappa,
+                adaptation: self.adaptation,
                 seed: self.seed,
                 dt_s: self.dt_s,
                 no_sync: self.no_sync,

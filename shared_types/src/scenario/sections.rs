@@ -171,6 +171,29 @@ pub struct Gains {
     pub kappa: f64,
     /// Slot speed below which θ_r and the kinematic gains are held, m/s. Default 0.02.
     pub hold_speed_mps: f64,
+    /// Online adaptation of the dynamic controller's model σ̂ (model.md §10). Default
+    /// off (σ̂ fixed). A robot may switch it on or off for itself.
+    pub adaptation: bool,
+    /// Γ, the adaptation gain of σ̂1, σ̂2, σ̂3, σ̂4, each ≥ 0 (0 keeps that one fixed).
+    /// Default [`ADAPTATION_GAIN`].
+    pub adaptation_gain: [f64; 4],
+    /// λ ≥ 0, the leak of the adaptation towards the starting model σ̂. Default
+    /// [`ADAPTATION_LEAK`].
+    pub adaptation_leak: f64,
+}
+
+/// The default adaptation gain Γ (model.md §10 gives the measurements behind it).
+pub const ADAPTATION_GAIN: [f64; 4] = [0.0, 0.0, 30.0, 30.0];
+/// The default adaptation leak λ (model.md §10).
+pub const ADAPTATION_LEAK: f64 = 0.0;
+
+/// One robot's adaptation law, resolved from `[gains]` and its own overrides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptationGains {
+    /// Γ per parameter.
+    pub gain: [f64; 4],
+    /// λ.
+    pub leak: f64,
 }
 
 impl Default for Gains {
@@ -185,6 +208,9 @@ impl Default for Gains {
             k_ij: 2.0,
             kappa: 0.0,
             hold_speed_mps: 0.02,
+            adaptation: false,
+            adaptation_gain: ADAPTATION_GAIN,
+            adaptation_leak: ADAPTATION_LEAK,
         }
     }
 }
@@ -429,6 +455,15 @@ pub struct RobotSpec {
     /// Hardware clock drift δ_i, parts per million. Default 0.
     #[serde(default)]
     pub clock_drift_ppm: f64,
+    /// Adaptation of σ̂ for this robot alone, on or off; default: `[gains] adaptation`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation: Option<bool>,
+    /// This robot's Γ; default: `[gains] adaptation_gain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation_gain: Option<[f64; 4]>,
+    /// This robot's λ; default: `[gains] adaptation_leak`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptation_leak: Option<f64>,
 }
 
 /// Something that happens at a simulated time (model.md §14).
