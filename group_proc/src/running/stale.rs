@@ -47,6 +47,56 @@ pub fn run_dir_path(prefix: &RunPrefix) -> PathBuf {
     std::env::temp_dir().join(format!("{RUN_DIR_PREFIX}{prefix}"))
 }
 
+/// The folder the host agent keeps its run folders in, chosen as
+/// [`private_root`] does it (without creating or checking it).
+pub fn private_root_path() -> PathBuf {
+    match std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from) {
+        Some(xdg) if xdg.is_absolute() && private(&xdg).is_ok() => xdg.join("formation"),
+        _ => std::env::temp_dir().join(format!("formation-agent-{}", nix::unistd::geteuid())),
+    }
+}
+
+/// The host agent's own folder for its run folders, which nobody else can write:
+/// `$XDG_RUNTIME_DIR/formation` when the session has a private runtime folder, else
+/// `temp_dir()/formation-agent-<uid>`. Made (mode 0700) if missing; refused if what is
+/// there is a symbolic link (never followed), not a folder, someone else's, or writable
+/// by others — then the agent refuses its launches rather than write where someone else
+/// could have put a link.
+pub fn private_root() -> io::Result<PathBuf> {
+    let root = private_root_path();
+    match std::fs::DirBuilder::new().mode(0o700).create(&root) {
+        Ok(()) => {}
+        Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(e),
+    }
+    private(&root)?;
+    Ok(root)
+}
+
+/// Whether `dir` is a folder of this user's (not a link to one) that only it can write
+/// or enter: an error saying why not otherwise.
+fn private(dir: &Path) -> io::Result<()> {
+    let meta = std::fs::symlink_metadata(dir)?;
+    let why = if meta.file_type().is_symlink() {
+        Some("is a symbolic link (not followed)")
+    } else if !meta.is_dir() {
+        Some("is not a folder")
+    } else if meta.uid() != nix::unistd::geteuid().as_raw() {
+        Some("belongs to another user")
+    } else if meta.mode() & 0o077 != 0 {
+        Some("is open to other users (mode is not 0700)")
+    } else {
+        None
+    };
+    match why {
+        None => Ok(()),
+        Some(why) => Err(io::Error::new(
+            io::ErrorKind::PermissionDenied,
+            format!("{} {why}", dir.display()),
+        )),
+    }
+}
+
 /// Opens `path` for a lock: created if `create_new` (and then it must not exist), never
 /// through a symbolic link, mode 0600.
 fn open_lock_file(path: &Path, create_new: bool, create: bool) -> io::Result<File> {
@@ -111,6 +161,20 @@ impl RunDir {
     /// The folder of run `prefix` ([`run_dir_path`]), created as [`RunDir::create`] does.
     pub fn for_prefix(prefix: &RunPrefix) -> io::Result<RunDir> {
         RunDir::create(&run_dir_path(prefix))
+    }
+
+    /// Writes a new file `name` (mode 0600) in the folder: never over an existing
+    /// file, never through a link. Returns its path.
+    pub fn write_new(&self, name: &str, bytes: &[u8]) -> io::Result<PathBuf> {
+        let file = self.path.join(name);
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .custom_flags(OFlag::O_NOFOLLOW.bits() | OFlag::O_CLOEXEC.bits())
+            .open(&file)?
+            .write_all(bytes)?;
+        Ok(file)
     }
 
     /// The folder.
@@ -257,15 +321,19 @@ struct Roots {
     /// Folders whose entries (and, recursively, sub-folders' entries) are named with a
     /// prefix: `/dev/shm`, the iceoryx2 root.
     ipc: Vec<PathBuf>,
-    /// The folder of the run folders.
-    tmp: PathBuf,
+    /// The folders of the run folders: `temp_dir()` (supervisors') and the host
+    /// agent's [`private_root`] where it exists.
+    tmp: Vec<PathBuf>,
 }
 
 impl Roots {
     fn system() -> Self {
         Roots {
             ipc: vec![PathBuf::from("/dev/shm"), PathBuf::from(ICEORYX2_ROOT)],
-            tmp: std::env::temp_dir(),
+            tmp: [std::env::temp_dir(), private_root_path()]
+                .into_iter()
+                .filter(|d| private(d).is_ok() || *d == std::env::temp_dir())
+                .collect(),
         }
     }
 }
@@ -300,7 +368,7 @@ fn collect(roots: &Roots) -> BTreeMap<String, Found> {
     for root in &roots.ipc {
         walk(root, &mut runs);
     }
-    if let Ok(entries) = std::fs::read_dir(&roots.tmp) {
+    for entries in roots.tmp.iter().filter_map(|d| std::fs::read_dir(d).ok()) {
         for e in entries.flatten() {
             let name = e.file_name();
             let name = name.to_string_lossy();
@@ -633,6 +701,37 @@ mod tests {
     }
 
     #[test]
+    fn the_agents_root_must_be_a_private_folder_of_its_own_not_a_link_to_one() {
+        let base = scratch("private");
+        let own = base.join("own");
+        std::fs::DirBuilder::new().mode(0o700).create(&own).unwrap();
+        assert!(private(&own).is_ok());
+        let link = base.join("link");
+        std::os::unix::fs::symlink(&own, &link).unwrap();
+        let err = private(&link).unwrap_err().to_string();
+        assert!(err.contains("symbolic link"), "{err}");
+        let open = base.join("open");
+        std::fs::DirBuilder::new()
+            .mode(0o755)
+            .create(&open)
+            .unwrap();
+        let err = private(&open).unwrap_err().to_string();
+        assert!(err.contains("open to other users"), "{err}");
+        let file = base.join("file");
+        std::fs::write(&file, "").unwrap();
+        assert!(private(&file).is_err());
+        // a new file in a run folder never goes through a link planted there
+        let dir = RunDir::create(&own.join("formation-fm_1_2_3_")).unwrap();
+        let target = base.join("target");
+        std::os::unix::fs::symlink(&target, dir.path().join("scenario.toml")).unwrap();
+        assert!(dir.write_new("scenario.toml", b"x").is_err());
+        assert!(!target.exists());
+        assert!(dir.write_new("other.toml", b"x").is_ok());
+        drop(dir);
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
     fn a_run_folder_is_private_locked_while_held_and_removed_on_drop() {
         let base = scratch("held");
         let path = base.join("formation-fm_1_2_3_");
@@ -696,7 +795,7 @@ mod tests {
         let _held = RunDir::create(&tmp.join(format!("formation-{held_run}"))).unwrap();
         let roots = Roots {
             ipc: vec![shm.clone()],
-            tmp: tmp.clone(),
+            tmp: vec![tmp.clone()],
         };
         let look = clean_in(&roots, true);
         assert_eq!(look.runs, vec![dead.to_owned()]);
