@@ -551,3 +551,195 @@ fn a_held_port_is_free_for_the_bridge_and_for_no_one_else() {
     let listener = std::net::TcpListener::bind(addr).expect("the bridge can listen on it");
     assert_eq!(listener.local_addr().expect("address").port(), held.port);
 }
+
+/// A launch request for host b of scenario `file` as run `run`.
+fn launch_request(file: &Path, run: &str) -> serde_json::Value {
+    serde_json::to_value(group_proc::hosts::net::LaunchRequest {
+        run: run.to_owned(),
+        host: "b".to_owned(),
+        scenario: std::fs::read_to_string(file).expect("scenario"),
+        wait: shared_types::transport::WaitStrategy::Block,
+        spin_us: 0,
+        realtime: false,
+    })
+    .expect("encode")
+}
+
+/// Sends `request` to agent b over `session` until it answers (bounded): its answer,
+/// "started" or its reason for refusing.
+fn launch(session: &zenoh::Session, payload: Vec<u8>) -> Result<String, String> {
+    let until = std::time::Instant::now() + Duration::from_secs(30);
+    while std::time::Instant::now() < until {
+        let replies = session
+            .get(shared_types::services::keys::agent("b"))
+            .payload(payload.clone())
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .expect("get");
+        if let Ok(reply) = replies.recv() {
+            return match reply.result() {
+                Ok(s) => Ok(s.payload().try_to_string().expect("text").into_owned()),
+                Err(e) => Err(e.payload().try_to_string().expect("text").into_owned()),
+            };
+        }
+    }
+    panic!("agent b never answered a launch request");
+}
+
+/// An agent with its own temp folder (TMPDIR) and no runtime folder, so that a test
+/// knows where it keeps its run folders: `<tmp>/formation-agent-<uid>`.
+fn agent_in(tmp: &Path, listen: &str, once: bool) -> Reaped {
+    let mut cmd = group_proc();
+    cmd.env("TMPDIR", tmp).env_remove("XDG_RUNTIME_DIR");
+    cmd.args(["host", "--name", "b", "--listen", listen])
+        .args(once.then_some("--once"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit());
+    Reaped(cmd.spawn().expect("start group_proc host"))
+}
+
+/// The names in folder `dir`.
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .expect("read folder")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+/// Scenario: someone plants symbolic links where the agent's run folders could be —
+/// at its private root, and at the run folder's name in the shared temp folder (where
+/// agents used to write). Expected: a launch through the planted root is refused with
+/// that reason and the agent keeps serving; once the root is its own, a launch runs in a
+/// fresh folder under it, the link in the temp folder is never followed (its target
+/// stays as it was), and the folder is gone when the run is stopped.
+#[test]
+fn the_agent_never_follows_a_link_planted_where_its_run_folders_go() {
+    let dir = temp_dir("hosts-links");
+    let (file, [_, _, g], ports) = on_loopback(&dir, "lab-links");
+    let tmp = dir.join("tmp");
+    let target = dir.join("target");
+    std::fs::create_dir_all(&tmp).expect("tmp");
+    std::fs::create_dir_all(&target).expect("target");
+    std::fs::write(target.join("keep"), "mine").expect("keep");
+    let uid = std::fs::metadata("/proc/self").map(|m| std::os::unix::fs::MetadataExt::uid(&m));
+    let root = tmp.join(format!("formation-agent-{}", uid.expect("uid")));
+    std::os::unix::fs::symlink(&target, &root).expect("plant the root");
+    let run = "fm_1_2_3_";
+    std::os::unix::fs::symlink(&target, tmp.join(format!("formation-{run}h1_")))
+        .expect("plant the run folder");
+    drop(ports);
+    let mut agent = agent_in(&tmp, &g, true);
+    let session = group_proc::hosts::net::open(&[], &[g.clone()], 1000).expect("zenoh");
+
+    let refused = launch(
+        &session,
+        launch_request(&file, run).to_string().into_bytes(),
+    )
+    .expect_err("refused");
+    assert!(refused.contains("symbolic link"), "{refused}");
+    assert_eq!(names_in(&target), ["keep"]);
+
+    std::fs::remove_file(&root).expect("unplant the root");
+    assert_eq!(
+        launch(
+            &session,
+            launch_request(&file, run).to_string().into_bytes()
+        )
+        .as_deref(),
+        Ok("started")
+    );
+    let folder = root.join(format!("formation-{run}h1_"));
+    assert!(folder.join("scenario.toml").is_file());
+    let mode = std::fs::symlink_metadata(&root)
+        .expect("root")
+        .permissions();
+    assert_eq!(
+        std::os::unix::fs::PermissionsExt::mode(&mode) & 0o777,
+        0o700
+    );
+    assert_eq!(names_in(&target), ["keep"]);
+    assert_eq!(
+        std::fs::read_to_string(target.join("keep")).ok().as_deref(),
+        Some("mine")
+    );
+
+    let run_prefix = shared_types::services::RunPrefix::new(run).expect("run");
+    session
+        .put(
+            shared_types::services::keys::agent_stop(&run_prefix, "b"),
+            "stop",
+        )
+        .wait()
+        .expect("stop");
+    assert_agent_exits(&mut agent);
+    assert!(!folder.exists(), "the run folder stays after the run");
+    assert_eq!(names_in(&target), ["keep"]);
+    assert_clean(run);
+}
+
+/// Scenario: launch requests an attacker could send: run names of every length 0–100
+/// and with odd characters, a huge spin budget, another host's name, garbage bytes, a
+/// scenario that gives this host no robots. Expected: each is refused with its reason
+/// (none panics the agent), and the agent still serves: a valid request after them all
+/// with the longest run name (37 characters) is started, and the agent ends its run.
+#[test]
+fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
+    let dir = temp_dir("hosts-requests");
+    let (file, [_, _, g], ports) = on_loopback(&dir, "lab-requests");
+    let tmp = dir.join("tmp");
+    std::fs::create_dir_all(&tmp).expect("tmp");
+    drop(ports);
+    let mut agent = agent_in(&tmp, &g, true);
+    let session = group_proc::hosts::net::open(&[], &[g.clone()], 1000).expect("zenoh");
+    let refused = |request: serde_json::Value, why: &str| {
+        let answer = launch(&session, request.to_string().into_bytes());
+        assert!(
+            answer.as_ref().is_err_and(|e| e.contains(why)),
+            "{request:.80}: {answer:?}, expected a refusal saying {why:?}"
+        );
+    };
+    for n in 0..=100usize {
+        let name = "a".repeat(n);
+        let mut request = launch_request(&file, &name);
+        if (1..=37).contains(&n) {
+            // a good name: the spin budget is what is refused
+            request["spin_us"] = u64::MAX.into();
+            refused(request, "spin_us");
+        } else {
+            refused(request, "run name");
+        }
+    }
+    for name in ["Fm_1", "fm 1", "fm/1", "../x", "fm_\u{e9}", "fm_1*", "fm\n"] {
+        refused(launch_request(&file, name), "run name");
+    }
+    let mut other = launch_request(&file, "fm_9_");
+    other["host"] = "a".into();
+    refused(other, "for host \"a\"");
+    let mut no_robots = launch_request(&file, "fm_9_");
+    no_robots["scenario"] = "not = [toml".into();
+    refused(no_robots, "scenario");
+    let mut wait = launch_request(&file, "fm_9_");
+    wait["wait"] = "spin-forever".into();
+    refused(wait, "not a launch request");
+    assert!(launch(&session, vec![0xff; 64]).is_err_and(|e| e.contains("not a launch request")));
+
+    let longest = "r".repeat(37);
+    assert_eq!(
+        launch(
+            &session,
+            launch_request(&file, &longest).to_string().into_bytes()
+        )
+        .as_deref(),
+        Ok("started")
+    );
+    let run = shared_types::services::RunPrefix::new(&longest).expect("run");
+    session
+        .put(shared_types::services::keys::agent_stop(&run, "b"), "stop")
+        .wait()
+        .expect("stop");
+    assert_agent_exits(&mut agent);
+    assert_clean(&longest);
+}

@@ -3,7 +3,7 @@
 //! The user starts it on every host but the supervisor's (`group_proc host --name b
 //! --listen tcp/10.0.0.2:7446`); no SSH, no remote shell. It waits on its Zenoh
 //! endpoint for a supervisor's launch request ([`LaunchRequest`]), writes the scenario
-//! into a folder of its own, starts the host's bridge and its robot processes (each
+//! into a fresh run folder under a folder only it can write ([`stale::private_root`]), starts the host's bridge and its robot processes (each
 //! tied to the agent by a death signal), and tells the supervisor what becomes of them
 //! ([`AgentStatus`]). The run's processes end when the robots have run their ticks,
 //! when the supervisor asks, or when the supervisor's liveliness token has been gone
@@ -12,12 +12,11 @@
 //! the host's shared memory. A bridge that dies is started again (up to 10 times a
 //! run).
 
-use crate::hosts::net::{self, AgentStatus, LaunchRequest, NetError};
+use crate::hosts::net::{self, AgentStatus, CheckedLaunch, LaunchRequest, NetError};
 use crate::running::procs::{HostPart, Role, BRIDGE_RESTARTS};
+use crate::running::stale;
 use crate::running::supervisor::{sibling, SupervisorError};
-use shared_types::placement::try_host_prefix;
-use shared_types::scenario::Scenario;
-use shared_types::services::{keys, RunPrefix};
+use shared_types::services::keys;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -56,9 +55,10 @@ pub struct AgentOptions {
     pub interrupt: Arc<AtomicBool>,
 }
 
-/// A launch request that cannot be served.
-fn refuse(query: &zenoh::query::Query, why: String) {
-    eprintln!("group_proc host: refused a launch: {why}");
+/// A launch request that cannot be served: the requester is told why; `count` is how
+/// many the agent has refused so far.
+fn refuse(query: &zenoh::query::Query, count: u64, why: String) {
+    eprintln!("group_proc host: refused a launch ({count} so far): {why}");
     let _ = query.reply_err(why).wait();
 }
 
@@ -78,6 +78,8 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
         "group_proc host {}: listening on {}; waiting for a run",
         opts.name, opts.listen
     );
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut refused = 0u64;
     loop {
         if opts.interrupt.load(Ordering::SeqCst) {
             return Ok(130);
@@ -85,89 +87,58 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
         let Ok(Some(query)) = queryable.recv_timeout(TICK) else {
             continue;
         };
-        let request = query
-            .payload()
-            .map(|p| p.to_bytes().into_owned())
-            .ok_or_else(|| "no request in the query".to_owned())
-            .and_then(|b| {
-                serde_json::from_slice::<LaunchRequest>(&b)
-                    .map_err(|e| format!("not a launch request: {e}"))
-            });
-        let request = match request {
-            Ok(r) => r,
-            Err(why) => {
-                refuse(&query, why);
-                continue;
-            }
-        };
-        let run = match prepare(&request, &opts.name) {
-            Ok(run) => run,
-            Err(why) => {
-                refuse(&query, why);
-                continue;
-            }
-        };
-        let interrupted = serve_run(&session, &queryable, query, run, opts)?;
-        if interrupted {
-            return Ok(130);
-        }
-        if opts.once {
-            return Ok(0);
+        let bytes = query.payload().map(|p| p.to_bytes().into_owned());
+        let run =
+            match LaunchRequest::check(bytes.as_deref().unwrap_or_default(), &opts.name, cores) {
+                Ok(run) => run,
+                Err(why) => {
+                    refused += 1;
+                    refuse(&query, refused, why.to_string());
+                    continue;
+                }
+            };
+        match serve_run(&session, &queryable, query, run, opts)? {
+            Served::Interrupted => return Ok(130),
+            // a launch refused is no run: `--once` waits on for one
+            Served::Refused => continue,
+            Served::Run if opts.once => return Ok(0),
+            Served::Run => {}
         }
         eprintln!("group_proc host {}: waiting for a run", opts.name);
     }
 }
 
-/// A checked launch request.
-struct Prepared {
-    request: LaunchRequest,
-    run: RunPrefix,
-    prefix: RunPrefix,
-    robots: Vec<u32>,
+/// A launch request whose every field was checked.
+type Prepared = CheckedLaunch;
+
+/// What became of a launch that passed its checks.
+enum Served {
+    /// Its processes could not be started (the requester was told why).
+    Refused,
+    /// It ran to its end.
+    Run,
+    /// The agent was interrupted.
+    Interrupted,
 }
 
-fn prepare(request: &LaunchRequest, name: &str) -> Result<Prepared, String> {
-    if request.host != name {
-        return Err(format!(
-            "the request is for host {:?}, this agent is {name:?}",
-            request.host
-        ));
-    }
-    let scenario =
-        Scenario::from_toml(&request.scenario, "<launch request>").map_err(|e| e.to_string())?;
-    let placement = scenario
-        .placement
-        .as_ref()
-        .ok_or("the scenario has no [placement]")?;
-    let index = placement.index_of(name).filter(|&k| k > 0).ok_or_else(|| {
-        format!("the scenario's [placement] has no host {name:?} after the first")
-    })?;
-    let run = RunPrefix::new(&request.run).map_err(|e| e.to_string())?;
-    Ok(Prepared {
-        prefix: try_host_prefix(&run, index).map_err(|e| e.to_string())?,
-        robots: placement.hosts[index].robots.clone(),
-        run,
-        request: request.clone(),
-    })
-}
-
-/// Runs one launch to its end; returns whether the agent was interrupted.
+/// Runs one launch to its end.
 fn serve_run(
     session: &zenoh::Session,
     queryable: &zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
     query: zenoh::query::Query,
     p: Prepared,
     opts: &AgentOptions,
-) -> Result<bool, AgentError> {
+) -> Result<Served, AgentError> {
     // everything that can fail before the processes run is told to the supervisor
     let mut local = match start_part(&p, opts) {
         Ok(s) => s,
         Err(e) => {
             refuse(
                 &query,
+                0,
                 format!("host {} cannot start its part: {e}", opts.name),
             );
-            return Ok(false);
+            return Ok(Served::Refused);
         }
     };
     let _ = query.reply(query.key_expr().clone(), "started").wait();
@@ -207,7 +178,11 @@ fn serve_run(
     drop(local);
     let _ = net::put_json(session, &status_key, &AgentStatus::Done);
     eprintln!("group_proc host {}: run {} ended", opts.name, p.run);
-    Ok(interrupted)
+    Ok(if interrupted {
+        Served::Interrupted
+    } else {
+        Served::Run
+    })
 }
 
 /// Writes the run's scenario into a fresh private run folder and starts this host's
@@ -218,14 +193,21 @@ fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorE
         source,
     })?;
     let robot_bin = sibling("robot_proc")?;
-    let dir = std::env::temp_dir().join(format!("formation-{}", p.prefix));
+    // under the agent's own 0700 folder, never in the shared temp folder where anyone
+    // could plant a link at the name a run is known to take
+    let root = stale::private_root().map_err(|source| SupervisorError::Io {
+        path: stale::private_root_path().display().to_string(),
+        source,
+    })?;
+    let dir = root.join(format!("formation-{}", p.prefix));
     let io = |source| SupervisorError::Io {
         path: dir.display().to_string(),
         source,
     };
-    let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io)?;
-    let file = dir.join("scenario.toml");
-    std::fs::write(&file, &p.request.scenario).map_err(io)?;
+    let run_dir = stale::RunDir::create(&dir).map_err(io)?;
+    let file = run_dir
+        .write_new("scenario.toml", p.request.scenario.as_bytes())
+        .map_err(io)?;
     let common = shared_types::child::ChildArgs {
         scenario: file.clone(),
         prefix: p.prefix.to_string(),
@@ -266,7 +248,11 @@ fn answer_while_busy(
     if same {
         let _ = q.reply(q.key_expr().clone(), "started").wait();
     } else {
-        refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
+        refuse(
+            &q,
+            0,
+            format!("host {} is busy with run {}", opts.name, p.run),
+        );
     }
 }
 

@@ -107,6 +107,145 @@ pub struct LaunchRequest {
     pub realtime: bool,
 }
 
+/// The longest launch request an agent reads, bytes (a scenario is a few KB).
+pub const MAX_REQUEST_BYTES: usize = 256 * 1024;
+
+/// The largest `spin_us` an agent accepts, µs: a tenth of a 100 Hz tick. A budget
+/// beyond it only burns the host's cores (a spin that long is a poll).
+pub const MAX_SPIN_US: u64 = 1000;
+
+/// Why an agent refuses a launch request; the requester is told, the agent serves on.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchRefusal {
+    /// The request is larger than [`MAX_REQUEST_BYTES`].
+    #[error("the request is {0} bytes; an agent reads at most {MAX_REQUEST_BYTES}")]
+    TooLarge(usize),
+    /// The request is not a launch request's JSON.
+    #[error("not a launch request: {0}")]
+    Malformed(String),
+    /// The run name cannot name this host's files and keys.
+    #[error("run name {name:?}: {why}")]
+    RunName {
+        /// The name, cut to 60 characters.
+        name: String,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// The request is for another host.
+    #[error("the request is for host {asked:?}, this agent is {me:?}")]
+    OtherHost {
+        /// The host asked for.
+        asked: String,
+        /// This agent's name.
+        me: String,
+    },
+    /// The spin budget is beyond [`MAX_SPIN_US`].
+    #[error("spin_us {0} µs is beyond the agent's bound of {MAX_SPIN_US} µs")]
+    Spin(u64),
+    /// `poll` would pin more robot processes than the host has cores.
+    #[error("wait = poll with {robots} robots on a host of {cores} cores would pin every core; use block or spin-then-block")]
+    PollOversubscribed {
+        /// Robots on this host.
+        robots: usize,
+        /// Cores of this host.
+        cores: usize,
+    },
+    /// The scenario does not parse or validate, or gives this host no robots.
+    #[error("scenario: {0}")]
+    Scenario(String),
+}
+
+impl LaunchRefusal {
+    /// A run-name refusal, with the name cut to 60 characters for the message.
+    fn run_name(name: &str, why: impl std::fmt::Display) -> Self {
+        LaunchRefusal::RunName {
+            name: name.chars().take(60).collect(),
+            why: why.to_string(),
+        }
+    }
+}
+
+/// A launch request whose every field was checked against agent `me`.
+#[derive(Debug, Clone)]
+pub struct CheckedLaunch {
+    /// The request.
+    pub request: LaunchRequest,
+    /// Its run.
+    pub run: shared_types::services::RunPrefix,
+    /// This host's prefix in it.
+    pub prefix: shared_types::services::RunPrefix,
+    /// The robots this host runs (its own in the scenario's `[placement]`, no other).
+    pub robots: Vec<u32>,
+}
+
+impl LaunchRequest {
+    /// Decodes and checks a launch request field by field for agent `me` on a host of
+    /// `cores` cores: its size, its run name (a valid prefix with every host's suffix),
+    /// its host, its spin budget, its wait strategy against the host's cores, its
+    /// scenario (parsed and validated, with this host in its `[placement]` after the
+    /// first and robots of its own).
+    pub fn check(bytes: &[u8], me: &str, cores: usize) -> Result<CheckedLaunch, LaunchRefusal> {
+        use shared_types::placement::{try_host_prefix, MAX_RUN_LEN};
+        use shared_types::services::RunPrefix;
+        if bytes.len() > MAX_REQUEST_BYTES {
+            return Err(LaunchRefusal::TooLarge(bytes.len()));
+        }
+        let request: LaunchRequest =
+            serde_json::from_slice(bytes).map_err(|e| LaunchRefusal::Malformed(e.to_string()))?;
+        let name = &request.run;
+        if name.chars().count() > MAX_RUN_LEN {
+            return Err(LaunchRefusal::run_name(
+                name,
+                format!(
+                    "{} characters; a run name has at most {MAX_RUN_LEN}",
+                    name.chars().count()
+                ),
+            ));
+        }
+        let run = RunPrefix::new(name).map_err(|e| LaunchRefusal::run_name(name, e))?;
+        if request.host != me {
+            return Err(LaunchRefusal::OtherHost {
+                asked: request.host.chars().take(60).collect(),
+                me: me.to_owned(),
+            });
+        }
+        if request.spin_us > MAX_SPIN_US {
+            return Err(LaunchRefusal::Spin(request.spin_us));
+        }
+        let scenario =
+            shared_types::scenario::Scenario::from_toml(&request.scenario, "<launch request>")
+                .map_err(|e| LaunchRefusal::Scenario(e.to_string()))?;
+        let placement = scenario
+            .placement
+            .as_ref()
+            .ok_or_else(|| LaunchRefusal::Scenario("it has no [placement]".into()))?;
+        let index = placement.index_of(me).filter(|&k| k > 0).ok_or_else(|| {
+            LaunchRefusal::Scenario(format!(
+                "its [placement] has no host {me:?} after the first"
+            ))
+        })?;
+        let robots = placement.hosts[index].robots.clone();
+        if robots.is_empty() {
+            return Err(LaunchRefusal::Scenario(format!(
+                "its [placement] gives host {me:?} no robots"
+            )));
+        }
+        if request.wait == shared_types::transport::WaitStrategy::Poll && robots.len() > cores {
+            return Err(LaunchRefusal::PollOversubscribed {
+                robots: robots.len(),
+                cores,
+            });
+        }
+        let prefix = try_host_prefix(&run, index).map_err(|e| LaunchRefusal::run_name(name, e))?;
+        Ok(CheckedLaunch {
+            request,
+            run,
+            prefix,
+            robots,
+        })
+    }
+}
+
 /// Agent → supervisor: what became of the run's processes on its host.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
