@@ -55,9 +55,13 @@ pub struct AgentOptions {
     pub interrupt: Arc<AtomicBool>,
 }
 
-/// A launch request that cannot be served: the requester is told why; `count` is how
-/// many the agent has refused so far.
-fn refuse(query: &zenoh::query::Query, count: u64, why: String) {
+/// How many launch requests this agent has refused.
+static REFUSED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// A launch request that cannot be served: the requester is told why, and it is
+/// counted.
+fn refuse(query: &zenoh::query::Query, why: String) {
+    let count = REFUSED.fetch_add(1, Ordering::SeqCst) + 1;
     eprintln!("group_proc host: refused a launch ({count} so far): {why}");
     let _ = query.reply_err(why).wait();
 }
@@ -79,7 +83,6 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
         opts.name, opts.listen
     );
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut refused = 0u64;
     loop {
         if opts.interrupt.load(Ordering::SeqCst) {
             return Ok(130);
@@ -92,8 +95,7 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
             match LaunchRequest::check(bytes.as_deref().unwrap_or_default(), &opts.name, cores) {
                 Ok(run) => run,
                 Err(why) => {
-                    refused += 1;
-                    refuse(&query, refused, why.to_string());
+                    refuse(&query, why.to_string());
                     continue;
                 }
             };
@@ -135,7 +137,6 @@ fn serve_run(
         Err(e) => {
             refuse(
                 &query,
-                0,
                 format!("host {} cannot start its part: {e}", opts.name),
             );
             return Ok(Served::Refused);
