@@ -249,11 +249,7 @@ fn answer_while_busy(
     if same {
         let _ = q.reply(q.key_expr().clone(), "started").wait();
     } else {
-        refuse(
-            &q,
-            0,
-            format!("host {} is busy with run {}", opts.name, p.run),
-        );
+        refuse(&q, format!("host {} is busy with run {}", opts.name, p.run));
     }
 }
 
