@@ -632,7 +632,7 @@ fn the_agent_never_follows_a_link_planted_where_its_run_folders_go() {
         .expect("plant the run folder");
     drop(ports);
     let mut agent = agent_in(&tmp, &g, true);
-    let session = group_proc::hosts::net::open(&[], &[g.clone()], 1000).expect("zenoh");
+    let session = group_proc::hosts::net::open(&[], std::slice::from_ref(&g), 1000).expect("zenoh");
 
     let refused = launch(
         &session,
@@ -693,7 +693,7 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
     std::fs::create_dir_all(&tmp).expect("tmp");
     drop(ports);
     let mut agent = agent_in(&tmp, &g, true);
-    let session = group_proc::hosts::net::open(&[], &[g.clone()], 1000).expect("zenoh");
+    let session = group_proc::hosts::net::open(&[], std::slice::from_ref(&g), 1000).expect("zenoh");
     let refused = |request: serde_json::Value, why: &str| {
         let answer = launch(&session, request.to_string().into_bytes());
         assert!(
