@@ -735,11 +735,20 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
         .as_deref(),
         Ok("started")
     );
+    // the agent subscribes to its stop key only after its answer: ask until it ends
     let run = shared_types::services::RunPrefix::new(&longest).expect("run");
-    session
-        .put(shared_types::services::keys::agent_stop(&run, "b"), "stop")
-        .wait()
-        .expect("stop");
+    let until = std::time::Instant::now() + Duration::from_secs(30);
+    while agent.0.try_wait().expect("agent status").is_none() {
+        assert!(
+            std::time::Instant::now() < until,
+            "the agent did not stop its run"
+        );
+        session
+            .put(shared_types::services::keys::agent_stop(&run, "b"), "stop")
+            .wait()
+            .expect("stop");
+        std::thread::sleep(Duration::from_millis(200));
+    }
     assert_agent_exits(&mut agent);
     assert_clean(&longest);
 }
