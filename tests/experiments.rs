@@ -14,11 +14,29 @@ fn paper() -> &'static [Value] {
     static RUNS: OnceLock<Vec<Value>> = OnceLock::new();
     RUNS.get_or_init(|| {
         let out = group_proc().args(["paper", "--json"]).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        // stderr is not a terminal here: still one progress line per run, in order
+        let progress: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("paper: run "))
+            .collect();
+        assert_eq!(
+            progress.len(),
+            group_proc::reporting::paper::RUNS.len(),
+            "{stderr}"
         );
+        for (k, line) in progress.iter().enumerate() {
+            let head = format!(
+                "paper: run {} of {}: ",
+                k + 1,
+                group_proc::reporting::paper::RUNS.len()
+            );
+            assert!(
+                line.starts_with(&head) && line.contains(" done, "),
+                "{line}"
+            );
+        }
         let v = summary(&out.stdout);
         v.as_array().expect("a JSON array").clone()
     })
@@ -72,7 +90,9 @@ fn paper_runs_every_variant_with_the_summary_contract() {
             "paper-lab full",
             "saturation tracking-only",
             "saturation full",
-            "saturation full-kappa"
+            "saturation full-kappa",
+            "mismatch full",
+            "mismatch full"
         ]
     );
     for s in runs {
@@ -125,6 +145,26 @@ fn paper_runs_every_variant_with_the_summary_contract() {
                 assert!(!l[key].is_null(), "{key} missing in {l}");
             }
         }
+    }
+}
+
+/// The two mismatch rows (model.md §10): σ̂ fixed, then adapted by every robot; the
+/// adaptive run tracks better and says which robots adapted.
+#[test]
+fn paper_shows_the_mismatch_with_fixed_and_with_adaptive_sigma_hat() {
+    let rows: Vec<&Value> = paper()
+        .iter()
+        .filter(|s| s["scenario"] == "mismatch")
+        .collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["adapting_robots"], serde_json::json!([]));
+    assert_eq!(rows[1]["adapting_robots"], serde_json::json!([1, 2, 3]));
+    let rms = |s: &Value| robots(s, "tracking_error_rms_m");
+    for ((id, fixed), (_, adaptive)) in rms(rows[0]).into_iter().zip(rms(rows[1])) {
+        assert!(
+            adaptive < fixed,
+            "robot {id}: rms e_R {adaptive} m against {fixed} m"
+        );
     }
 }
 

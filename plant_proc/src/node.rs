@@ -264,7 +264,7 @@ impl Heard {
                 self.back.insert(m.robot);
             }
             Ok(ControlKind::Release) => self.released = Some(m.tick),
-            Err(code) => eprintln!("plant_proc: ignored a control message of unknown kind {code}"),
+            Err(code) => tracing::warn!("ignored a control message of unknown kind {code}"),
         })?;
         self.ready
             .extend(ids.into_iter().filter_map(event_ids::ready_robot));
@@ -510,6 +510,7 @@ impl<'a> Node<'a> {
         if !plant.barrier_after(k) {
             return Ok(false);
         }
+        tracing::debug!("at a barrier: waiting for the supervisor");
         self.ports.supervisor.notify(event_ids::BARRIER)?;
         let mut watch = Watch(Instant::now());
         while self.heard.released != Some(k) {
@@ -585,6 +586,7 @@ fn run_ticks(
         return Ok(Outcome::Stopped);
     }
     node.ports.supervisor.notify(event_ids::STARTED)?;
+    tracing::debug!("every robot is ready: ticking");
 
     // the clock: lockstep waits for every command; real time keeps the wall clock's
     // deadlines, start + k·dt, and applies what has come when a deadline passes

@@ -25,6 +25,9 @@ pub struct HostArgs {
     /// s (it died, or the link to it is down for good).
     #[arg(long, default_value_t = 30.0, value_parser = orphan_seconds)]
     pub orphan_timeout_s: f64,
+    /// Write the agent's log and its runs' bridge and robot logs into this folder.
+    #[arg(long)]
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// A timeout in seconds a `Duration` holds: finite and > 0.
@@ -55,6 +58,7 @@ pub fn agent(args: HostArgs) -> Result<u8, CliError> {
         once: args.once,
         interrupt: interrupt_flag(),
         orphan_timeout: Duration::from_secs_f64(args.orphan_timeout_s),
+        log_dir: args.log_dir,
     })
     .map_err(|e| CliError::Runtime(e.to_string()))
 }

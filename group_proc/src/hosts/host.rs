@@ -53,6 +53,8 @@ pub struct AgentOptions {
     pub orphan_timeout: Duration,
     /// Set on Ctrl-C / SIGTERM.
     pub interrupt: Arc<AtomicBool>,
+    /// Where the agent's runs' bridge and robots write their logs (`--log-dir`).
+    pub log_dir: Option<std::path::PathBuf>,
 }
 
 /// How many launch requests this agent has refused.
@@ -62,7 +64,7 @@ static REFUSED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new
 /// counted.
 fn refuse(query: &zenoh::query::Query, why: String) {
     let count = REFUSED.fetch_add(1, Ordering::SeqCst) + 1;
-    eprintln!("group_proc host: refused a launch ({count} so far): {why}");
+    tracing::warn!("refused a launch ({count} so far): {why}");
     let _ = query.reply_err(why).wait();
 }
 
@@ -78,10 +80,7 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
             key: key.clone(),
             detail: e.to_string(),
         })?;
-    eprintln!(
-        "group_proc host {}: listening on {}; waiting for a run",
-        opts.name, opts.listen
-    );
+    tracing::info!("listening on {}; waiting for a run", opts.listen);
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     loop {
         if opts.interrupt.load(Ordering::SeqCst) {
@@ -106,7 +105,7 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
             Served::Run if opts.once => return Ok(0),
             Served::Run => {}
         }
-        eprintln!("group_proc host {}: waiting for a run", opts.name);
+        tracing::info!("waiting for a run");
     }
 }
 
@@ -144,27 +143,21 @@ fn serve_run(
     };
     let _ = query.reply(query.key_expr().clone(), "started").wait();
     drop(query);
-    eprintln!(
-        "group_proc host {}: run {} started: bridge and robots {:?}",
-        opts.name, p.run, p.robots
-    );
+    tracing::info!("run {} started: bridge and robots {:?}", p.run, p.robots);
     let watch = SupervisorWatch::open(session, &p, opts)?;
     let status_key = keys::agent_status(&p.run, &opts.name);
     net::put_json(session, &status_key, &AgentStatus::Started)?;
     let mut bridge_restarts = 0;
     let interrupted = loop {
         answer_while_busy(queryable, &p, opts);
-        report_ended_robots(session, &status_key, &mut local, opts);
+        report_ended_robots(session, &status_key, &mut local);
         if !local.table.has_robots() {
             break false;
         }
         if let Some(status) = local.table.poll(Role::Bridge) {
             if bridge_restarts < BRIDGE_RESTARTS {
                 bridge_restarts += 1;
-                eprintln!(
-                    "group_proc host {}: the bridge died ({status}); starting it again",
-                    opts.name
-                );
+                tracing::warn!("the bridge died ({status}); starting it again");
                 local.table.restart(Role::Bridge)?;
             }
         }
@@ -172,13 +165,13 @@ fn serve_run(
             break true;
         }
         if let Some(why) = watch.ended(opts) {
-            eprintln!("group_proc host {}: {why}", opts.name);
+            tracing::info!("{why}");
             break false;
         }
     };
     drop(local);
     let _ = net::put_json(session, &status_key, &AgentStatus::Done);
-    eprintln!("group_proc host {}: run {} ended", opts.name, p.run);
+    tracing::info!("run {} ended", p.run);
     Ok(if interrupted {
         Served::Interrupted
     } else {
@@ -217,6 +210,8 @@ fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorE
         spin_us: p.request.spin_us,
         realtime: p.request.realtime,
         host: Some(opts.name.clone()),
+        verbosity: shared_types::log::verbosity(),
+        log_dir: opts.log_dir.clone(),
     }
     .to_args();
     let mut local = HostPart::new(p.prefix.clone(), run_dir);
@@ -254,21 +249,13 @@ fn answer_while_busy(
 }
 
 /// Tells the supervisor of every robot process that ended, and forgets it.
-fn report_ended_robots(
-    session: &zenoh::Session,
-    status_key: &str,
-    local: &mut HostPart,
-    opts: &AgentOptions,
-) {
+fn report_ended_robots(session: &zenoh::Session, status_key: &str, local: &mut HostPart) {
     for (id, status) in local.table.ended_robots() {
         local.table.remove(Role::Robot(id));
         // 0: ran to the end; 3: stopped when asked
         let success = status.success() || status.code() == Some(3);
         if !success {
-            eprintln!(
-                "group_proc host {}: robot_proc {id} died ({status})",
-                opts.name
-            );
+            tracing::warn!("robot_proc {id} died ({status})");
         }
         let _ = net::put_json(
             session,

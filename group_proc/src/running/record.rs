@@ -58,6 +58,8 @@ pub struct Trace {
     pub e_d_mm: Vec<Vec<f64>>,
     /// max_ij |τ_i − τ_j| of the robots that reported, ms.
     pub sync_error_ms: Vec<f64>,
+    /// Per robot and parameter k: σ̂_k (NaN where the robot did not report).
+    pub sigma_hat: Vec<[Vec<f64>; 4]>,
 }
 
 /// What a finished recording holds.
@@ -99,6 +101,7 @@ impl Trace {
                 .chain(&mut self.y)
                 .chain(&mut self.v)
                 .chain(&mut self.e_d_mm)
+                .chain(self.sigma_hat.iter_mut().flatten())
             {
                 half(v);
             }
@@ -107,6 +110,55 @@ impl Trace {
         keep
     }
 }
+
+/// The per-robot columns of `timeseries.csv`, in order, with their units: each is
+/// named `<name><robot id>_<unit>` (`x2_m`, `v2_m_s`), `alive<id>` (0 or 1) has none.
+pub const ROBOT_COLUMNS: [(&str, &str); 9] = [
+    ("x", "m"),
+    ("y", "m"),
+    ("theta", "rad"),
+    ("v", "m_s"),
+    ("w", "rad_s"),
+    ("x_ref", "m"),
+    ("y_ref", "m"),
+    ("e_R", "m"),
+    ("alive", ""),
+];
+
+/// The name of robot `id`'s column `name` (one of [`ROBOT_COLUMNS`]): `x2_m`, `alive2`.
+pub fn robot_column(name: &str, id: u32) -> String {
+    match ROBOT_COLUMNS.iter().find(|(n, _)| *n == name) {
+        Some((_, "")) | None => format!("{name}{id}"),
+        Some((_, unit)) => format!("{name}{id}_{unit}"),
+    }
+}
+
+/// The header row of `timeseries.csv`: `t_s`, every robot's [`ROBOT_COLUMNS`], then
+/// `e_d<i>_<j>_mm` per pair, then `sigma_hat<i>_<k>[_s]` per robot — one row, the unit the last part of each name (a
+/// reader such as pandas takes it as it is).
+pub fn header(ids: &[u32], pairs: &[(u32, u32)]) -> String {
+    let mut header = String::from("t_s");
+    for &id in ids {
+        for (name, _) in ROBOT_COLUMNS {
+            header.push(',');
+            header.push_str(&robot_column(name, id));
+        }
+    }
+    for (i, j) in pairs {
+        header.push_str(&format!(",e_d{i}_{j}_mm"));
+    }
+    // the controllers' models last: σ̂ of robot i, parameter k (model.md §10); σ̂1 and
+    // σ̂2 are time constants, σ̂3 and σ̂4 have no unit
+    for &id in ids {
+        for unit in SIGMA_HAT_UNITS {
+            header.push_str(&format!(",sigma_hat{id}_{unit}"));
+        }
+    }
+    header
+}
+
+/// The name endings of the σ̂ columns: parameter number, then its unit if it has one.
+const SIGMA_HAT_UNITS: [&str; 4] = ["1_s", "2_s", "3", "4"];
 
 /// Assembles rows, writes the CSV, feeds the metrics.
 pub struct Recorder {
@@ -139,18 +191,8 @@ impl Recorder {
         let csv = match csv {
             Some(path) => {
                 let mut w = BufWriter::new(File::create(path)?);
-                let mut header = String::from("t_s");
-                for id in &ids {
-                    for col in [
-                        "x", "y", "theta", "v", "w", "x_ref", "y_ref", "e_R", "alive",
-                    ] {
-                        header.push_str(&format!(",{col}{id}"));
-                    }
-                }
-                for (i, j) in metrics.pairs() {
-                    header.push_str(&format!(",e_d{i}_{j}_mm"));
-                }
-                writeln!(w, "{header}")?;
+                let pairs: Vec<(u32, u32)> = metrics.pairs().collect();
+                writeln!(w, "{}", header(&ids, &pairs))?;
                 Some(w)
             }
             None => None,
@@ -184,6 +226,7 @@ impl Recorder {
             x: vec![Vec::new(); n],
             y: vec![Vec::new(); n],
             v: vec![Vec::new(); n],
+            sigma_hat: vec![Default::default(); n],
             ..Trace::default()
         });
         self
@@ -397,6 +440,10 @@ impl Recorder {
                 tr.x[i].push(p.x);
                 tr.y[i].push(p.y);
                 tr.v[i].push(p.v);
+                let sigma_hat = robots[i].map_or([f64::NAN; 4], |r| r.sigma_hat);
+                for (series, value) in tr.sigma_hat[i].iter_mut().zip(sigma_hat) {
+                    series.push(value);
+                }
             }
             for (k, e) in e_d.iter().enumerate() {
                 tr.e_d_mm[k].push(e * 1e3);
@@ -420,6 +467,16 @@ impl Recorder {
         }
         for e in &e_d {
             line.push_str(&format!(",{}", e * 1e3));
+        }
+        for r in robots {
+            match r {
+                Some(r) => {
+                    for s in r.sigma_hat {
+                        line.push_str(&format!(",{s}"));
+                    }
+                }
+                None => line.push_str(",,,,"),
+            }
         }
         writeln!(w, "{line}")
     }
@@ -487,6 +544,19 @@ mod tests {
             self.robots.push(*t);
             Ok(())
         }
+    }
+
+    #[test]
+    fn the_csv_header_names_every_column_with_its_unit() {
+        assert_eq!(
+            header(&[1, 2], &[(1, 2)]),
+            "t_s,x1_m,y1_m,theta1_rad,v1_m_s,w1_rad_s,x_ref1_m,y_ref1_m,e_R1_m,alive1,\
+             x2_m,y2_m,theta2_rad,v2_m_s,w2_rad_s,x_ref2_m,y_ref2_m,e_R2_m,alive2,e_d1_2_mm,\
+             sigma_hat1_1_s,sigma_hat1_2_s,sigma_hat1_3,sigma_hat1_4,\
+             sigma_hat2_1_s,sigma_hat2_2_s,sigma_hat2_3,sigma_hat2_4"
+        );
+        assert_eq!(robot_column("v", 7), "v7_m_s");
+        assert_eq!(robot_column("alive", 7), "alive7");
     }
 
     fn scenario(ticks: u64) -> Scenario {

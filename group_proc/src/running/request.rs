@@ -31,6 +31,8 @@ pub struct Overrides {
     pub until_s: Option<f64>,
     /// The formation feedback gain κ, m⁻¹.
     pub kappa: Option<f64>,
+    /// Adaptation of σ̂ on or off for every robot (their own settings replaced).
+    pub adaptation: Option<bool>,
     /// The link model's seed.
     pub seed: Option<u64>,
     /// The tick, s.
@@ -54,6 +56,10 @@ impl Overrides {
         }
         if let Some(kappa) = self.kappa {
             s.gains.kappa = kappa;
+        }
+        if let Some(on) = self.adaptation {
+            s.gains.adaptation = on;
+            s.robots.iter_mut().for_each(|r| r.adaptation = None);
         }
         if let Some(seed) = self.seed {
             s.seed = seed;
@@ -91,6 +97,9 @@ pub struct RunRequest {
     pub waiter: Waiter,
     /// How long without a new row before the run says what it waits for.
     pub stall_timeout: Duration,
+    /// The run's service prefix (`--prefix`, checked by [`super::prefix::claim`]);
+    /// without it a fresh one.
+    pub prefix: Option<String>,
 }
 
 impl RunRequest {
@@ -112,6 +121,7 @@ impl RunRequest {
                 spin: Duration::from_micros(DEFAULT_SPIN_US),
             },
             stall_timeout: supervisor::DEFAULT_STALL_TIMEOUT,
+            prefix: None,
         }
     }
 
@@ -159,6 +169,9 @@ pub enum RunError {
     /// The machine's limits (open files) refuse the run: exit code 1.
     #[error("{0}")]
     Limits(String),
+    /// `--prefix` cannot be used (bad characters, reserved, in use): exit code 2.
+    #[error(transparent)]
+    Prefix(#[from] super::prefix::PrefixError),
     /// A figure could not be drawn: exit code 1.
     #[error(transparent)]
     Plot(#[from] PlotError),
@@ -197,6 +210,7 @@ impl RunError {
             RunError::Load(_)
             | RunError::Scenario(_)
             | RunError::Usage(_)
+            | RunError::Prefix(_)
             | RunError::OutDir { .. } => 2,
             // a folder we may not write into is bad input too
             RunError::Out(OutError::Io { source, .. }) if !refused(source) => 1,
@@ -233,10 +247,10 @@ pub const LONG_RUN_TICKS: u64 = 1_000_000;
 
 /// About how many bytes `timeseries.csv` of `s` takes: measured ≈ 17 bytes a value
 /// (Rust's shortest round-trip form of an f64 and its comma), one value for the time,
-/// nine per robot and one per pair.
+/// thirteen per robot (nine, then its four σ̂) and one per pair.
 pub fn csv_bytes_estimate(s: &Scenario) -> u64 {
     let n = s.robots.len() as u64;
-    let values = 1 + 9 * n + n * n.saturating_sub(1) / 2;
+    let values = 1 + 13 * n + n * n.saturating_sub(1) / 2;
     s.ticks().saturating_mul(17 * values)
 }
 
@@ -260,12 +274,20 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
                 .to_owned(),
         ));
     }
+    if request.prefix.is_some() && request.in_process {
+        return Err(RunError::Usage(
+            "--prefix names the services of a multi-process run; --in-process has none".to_owned(),
+        ));
+    }
     say_if_long(&s, request.out.is_some());
     // held until the run's last file is written
     let _out_lock = match &request.out {
         Some(dir) => Some(prepare_out_dir(dir, &s.to_toml()?, request.force)?),
         None => None,
     };
+    if let Some(dir) = &request.out {
+        open_run_log(dir);
+    }
     super::limits::ensure_descriptors(&s, request.in_process)?;
     let csv = request.out.as_ref().map(|d| d.join("timeseries.csv"));
     // the file errors name (without --out the recorder writes none)
@@ -291,6 +313,7 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         run_processes(&s, request, interrupt, &mut recorder, &csv_path)?
     };
     let wall = started.elapsed().as_secs_f64();
+    tracing::debug!("run ended: {ending:?} after {wall:.3} s wall");
     let recorded = recorder.finish().map_err(output_error(&csv_path))?;
     let facts = RunFacts {
         in_process: request.in_process,
@@ -303,10 +326,11 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         service_prefix: prefix,
         shortened,
     };
+    let events = recorded.figures.events.clone();
     let summary = Summary::new(&s, facts, recorded.figures);
     if let (Some(dir), Some(trace)) = (&request.out, &recorded.trace) {
         let label = format!("{} · {}", s.name, summary::variant(&s));
-        plot::write_all(dir, &label, &s, trace)?;
+        plot::write_all(dir, &label, &s, trace, &events)?;
     }
     if let Some(dir) = &request.out {
         let file = dir.join("summary.json");
@@ -325,6 +349,18 @@ fn run_processes(
     recorder: &mut Recorder,
     csv_path: &Path,
 ) -> Result<(Ending, String), RunError> {
+    let prefix = match &request.prefix {
+        Some(p) => {
+            let (prefix, removed) = super::prefix::claim(p)?;
+            if removed > 0 {
+                tracing::info!(
+                    "removed {removed} files and folders a dead run of prefix {prefix} left"
+                );
+            }
+            Some(prefix)
+        }
+        None => None,
+    };
     let opts = ProcessOptions {
         interrupt,
         progress: request.progress,
@@ -333,11 +369,13 @@ fn run_processes(
         waiter: request.waiter,
         realtime: request.realtime,
         stall_timeout: request.stall_timeout,
+        prefix,
+        out: request.out.clone(),
     };
     let cleaned = stale::clean(false);
     if !cleaned.paths.is_empty() {
-        eprintln!(
-            "group_proc: removed {} files and folders ({:.1} MB) left by {} dead run(s)",
+        tracing::info!(
+            "removed {} files and folders ({:.1} MB) left by {} dead run(s)",
             cleaned.paths.len(),
             cleaned.bytes as f64 / 1e6,
             cleaned.runs.len()
@@ -366,11 +404,26 @@ fn say_if_long(s: &Scenario, writes_csv: bool) {
     } else {
         String::new()
     };
-    eprintln!(
-        "group_proc: a long run: {} ticks ({:.0} s simulated){size}",
+    tracing::info!(
+        "a long run: {} ticks ({:.0} s simulated){size}",
         s.ticks(),
         s.ticks() as f64 * s.dt_s,
     );
+}
+
+/// Opens the supervisor's log file in `out`'s `logs/` for this run, and says there what
+/// runs; a log that cannot be opened is a warning (the run goes on without it).
+fn open_run_log(out: &Path) {
+    use shared_types::log::{self, Identity};
+    match log::open_file(&log::dir_in(out), &Identity::process("group_proc")) {
+        Ok(_) => tracing::debug!(
+            "{} {}: {}",
+            env!("CARGO_PKG_NAME"),
+            env!("CARGO_PKG_VERSION"),
+            std::env::args().collect::<Vec<_>>().join(" ")
+        ),
+        Err(e) => tracing::warn!("{e}"),
+    }
 }
 
 /// A failed write of `path`, as an error of the run.

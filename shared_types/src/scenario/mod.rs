@@ -174,6 +174,9 @@ impl Scenario {
                     base: None,
                     clock_offset_s: 0.0,
                     clock_drift_ppm: 0.0,
+                    adaptation: None,
+                    adaptation_gain: None,
+                    adaptation_leak: None,
                 });
             }
         }
@@ -281,6 +284,22 @@ impl Scenario {
         self.robot(id)
             .and_then(|r| r.base.as_ref())
             .unwrap_or(&self.base)
+    }
+
+    /// Robot `id`'s adaptation law, if it adapts σ̂ (model.md §10): `[gains]` with the
+    /// robot's own overrides.
+    pub fn adaptation_of(&self, id: u32) -> Option<AdaptationGains> {
+        let g = &self.gains;
+        let r = self.robot(id);
+        let on = r.and_then(|r| r.adaptation).unwrap_or(g.adaptation);
+        on.then(|| AdaptationGains {
+            gain: r
+                .and_then(|r| r.adaptation_gain)
+                .unwrap_or(g.adaptation_gain),
+            leak: r
+                .and_then(|r| r.adaptation_leak)
+                .unwrap_or(g.adaptation_leak),
+        })
     }
 
     /// The robots robot `id` hears, in increasing id order.
