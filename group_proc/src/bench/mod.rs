@@ -222,7 +222,7 @@ pub enum BenchError {
 /// The plant's side of one (transport, wait, N) measurement, robots as processes.
 ///
 /// Start the peers, time `samples` closed-loop exchanges, stop and reap: one function
-/// (88 lines) because the timed loop and the clean-up share the peers' handles.
+/// (over 80 lines) because the timed loop and the clean-up share the peers' handles.
 fn measure_processes(
     kind: Kind,
     waiter: Waiter,
@@ -394,7 +394,7 @@ fn machine() -> String {
 /// Runs the benchmark; `progress` gets a line per measurement.
 ///
 /// The benchmark's protocol in the order it runs (latency per group size, transport and
-/// wait strategy; lockstep throughput; real-time CPU; the default run) — a little over
+/// wait strategy; lockstep throughput; real-time CPU; the default run, the floor) — over
 /// 80 lines, kept together so the order of the measurements, which matters on a noisy
 /// 2-core machine, reads in one place.
 pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchReport, BenchError> {

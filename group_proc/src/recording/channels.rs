@@ -183,6 +183,10 @@ impl Catalogue {
 
     /// The messages of one row, appended to `out` in channel order (the path once, with
     /// the first row).
+    ///
+    /// Over 80 lines because it is the channel catalogue's one writer: one block per
+    /// channel, in the catalogue's order, so that adding a channel is one block here
+    /// next to its neighbours and the order the tests and replay rely on is visible.
     pub fn messages(&mut self, row: &Row, out: &mut Vec<Outgoing>) {
         let plant = row.plant;
         let ns = nanos(plant.tick as f64 * self.dt);

@@ -450,7 +450,7 @@ impl Metrics {
     /// that did not report). `e_r` and `e_d` are [`Metrics::tracking_errors`] and
     /// [`Metrics::distance_errors`] of the same tick.
     ///
-    /// One pass over the tick on purpose (just over 80 lines): every running figure
+    /// One pass over the tick on purpose (over 80 lines): every running figure
     /// (maxima, sums for the RMS, the start instants, events, link and host counts) is
     /// updated from the same row, in the order model.md §11 defines them.
     pub fn push(

@@ -125,6 +125,9 @@ enum Scale {
 }
 
 /// Draws the series, the marks and the legend on a chart of either scale.
+///
+/// Over 80 lines because plotters' chart types are generic over the axis scale: one
+/// generic function draws both scales, and its pieces would each repeat the bounds.
 fn draw_time_chart<'a, DB: DrawingBackend + 'a, X, Y>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     t: &[f64],
@@ -215,6 +218,9 @@ where
 /// scale only positive values can be drawn: zeros are drawn at the axis' floor, a
 /// decade under the smallest positive value, and the axis says so; a series that is
 /// identically zero is drawn on a linear axis that says so.
+///
+/// Over 80 lines: choosing the axis (linear, log with a floor, or the honest zero)
+/// and building the chart for it are one decision, made in one place.
 fn time_plot(
     path: &Path,
     title: &str,

@@ -277,6 +277,11 @@ pub fn human_bytes(bytes: u64) -> String {
 }
 
 /// Runs `request` without printing its results; `interrupt` (Ctrl-C) ends it early.
+///
+/// Over 80 lines: it is the run's life in order — scenario, `--out` lock and files,
+/// recorder and its sinks (CSV, MCAP, live view), the run itself, figures, summary —
+/// and each step hands the next what it made; the steps that stand alone
+/// ([`prepare_out_dir`], `run_processes`, [`say_if_long`]) are functions of their own.
 pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcome, RunError> {
     let (s, shortened) = request.resolved()?;
     if request.realtime && request.in_process {
