@@ -54,15 +54,7 @@ impl Floor {
     fn stop(&mut self) {
         self.map.word(TICK).store(STOP, Ordering::Release);
         shm_barrier::wake(self.map.word(TICK), u32::MAX);
-        let deadline = Instant::now() + Duration::from_secs(2);
-        for c in &mut self.children {
-            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.children.clear();
+        super::reap(&mut self.children);
     }
 
     /// Waits until the completion count reaches `target`; an error if a robot exited or

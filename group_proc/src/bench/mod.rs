@@ -354,16 +354,22 @@ struct Cleanup {
 
 impl Cleanup {
     fn reap(&mut self) {
-        let deadline = Instant::now() + Duration::from_secs(2);
-        for c in &mut self.children {
-            while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        self.children.clear();
+        reap(&mut self.children);
     }
+}
+
+/// Gives the bench's children 2 s (together) to leave on their own, kills those still
+/// there, and reaps every one.
+pub(crate) fn reap(children: &mut Vec<std::process::Child>) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for c in children.iter_mut() {
+        while Instant::now() < deadline && matches!(c.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    children.clear();
 }
 
 impl Drop for Cleanup {
