@@ -55,9 +55,11 @@ fn valid_name(name: &str) -> bool {
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-')
 }
 
-/// A Zenoh TCP endpoint `tcp/<host>:<port>` (the only transport the bridge is built with).
+/// A Zenoh endpoint `tcp/<host>:<port>` or `tls/<host>:<port>`: an address and a port.
+/// Either way the link is mutual TLS, or plain TCP with `--insecure`.
 fn valid_endpoint(e: &str) -> bool {
     e.strip_prefix("tcp/")
+        .or_else(|| e.strip_prefix("tls/"))
         .and_then(|rest| rest.rsplit_once(':'))
         .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0))
 }
@@ -113,7 +115,7 @@ impl Placement {
                 check(
                     valid_endpoint(e),
                     format!(
-                        "placement.hosts[{k}].{field} = {e:?}: must be a TCP endpoint tcp/<address>:<port>"
+                        "placement.hosts[{k}].{field} = {e:?}: must be an endpoint tcp/<address>:<port> (or tls/…)"
                     ),
                 );
                 check(

@@ -176,6 +176,18 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
     };
     let same_file = write("same.toml", &lab)?;
     let across_file = write("across.toml", &across)?;
+    // the links as a run has them by default: mutual TLS, with certificates made here
+    let certs = dir.join("certs");
+    crate::hosts::certs::make(
+        &certs,
+        &crate::hosts::certs::Members {
+            hosts: vec!["a".into(), "b".into()],
+            viewers: vec![],
+        },
+        1,
+    )
+    .map_err(|e| err(e.to_string()))?;
+    let certs_arg = certs.display().to_string();
     let in_ns = |k: usize| match &ns {
         Some(n) => n.command(k, &exe),
         None => Command::new(&exe),
@@ -191,6 +203,8 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
             &run_s.to_string(),
             "--scenario",
             &file.display().to_string(),
+            "--certs",
+            &certs_arg,
         ]
         .map(String::from)
         .to_vec()
@@ -219,6 +233,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
     let agent = Killed(
         in_ns(1)
             .args(["host", "--name", "b", "--listen", &agent_ep])
+            .args(["--certs", &certs_arg])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -273,7 +288,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
     let (ha, hb) = (host("a"), host("b"));
 
     progress("the bridges idle");
-    let idle = idle_bridges(&across_file, &in_ns)?;
+    let idle = idle_bridges(&across_file, &certs, &in_ns)?;
     drop(agent);
 
     let e_d = s["pairs"]
@@ -302,7 +317,11 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
 
 /// Both bridges of `scenario` started by hand, connected, with nothing to forward:
 /// their CPU over 3 s.
-fn idle_bridges(scenario: &Path, in_ns: &dyn Fn(usize) -> Command) -> Result<[f64; 2], BenchError> {
+fn idle_bridges(
+    scenario: &Path,
+    certs: &Path,
+    in_ns: &dyn Fn(usize) -> Command,
+) -> Result<[f64; 2], BenchError> {
     let err = |e: String| BenchError::Peer(e);
     let run = shared_types::services::RunPrefix::unique();
     let prefixes = (0..2)
@@ -316,6 +335,8 @@ fn idle_bridges(scenario: &Path, in_ns: &dyn Fn(usize) -> Command) -> Result<[f6
             .arg(scenario)
             .args(["--prefix", prefix.as_str(), "--host", name, "--realtime"])
             .args(["--run", run.as_str()])
+            .arg("--certs")
+            .arg(certs)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())

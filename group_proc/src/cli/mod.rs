@@ -68,6 +68,14 @@ pub enum Command {
     /// supervisor's launch request, start this host's bridge and robots, report back.
     /// Start it on every host of a scenario's [placement] but the first.
     Host(hosts::HostArgs),
+    /// Make a run's certificates: a run CA, and for each host (and read-only viewer) a
+    /// certificate it signed, with its key, in a new private folder.
+    ///
+    /// Runs across hosts use them with `--certs DIR` (`run` on the first host, `host` on
+    /// the others): every Zenoh link is mutual TLS, a peer without a certificate of this
+    /// CA cannot connect, and each certificate may publish only the keys its host's
+    /// placement gives it; a viewer may only subscribe. Prints each file written.
+    Certs(hosts::CertsArgs),
     /// Remove what runs whose processes all died left in /dev/shm, /tmp/iceoryx2 and the
     /// temp folder.
     ///
@@ -162,6 +170,7 @@ pub fn main(cli: Cli) -> u8 {
         Command::BenchPeer(args) => bench::peer(&args),
         Command::BenchFloor(args) => bench::floor_peer(&args),
         Command::Host(args) => hosts::agent(args),
+        Command::Certs(args) => hosts::make_certs(&args),
         Command::Bridge(args) => hosts::bridge(&args),
         Command::Completions { shell } => {
             let mut cmd = Cli::command();

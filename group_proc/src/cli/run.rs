@@ -109,6 +109,9 @@ pub struct RunArgs {
     /// every service is `<prefix>/…`, to find with `iox2` [default: a fresh one].
     #[arg(long)]
     pub prefix: Option<String>,
+    /// How the links of a run across hosts (a scenario with [placement]) are secured.
+    #[command(flatten)]
+    pub links: super::hosts::LinkArgs,
 }
 
 /// A duration in seconds: finite, > 0 and at most a day.
@@ -158,6 +161,7 @@ impl RunArgs {
             prefix: self.prefix.clone(),
             foxglove: self.foxglove,
             foxglove_wait: self.foxglove_wait,
+            security: self.links.security(),
         }
     }
 }

@@ -312,6 +312,7 @@ pub fn run(
     scenario: &Scenario,
     ctx: &RunContext,
     run: &RunPrefix,
+    security: &crate::hosts::net::Security,
 ) -> Result<shared_types::child::Outcome, BridgeError> {
     let (placement, host) = this_host(scenario, ctx, run)?;
     let plan = Plan::new(scenario, &placement, host);
@@ -321,10 +322,21 @@ pub fn run(
         .iter()
         .map(|h| h.bridge.clone())
         .collect();
+    let links = security.links(&me.name)?;
+    let acl = match &links {
+        crate::hosts::net::Links::Tls(id) => Some(crate::hosts::acl::Policy::run(
+            &placement,
+            &id.members,
+            run,
+        )),
+        crate::hosts::net::Links::Insecure => None,
+    };
     let session = crate::hosts::net::open(
         std::slice::from_ref(&me.bridge),
         &connect,
         placement.lease_ms,
+        &links,
+        acl.as_ref(),
     )?;
 
     let t = Transport::join(&ctx.prefix, "bridge", true)?;

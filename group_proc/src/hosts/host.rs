@@ -12,7 +12,8 @@
 //! the host's shared memory. A bridge that dies is started again (up to 10 times a
 //! run).
 
-use crate::hosts::net::{self, AgentStatus, CheckedLaunch, LaunchRequest, NetError};
+use crate::hosts::acl::Policy;
+use crate::hosts::net::{self, AgentStatus, CheckedLaunch, LaunchRequest, Links, NetError};
 use crate::running::procs::{HostPart, Role, BRIDGE_RESTARTS};
 use crate::running::stale;
 use crate::running::supervisor::{sibling, SupervisorError};
@@ -55,6 +56,8 @@ pub struct AgentOptions {
     pub interrupt: Arc<AtomicBool>,
     /// Where the agent's runs' bridge and robots write their logs (`--log-dir`).
     pub log_dir: Option<std::path::PathBuf>,
+    /// How its links (and its runs' bridges') are secured.
+    pub security: net::Security,
 }
 
 /// How many launch requests this agent has refused.
@@ -70,7 +73,21 @@ fn refuse(query: &zenoh::query::Query, why: String) {
 
 /// Serves launch requests until interrupted (or after one run with `once`).
 pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
-    let session = net::open(std::slice::from_ref(&opts.listen), &[], 1000)?;
+    let links = opts.security.links(&opts.name)?;
+    let acl = match &links {
+        Links::Tls(id) => Some(Policy::agent(&opts.name, &id.members)),
+        Links::Insecure => {
+            tracing::warn!("{}", net::INSECURE_WARNING);
+            None
+        }
+    };
+    let session = net::open(
+        std::slice::from_ref(&opts.listen),
+        &[],
+        1000,
+        &links,
+        acl.as_ref(),
+    )?;
     let key = keys::agent(&opts.name);
     let queryable = session
         .declare_queryable(key.clone())
@@ -144,6 +161,9 @@ fn serve_run(
     let _ = query.reply(query.key_expr().clone(), "started").wait();
     drop(query);
     tracing::info!("run {} started: bridge and robots {:?}", p.run, p.robots);
+    if opts.security == net::Security::Insecure {
+        tracing::warn!("run {}: {}", p.run, net::INSECURE_WARNING);
+    }
     let watch = SupervisorWatch::open(session, &p, opts)?;
     let status_key = keys::agent_status(&p.run, &opts.name);
     net::put_json(session, &status_key, &AgentStatus::Started)?;
@@ -218,6 +238,7 @@ fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorE
     let mut bridge = vec!["bridge".to_owned()];
     bridge.extend(common.iter().cloned());
     bridge.extend(["--run".to_owned(), p.run.to_string()]);
+    bridge.extend(opts.security.to_args());
     local.table.spawn(Role::Bridge, &exe, bridge)?;
     for &id in &p.robots {
         let mut args = common.clone();

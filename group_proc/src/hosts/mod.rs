@@ -1,12 +1,16 @@
 //! Runs across hosts.
 //!
+//! * [`acl`] — who may publish and read which keys (Zenoh's access control)
 //! * [`bridge`] — `group_proc bridge`: a host's iceoryx2 domain ↔ Zenoh
+//! * [`certs`] — `group_proc certs`: the run CA, the hosts' and viewers' certificates
 //! * [`host`] — `group_proc host`: the agent that starts a host's part of a run
 //! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
 //! * [`remote`] — the supervisor's side of the other hosts
 //! * [`netns`] — two hosts on one machine, for tests and benchmarks
 
+pub mod acl;
 pub mod bridge;
+pub mod certs;
 pub mod host;
 pub mod net;
 pub mod netns;

@@ -2,10 +2,15 @@
 //! runtime opens (bridges, host agents, the supervisor), and the messages between the
 //! supervisor and the agents.
 //!
-//! Sessions are Zenoh peers joined by explicit TCP endpoints: no multicast and no
-//! gossip scouting, so a run meets exactly the hosts its scenario names. A peer silent
-//! for the placement's lease (default 1 s) is taken for gone and its session closed;
-//! sessions to `connect` endpoints are retried every 0.2–1 s until they come back.
+//! Sessions are Zenoh peers joined by explicit endpoints: no multicast and no gossip
+//! scouting, so a run meets exactly the hosts its scenario names. A peer silent for the
+//! placement's lease (default 1 s) is taken for gone and its session closed; sessions to
+//! `connect` endpoints are retried every 0.2–1 s until they come back.
+//!
+//! Every link is mutual TLS ([`Links::Tls`]): each end shows a certificate of the run CA
+//! (`group_proc certs`), a peer without one cannot connect, and the session's access
+//! control ([`super::acl`]) allows each certificate only what its placement gives it.
+//! Plain TCP ([`Links::Insecure`]) only when asked for with `--insecure`.
 
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
@@ -31,6 +36,15 @@ pub enum NetError {
         /// Zenoh's reason.
         detail: String,
     },
+    /// A run across hosts was asked for with neither certificates nor `--insecure`.
+    #[error("the links of a run across hosts are mutual TLS: give --certs DIR (make one with `group_proc certs DIR --hosts a,b`), or --insecure for plain TCP that anyone on the network can read and forge")]
+    NoCertificates,
+    /// The certificates folder is unusable.
+    #[error(transparent)]
+    Certs(#[from] super::certs::CertError),
+    /// A path Zenoh's configuration cannot hold.
+    #[error("{0}: a certificate path must be UTF-8")]
+    Path(std::path::PathBuf),
     /// Declaring or using a key failed.
     #[error("zenoh {what} {key}: {detail}")]
     Key {
@@ -43,15 +57,110 @@ pub enum NetError {
     },
 }
 
-/// Opens a peer session listening on `listen` and connecting to `connect`.
+/// How a process's links are secured, as its command line says (`--certs DIR`,
+/// `--insecure`, or neither).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub enum Security {
+    /// Neither: fine for a run on one host, refused for a run across hosts.
+    #[default]
+    Unset,
+    /// `--insecure`: plain TCP.
+    Insecure,
+    /// `--certs DIR`: mutual TLS with the certificates of folder DIR.
+    Certs(std::path::PathBuf),
+}
+
+/// What every run across hosts on plain TCP says, on every run.
+pub const INSECURE_WARNING: &str = "--insecure: this run's links are plain TCP, without authentication or encryption; anyone who reaches its ports can read every frame, forge states, commands and stops, and launch runs on the agents";
+
+impl Security {
+    /// The links of host (or viewer) `me`: its identity from the certificates folder,
+    /// or plain TCP; [`NetError::NoCertificates`] when neither was asked for.
+    pub fn links(&self, me: &str) -> Result<Links, NetError> {
+        match self {
+            Security::Unset => Err(NetError::NoCertificates),
+            Security::Insecure => Ok(Links::Insecure),
+            Security::Certs(dir) => Ok(Links::Tls(Box::new(
+                super::certs::Identity::load(dir, me)?,
+            ))),
+        }
+    }
+
+    /// The flags that give a child process (a bridge) the same security.
+    pub fn to_args(&self) -> Vec<String> {
+        match self {
+            Security::Unset => vec![],
+            Security::Insecure => vec!["--insecure".into()],
+            Security::Certs(dir) => vec!["--certs".into(), dir.display().to_string()],
+        }
+    }
+}
+
+/// How a session's links are made.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Links {
+    /// Plain TCP (`--insecure`).
+    Insecure,
+    /// Mutual TLS as this identity: its certificate shown, the peer's required and
+    /// checked against the run CA.
+    Tls(Box<super::certs::Identity>),
+}
+
+impl Links {
+    /// `endpoint` (`tcp/<address>:<port>` or `tls/…`, as a placement names it) in the
+    /// protocol of these links.
+    pub fn endpoint(&self, endpoint: &str) -> String {
+        let rest = endpoint
+            .strip_prefix("tcp/")
+            .or_else(|| endpoint.strip_prefix("tls/"))
+            .unwrap_or(endpoint);
+        match self {
+            Links::Insecure => format!("tcp/{rest}"),
+            Links::Tls(_) => format!("tls/{rest}"),
+        }
+    }
+
+    /// The TLS settings of Zenoh's configuration (none for plain TCP).
+    fn settings(&self) -> Result<Vec<(&'static str, String)>, NetError> {
+        let Links::Tls(id) = self else {
+            return Ok(vec![]);
+        };
+        let path = |p: &std::path::Path| {
+            p.to_str()
+                .map(|s| serde_json::Value::from(s).to_string())
+                .ok_or_else(|| NetError::Path(p.to_path_buf()))
+        };
+        Ok(vec![
+            ("transport/link/tls/root_ca_certificate", path(&id.ca)?),
+            ("transport/link/tls/listen_certificate", path(&id.cert)?),
+            ("transport/link/tls/listen_private_key", path(&id.key)?),
+            ("transport/link/tls/connect_certificate", path(&id.cert)?),
+            ("transport/link/tls/connect_private_key", path(&id.key)?),
+            // a peer without a certificate of the run CA cannot connect
+            ("transport/link/tls/enable_mtls", "true".into()),
+            // the certificates name hosts, not addresses: who a peer is comes from its
+            // certificate's common name, which the access control binds
+            ("transport/link/tls/verify_name_on_connect", "false".into()),
+            ("transport/link/tls/close_link_on_expiration", "true".into()),
+        ])
+    }
+}
+
+/// Opens a peer session listening on `listen` and connecting to `connect` (placement
+/// endpoints, put into the protocol of `links`), with access control `acl` (over TLS).
 pub fn open(
     listen: &[String],
     connect: &[String],
     lease_ms: u64,
+    links: &Links,
+    acl: Option<&super::acl::Policy>,
 ) -> Result<zenoh::Session, NetError> {
     // RUST_LOG=zenoh=debug shows Zenoh's own view (connections, retries) through this
     // process's log (shared_types::log); silent otherwise
     let mut c = zenoh::Config::default();
+    let listen: Vec<String> = listen.iter().map(|e| links.endpoint(e)).collect();
+    let connect: Vec<String> = connect.iter().map(|e| links.endpoint(e)).collect();
+    let (listen, connect) = (&listen[..], &connect[..]);
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     let settings: [(&'static str, String); 12] = [
         ("mode", "\"peer\"".into()),
@@ -77,6 +186,11 @@ pub fn open(
             "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2.0 }".into(),
         ),
     ];
+    let mut settings = settings.to_vec();
+    settings.extend(links.settings()?);
+    if let (Links::Tls(_), Some(acl)) = (links, acl) {
+        settings.push(("access_control", acl.to_json().to_string()));
+    }
     for (key, value) in settings {
         c.insert_json5(key, &value).map_err(|e| NetError::Config {
             key,

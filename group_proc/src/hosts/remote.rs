@@ -56,12 +56,21 @@ impl Remote {
         wait: shared_types::transport::WaitStrategy,
         spin_us: u64,
         realtime: bool,
+        links: &net::Links,
     ) -> Result<Remote, RemoteError> {
         let agents: Vec<String> = placement.hosts[1..]
             .iter()
             .filter_map(|h| h.agent.clone())
             .collect();
-        let session = net::open(&[], &agents, placement.lease_ms)?;
+        let acl = match links {
+            net::Links::Tls(id) => Some(crate::hosts::acl::Policy::run(
+                placement,
+                &id.members,
+                run,
+            )),
+            net::Links::Insecure => None,
+        };
+        let session = net::open(&[], &agents, placement.lease_ms, links, acl.as_ref())?;
         let token = net::token(&session, keys::supervisor(run))?;
         let (tx, rx) = mpsc::channel();
         let mut status = Vec::new();
@@ -86,7 +95,7 @@ impl Remote {
                 spin_us,
                 realtime,
             };
-            if let Err(e) = ask(&session, h, &request) {
+            if let Err(e) = ask(&session, h, &request, links) {
                 // the hosts already started stop at once rather than after their orphan
                 // timeout
                 for started in placement.hosts[1..].iter().take_while(|x| x.name != h.name) {
@@ -153,6 +162,7 @@ fn ask(
     session: &zenoh::Session,
     h: &shared_types::placement::Host,
     request: &LaunchRequest,
+    links: &net::Links,
 ) -> Result<(), RemoteError> {
     let fail = |detail: String| RemoteError::Launch {
         host: h.name.clone(),
@@ -184,10 +194,53 @@ fn ask(
             Err(_) => std::thread::sleep(Duration::from_millis(200)),
         }
     }
+    let how = match links {
+        net::Links::Tls(_) => {
+            "--certs DIR with ca.crt, members.toml and its own certificate of this run's CA: an agent of another CA, or without --certs, cannot be reached"
+        }
+        net::Links::Insecure => "--insecure, as this run",
+    };
     Err(fail(format!(
-        "no agent answered at {} within {LAUNCH_LIMIT:?}; start `group_proc host --name {} --listen {}` there",
+        "no agent answered at {} within {LAUNCH_LIMIT:?}; start `group_proc host --name {} --listen {}` there, with {how}",
         h.agent.as_deref().unwrap_or("?"),
         h.name,
         h.agent.as_deref().unwrap_or("<endpoint>")
     )))
+}
+
+/// The supervisor's links for a run under `placement`: its first host's identity, with
+/// every host of the placement certified by the same run CA; plain TCP with a warning
+/// (on every run) when asked for.
+pub fn run_links(
+    placement: &Placement,
+    security: &net::Security,
+) -> Result<net::Links, RemoteError> {
+    let links = security.links(&placement.first().name)?;
+    match &links {
+        net::Links::Insecure => tracing::warn!("{}", net::INSECURE_WARNING),
+        net::Links::Tls(id) => {
+            let missing: Vec<&str> = placement
+                .hosts
+                .iter()
+                .map(|h| h.name.as_str())
+                .filter(|h| !id.members.hosts.iter().any(|m| m == h))
+                .collect();
+            if !missing.is_empty() {
+                return Err(RemoteError::Launch {
+                    host: missing.join(", "),
+                    detail: format!(
+                        "no certificate in the run's certificates folder (it certifies hosts {:?}); make a folder for every host of the placement with `group_proc certs DIR --hosts {}`",
+                        id.members.hosts,
+                        placement
+                            .hosts
+                            .iter()
+                            .map(|h| h.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(",")
+                    ),
+                });
+            }
+        }
+    }
+    Ok(links)
 }

@@ -104,6 +104,8 @@ pub struct RunRequest {
     pub foxglove: Option<std::net::SocketAddr>,
     /// Hold the run until every live channel has a subscriber.
     pub foxglove_wait: bool,
+    /// How the links of a run across hosts are secured (`--certs`, `--insecure`).
+    pub security: crate::hosts::net::Security,
 }
 
 impl RunRequest {
@@ -128,6 +130,7 @@ impl RunRequest {
             prefix: None,
             foxglove: None,
             foxglove_wait: false,
+            security: crate::hosts::net::Security::Unset,
         }
     }
 
@@ -412,6 +415,7 @@ fn run_processes(
         stall_timeout: request.stall_timeout,
         prefix,
         out: request.out.clone(),
+        security: request.security.clone(),
     };
     let cleaned = stale::clean(false);
     if !cleaned.paths.is_empty() {

@@ -196,6 +196,8 @@ pub struct ProcessOptions {
     /// The `--out` folder: every process logs into its `logs/`, and the run's iceoryx2
     /// configuration goes into it too.
     pub out: Option<PathBuf>,
+    /// How the links of a run across hosts are secured (`--certs`, `--insecure`).
+    pub security: crate::hosts::net::Security,
 }
 
 /// The barriers of a scenario: after tick k, kill these, start those (their restart
@@ -351,9 +353,11 @@ fn start_other_hosts(
         path: "current executable".into(),
         source,
     })?;
+    let links = crate::hosts::remote::run_links(p, &opts.security)?;
     let mut args = vec!["bridge".to_owned()];
     args.extend(common.iter().cloned());
     args.extend(["--run".to_owned(), run_prefix.to_string()]);
+    args.extend(opts.security.to_args());
     run.table.spawn(Role::Bridge, &exe, args)?;
     Ok(Some(crate::hosts::remote::Remote::launch(
         p,
@@ -362,6 +366,7 @@ fn start_other_hosts(
         opts.waiter.strategy,
         opts.waiter.spin.as_micros() as u64,
         opts.realtime,
+        &links,
     )?))
 }
 
