@@ -1,5 +1,9 @@
 //! Runs across hosts: the Zenoh bridge between per-host iceoryx2 domains, the host
-//! agent, link cuts and garbage on the wire.
+//! agent, link cuts and garbage on the wire, mutual TLS and access control.
+//!
+//! Every run here is over mutual TLS with certificates the test makes (`group_proc
+//! certs`), but the garbage test, which runs `--insecure` to put its frames where no
+//! certificate would let it.
 //!
 //! The loopback test needs nothing: its two "hosts" are two iceoryx2 prefixes on one
 //! machine, joined by the bridges over 127.0.0.1. The namespace tests put the hosts in
@@ -8,12 +12,14 @@
 //! `CI=true` (or `FORMATION_NETNS=required`) they must run. They run one at a time, and
 //! each removes its namespaces and shared memory.
 
+use group_proc::hosts::certs::Identity;
+use group_proc::hosts::net::Links;
 use integration::{
     arg_of, children_of, group_proc, leftover_files, summary, temp_dir, Port, Progress,
 };
 use shared_types::messages::{ControlMessage, PeerMessage, PlantState, VelocityCommand};
 use shared_types::wire::{self, Kind};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::Duration;
@@ -90,8 +96,43 @@ impl Drop for Reaped {
     }
 }
 
-fn agent(mut cmd: Command, listen: &str) -> Reaped {
+/// The certificates of a test's runs, made as a user makes them: hosts a (the
+/// supervisor's) and b, and viewer `lab`, in `dir/certs`.
+fn certs(dir: &Path) -> PathBuf {
+    let certs = dir.join("certs");
+    let out = group_proc()
+        .arg("certs")
+        .arg(&certs)
+        .args(["--hosts", "a,b", "--viewer", "lab"])
+        .output()
+        .expect("group_proc certs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    certs
+}
+
+/// `--certs DIR`, for a command line.
+fn with_certs(certs: &Path) -> Vec<String> {
+    vec!["--certs".into(), certs.display().to_string()]
+}
+
+/// Mutual TLS as `name` of the certificates in `certs`.
+fn tls(certs: &Path, name: &str) -> Links {
+    Links::Tls(Box::new(Identity::load(certs, name).expect("identity")))
+}
+
+/// A Zenoh peer of the test's own, connected to `connect` (it keeps trying until they
+/// listen), without access control of its own.
+fn peer(links: &Links, connect: &[String]) -> zenoh::Session {
+    group_proc::hosts::net::open(&[], connect, 1000, links, None).expect("zenoh")
+}
+
+fn agent(mut cmd: Command, listen: &str, links: &[String]) -> Reaped {
     cmd.args(["host", "--name", "b", "--listen", listen, "--once"])
+        .args(links)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit());
@@ -263,13 +304,22 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
         .expect("in-process run");
     assert!(out.status.success());
 
-    let mut agent = agent(group_proc(), &g);
+    // plain TCP: the injector needs no certificate to put anything anywhere
+    let insecure = ["--insecure".to_owned()];
+    let mut agent = agent(group_proc(), &g, &insecure);
     // the injector: a Zenoh peer of its own, connected to both bridges (it keeps trying
     // until they listen)
-    let injector = group_proc::hosts::net::open(&[], &[a.clone(), b.clone()], 1000).expect("zenoh");
+    let injector = peer(&Links::Insecure, &[a.clone(), b.clone()]);
     let across = dir.join("across");
     let mut sup = group_proc()
-        .args(["run", "--json", "--progress", "lines", "--scenario"])
+        .args([
+            "run",
+            "--insecure",
+            "--json",
+            "--progress",
+            "lines",
+            "--scenario",
+        ])
         .arg(&file)
         .arg("--out")
         .arg(&across)
@@ -312,6 +362,11 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
             .any(|l| l.contains("dropped frame") && l.contains("peer/3")),
         "{lines:?}"
     );
+    // plain TCP says so
+    assert!(
+        progress_lines_contain(&lines, "--insecure: this run's links are plain TCP"),
+        "{lines:?}"
+    );
     // … and the run is exactly the in-process run, row for row, bit for bit
     assert_eq!(s["rejected_messages"], 0);
     let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
@@ -344,11 +399,17 @@ fn realtime_across(
         ),
     );
     let exe = integration::bin_dir().join("group_proc");
-    let agent = agent(ns.command(1, &exe), &format!("tcp/{b}:7446"));
+    let certs = certs(dir);
+    let agent = agent(
+        ns.command(1, &exe),
+        &format!("tcp/{b}:7446"),
+        &with_certs(&certs),
+    );
     let mut sup = ns
         .command(0, &exe)
+        .arg("run")
+        .args(with_certs(&certs))
         .args([
-            "run",
             "--realtime",
             "--json",
             "--progress",
@@ -471,8 +532,11 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-alone");
+    let certs = certs(&dir);
     let out = group_proc()
-        .args(["run", "--until-s", "5", "--scenario"])
+        .arg("run")
+        .args(with_certs(&certs))
+        .args(["--until-s", "5", "--scenario"])
         .arg(&file)
         .output()
         .expect("run group_proc");
@@ -489,10 +553,12 @@ fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
 fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     let dir = temp_dir("hosts-bridge-killed");
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-kill");
-    let mut agent = agent(group_proc(), &g);
+    let certs = certs(&dir);
+    let mut agent = agent(group_proc(), &g, &with_certs(&certs));
     let mut sup = group_proc()
+        .arg("run")
+        .args(with_certs(&certs))
         .args([
-            "run",
             "--realtime",
             "--json",
             "--progress",
@@ -588,10 +654,11 @@ fn launch(session: &zenoh::Session, payload: Vec<u8>) -> Result<String, String> 
 
 /// An agent with its own temp folder (TMPDIR) and no runtime folder, so that a test
 /// knows where it keeps its run folders: `<tmp>/formation-agent-<uid>`.
-fn agent_in(tmp: &Path, listen: &str, once: bool) -> Reaped {
+fn agent_in(tmp: &Path, listen: &str, once: bool, certs: &Path) -> Reaped {
     let mut cmd = group_proc();
     cmd.env("TMPDIR", tmp).env_remove("XDG_RUNTIME_DIR");
     cmd.args(["host", "--name", "b", "--listen", listen])
+        .args(with_certs(certs))
         .args(once.then_some("--once"))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -631,8 +698,9 @@ fn the_agent_never_follows_a_link_planted_where_its_run_folders_go() {
     std::os::unix::fs::symlink(&target, tmp.join(format!("formation-{run}h1_")))
         .expect("plant the run folder");
     drop(ports);
-    let mut agent = agent_in(&tmp, &g, true);
-    let session = group_proc::hosts::net::open(&[], std::slice::from_ref(&g), 1000).expect("zenoh");
+    let certs = certs(&dir);
+    let mut agent = agent_in(&tmp, &g, true, &certs);
+    let session = peer(&tls(&certs, "a"), std::slice::from_ref(&g));
 
     let refused = launch(
         &session,
@@ -667,13 +735,7 @@ fn the_agent_never_follows_a_link_planted_where_its_run_folders_go() {
     );
 
     let run_prefix = shared_types::services::RunPrefix::new(run).expect("run");
-    session
-        .put(
-            shared_types::services::keys::agent_stop(&run_prefix, "b"),
-            "stop",
-        )
-        .wait()
-        .expect("stop");
+    stop_until_it_ends(&session, &mut agent, &run_prefix);
     assert_agent_exits(&mut agent);
     assert!(!folder.exists(), "the run folder stays after the run");
     assert_eq!(names_in(&target), ["keep"]);
@@ -692,8 +754,9 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
     let tmp = dir.join("tmp");
     std::fs::create_dir_all(&tmp).expect("tmp");
     drop(ports);
-    let mut agent = agent_in(&tmp, &g, true);
-    let session = group_proc::hosts::net::open(&[], std::slice::from_ref(&g), 1000).expect("zenoh");
+    let certs = certs(&dir);
+    let mut agent = agent_in(&tmp, &g, true, &certs);
+    let session = peer(&tls(&certs, "a"), std::slice::from_ref(&g));
     let refused = |request: serde_json::Value, why: &str| {
         let answer = launch(&session, request.to_string().into_bytes());
         assert!(
@@ -735,8 +798,234 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
         .as_deref(),
         Ok("started")
     );
-    // the agent subscribes to its stop key only after its answer: ask until it ends
     let run = shared_types::services::RunPrefix::new(&longest).expect("run");
+    stop_until_it_ends(&session, &mut agent, &run);
+    assert_agent_exits(&mut agent);
+    assert_clean(&longest);
+}
+
+/// Whether any of `lines` holds `needle`.
+fn progress_lines_contain(lines: &[String], needle: &str) -> bool {
+    lines.iter().any(|l| l.contains(needle))
+}
+
+/// The answer of agent b to `payload` over `session` if one comes within `within`:
+/// None when nothing answers (the peer cannot connect, or its query is refused).
+fn answer_within(
+    session: &zenoh::Session,
+    payload: &[u8],
+    within: Duration,
+) -> Option<Result<String, String>> {
+    let until = std::time::Instant::now() + within;
+    while std::time::Instant::now() < until {
+        let replies = session
+            .get(shared_types::services::keys::agent("b"))
+            .payload(payload.to_vec())
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .expect("get");
+        if let Ok(reply) = replies.recv() {
+            return Some(match reply.result() {
+                Ok(s) => Ok(s.payload().try_to_string().expect("text").into_owned()),
+                Err(e) => Err(e.payload().try_to_string().expect("text").into_owned()),
+            });
+        }
+    }
+    None
+}
+
+/// A Zenoh peer that speaks TLS and trusts the run CA but shows no certificate.
+fn peer_without_certificate(certs: &Path, connect: &str) -> zenoh::Session {
+    let mut c = zenoh::Config::default();
+    let tls_endpoint =
+        Links::Tls(Box::new(Identity::load(certs, "a").expect("a"))).endpoint(connect);
+    for (key, value) in [
+        ("mode", "\"peer\"".to_owned()),
+        (
+            "connect/endpoints",
+            serde_json::json!([tls_endpoint]).to_string(),
+        ),
+        ("scouting/multicast/enabled", "false".into()),
+        ("scouting/gossip/enabled", "false".into()),
+        (
+            "transport/link/tls/root_ca_certificate",
+            serde_json::json!(certs.join("ca.crt")).to_string(),
+        ),
+        ("transport/link/tls/verify_name_on_connect", "false".into()),
+        ("connect/timeout_ms", "-1".into()),
+        ("connect/exit_on_failure", "false".into()),
+    ] {
+        c.insert_json5(key, &value).expect("config");
+    }
+    zenoh::open(c).wait().expect("zenoh")
+}
+
+/// Scenario: agent b runs over mutual TLS with the run's certificates; launch requests
+/// come from a peer without a certificate, from one with host a's certificate of
+/// another run CA, from the run's viewer, from robot host b (no supervisor), and from
+/// the supervisor's host a. Expected: the first two never connect, the viewer's and
+/// b's requests are refused by the agent's access control (no answer at all), and only
+/// a's request is answered (here with its refusal of a bad run name, so that no run
+/// starts); the agent serves on throughout.
+#[test]
+fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
+    let dir = temp_dir("hosts-tls-agent");
+    let (file, [_, _, g], ports) = on_loopback(&dir, "lab-tls-agent");
+    let certs = certs(&dir);
+    let foreign = dir.join("foreign");
+    let out = group_proc()
+        .arg("certs")
+        .arg(&foreign)
+        .args(["--hosts", "a,b"])
+        .output()
+        .expect("certs");
+    assert!(out.status.success());
+    drop(ports);
+    let mut agent = agent(group_proc(), &g, &with_certs(&certs));
+    let request = launch_request(&file, "").to_string().into_bytes();
+    let at = std::slice::from_ref(&g);
+
+    let supervisor = peer(&tls(&certs, "a"), at);
+    let answer = answer_within(&supervisor, &request, Duration::from_secs(30));
+    assert!(
+        answer
+            .as_ref()
+            .is_some_and(|a| a.as_ref().is_err_and(|e| e.contains("run name"))),
+        "{answer:?}"
+    );
+
+    let wait = Duration::from_secs(5);
+    let nobody = peer_without_certificate(&certs, &g);
+    assert_eq!(answer_within(&nobody, &request, wait), None);
+    assert!(nobody.info().peers_zid().wait().next().is_none());
+    let stranger = peer(&tls(&foreign, "a"), at);
+    assert_eq!(answer_within(&stranger, &request, wait), None);
+    assert!(stranger.info().peers_zid().wait().next().is_none());
+    let viewer = peer(&tls(&certs, "viewer.lab"), at);
+    assert_eq!(answer_within(&viewer, &request, wait), None);
+    let robot_host = peer(&tls(&certs, "b"), at);
+    assert_eq!(answer_within(&robot_host, &request, wait), None);
+
+    // the agent still serves its supervisor
+    let again = answer_within(&supervisor, &request, Duration::from_secs(30));
+    assert!(again.is_some_and(|a| a.is_err()));
+    assert!(
+        agent.0.try_wait().expect("agent").is_none(),
+        "the agent exited"
+    );
+}
+
+/// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS. A viewer
+/// (the run's read-only certificate) subscribes to every key of the run and puts
+/// garbage on every key both bridges take and a stop for agent b; a peer with robot
+/// host b's certificate puts what b does not own — the plant's state for robot 3, a
+/// control message, agent b's stop — and one garbage command of robot 3's, which b
+/// owns. Expected: the viewer reads the run's frames; the access control drops every
+/// frame of the viewer and every frame b does not own before the bridges see them
+/// (none is counted as rejected on host b), only b's own command reaches host a's
+/// bridge and is rejected there by its checks, the run completes and its CSV is the
+/// in-process run's, byte for byte.
+#[test]
+fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
+    let dir = temp_dir("hosts-tls");
+    let (file, [a, b, g], _ports) = on_loopback(&dir, "lab-tls");
+    let certs = certs(&dir);
+    let reference = dir.join("in-process");
+    let out = group_proc()
+        .args(["run", "--in-process", "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&reference)
+        .output()
+        .expect("in-process run");
+    assert!(out.status.success());
+
+    let mut agent = agent(group_proc(), &g, &with_certs(&certs));
+    let everywhere = [a.clone(), b.clone(), g.clone()];
+    let viewer = peer(&tls(&certs, "viewer.lab"), &everywhere);
+    let rogue = peer(&tls(&certs, "b"), &everywhere);
+    let across = dir.join("across");
+    let mut sup = group_proc()
+        .arg("run")
+        .args(with_certs(&certs))
+        .args(["--json", "--progress", "lines", "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&across)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    progress.wait_for_tick(500, Duration::from_secs(60));
+    let bridge = children_of(sup.id())
+        .into_iter()
+        .find(|(pid, _)| arg_of(*pid, "--run").is_some())
+        .expect("the supervisor's bridge");
+    let run = arg_of(bridge.0, "--run").expect("--run");
+    let root = format!("formation/{}", run.trim_end_matches('_'));
+    await_bridges(&viewer, &root, &["a", "b"]);
+    await_bridges(&rogue, &root, &["a", "b"]);
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let count = seen.clone();
+    let _reading = group_proc::hosts::net::subscribe(&viewer, format!("{root}/**"), move |_| {
+        count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .expect("the viewer subscribes");
+
+    let (to_a, to_b) = garbage();
+    let stop = ("agent/b/stop".to_owned(), b"stop".to_vec());
+    for (key, frame) in to_a.iter().chain(&to_b).chain([&stop]) {
+        viewer
+            .put(format!("{root}/{key}"), frame.clone())
+            .wait()
+            .expect("put");
+    }
+    // b's certificate: the plant's state and a control message (from to_b), agent b's
+    // stop — none b's to publish — and robot 3's garbage command, which is b's
+    let own = to_a
+        .iter()
+        .find(|(k, _)| k == "cmd/3")
+        .expect("a garbage command")
+        .clone();
+    let not_owned: Vec<&(String, Vec<u8>)> = to_b
+        .iter()
+        .filter(|(k, _)| k == "state/3" || k == "control")
+        .chain([&stop])
+        .collect();
+    for (key, frame) in not_owned.into_iter().chain([&own]) {
+        rogue
+            .put(format!("{root}/{key}"), frame.clone())
+            .wait()
+            .expect("put");
+    }
+    let (s, _) = completed(sup, progress);
+
+    assert!(
+        seen.load(std::sync::atomic::Ordering::Relaxed) > 1000,
+        "the viewer read {} frames",
+        seen.load(std::sync::atomic::Ordering::Relaxed)
+    );
+    assert_eq!(host(&s, "b")["rejected_frames"], 0, "{s:#}");
+    assert_eq!(host(&s, "a")["rejected_frames"], 1, "{s:#}");
+    assert_eq!(s["rejected_messages"], 0);
+    let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
+    let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+    assert!(
+        ours == theirs,
+        "the run over mutual TLS differs from the in-process run"
+    );
+    assert_agent_exits(&mut agent);
+    assert_clean(&run);
+}
+
+/// Puts agent b's stop of `run` until the agent (serving once) ends, bounded: it
+/// subscribes to its stop key only after its answer.
+fn stop_until_it_ends(
+    session: &zenoh::Session,
+    agent: &mut Reaped,
+    run: &shared_types::services::RunPrefix,
+) {
     let until = std::time::Instant::now() + Duration::from_secs(30);
     while agent.0.try_wait().expect("agent status").is_none() {
         assert!(
@@ -744,11 +1033,9 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
             "the agent did not stop its run"
         );
         session
-            .put(shared_types::services::keys::agent_stop(&run, "b"), "stop")
+            .put(shared_types::services::keys::agent_stop(run, "b"), "stop")
             .wait()
             .expect("stop");
         std::thread::sleep(Duration::from_millis(200));
     }
-    assert_agent_exits(&mut agent);
-    assert_clean(&longest);
 }

@@ -641,8 +641,23 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     let file = integration::scenario_file(&dir, "paper-lab", "lab-long", &placement);
     let scenario = scenarios::load(path(&file)).unwrap();
     let toml = scenario.to_toml().unwrap();
+    let certs = dir.join("certs");
+    group_proc::hosts::certs::make(
+        &certs,
+        &group_proc::hosts::certs::Members {
+            hosts: vec!["a".into(), "b".into()],
+            viewers: vec![],
+            supervisors: vec!["a".into()],
+        },
+        1,
+    )
+    .unwrap();
+    let links = group_proc::hosts::net::Security::Certs(certs.clone())
+        .links("a")
+        .unwrap();
     let mut host = group_proc()
-        .args(["host", "--name", "b", "--listen", &agent])
+        .args(["host", "--name", "b", "--listen", &agent, "--certs"])
+        .arg(&certs)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -658,6 +673,7 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
             shared_types::transport::WaitStrategy::Block,
             30,
             false,
+            &links,
         )
         .err()
         .expect("the launch is refused");

@@ -183,6 +183,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
         &crate::hosts::certs::Members {
             hosts: vec!["a".into(), "b".into()],
             viewers: vec![],
+            supervisors: vec!["a".into()],
         },
         1,
     )

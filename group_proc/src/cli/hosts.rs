@@ -44,9 +44,14 @@ pub struct CertsArgs {
     /// yours; never followed if it is a symbolic link).
     pub dir: PathBuf,
     /// The run's hosts, as named in its scenario's [placement], comma-separated: one
-    /// certificate each, with the host's name as its common name.
+    /// certificate each, with the host's name as its common name. The first is the
+    /// supervisor's (the first of the placement) unless --supervisor says otherwise.
     #[arg(long, value_delimiter = ',', required = true, value_name = "A,B,...")]
     pub hosts: Vec<String>,
+    /// A host that may supervise runs — ask agents to launch and stop them — as the
+    /// first host of a placement does [default: the first of --hosts]. Repeat for more.
+    #[arg(long, value_name = "HOST")]
+    pub supervisor: Vec<String>,
     /// A read-only viewer: a certificate (common name viewer.NAME) that may subscribe to
     /// a run's keys but publish nothing and launch nothing. Repeat for more viewers.
     #[arg(long, value_name = "NAME")]
@@ -61,6 +66,11 @@ pub fn make_certs(args: &CertsArgs) -> Result<u8, CliError> {
     let members = certs::Members {
         hosts: args.hosts.clone(),
         viewers: args.viewer.clone(),
+        supervisors: if args.supervisor.is_empty() {
+            args.hosts.iter().take(1).cloned().collect()
+        } else {
+            args.supervisor.clone()
+        },
     };
     let made = certs::make(&args.dir, &members, args.valid_days)
         .map_err(|e| CliError::Usage(e.to_string()))?;

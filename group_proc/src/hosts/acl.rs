@@ -14,8 +14,9 @@
 //!
 //! and a session sends data and declarations to the run's hosts, but to a viewer only
 //! data and liveliness tokens. An agent, which serves many runs, grants the same for
-//! every run ([`Policy::agent`]): any host of the run CA may ask it to launch, put its
-//! stop or hold a run's `supervisor` token; viewers only watch.
+//! every run ([`Policy::agent`]): only the run CA's supervisors (`members.toml`; the
+//! first host given to `group_proc certs`) may ask it to launch, put its stop or hold a
+//! run's `supervisor` token; the other hosts and the viewers only watch.
 
 use super::certs::Members;
 use serde_json::{json, Value};
@@ -163,10 +164,7 @@ impl Policy {
                     vec!["formation/agent/*".into()],
                 );
             } else {
-                puts.extend([
-                    keys::stats(run, &h.name),
-                    keys::agent_status(run, &h.name),
-                ]);
+                puts.extend([keys::stats(run, &h.name), keys::agent_status(run, &h.name)]);
                 p.grant(
                     me,
                     Flow::Ingress,
@@ -190,20 +188,26 @@ impl Policy {
         p
     }
 
-    /// The access control of host `me`'s agent, for every run: the CA's hosts may ask
-    /// it to launch, stop a run and hold a run's supervisor token.
+    /// The access control of host `me`'s agent, for every run: the CA's supervisors
+    /// may ask it to launch, stop a run and hold a run's supervisor token.
     pub fn agent(me: &str, members: &Members) -> Policy {
         let hosts = &members.hosts;
+        let supervisors = &members.supervisors;
         let mut p = Policy::default();
-        p.grant(hosts, Flow::Ingress, &[Message::Query], vec![keys::agent(me)]);
         p.grant(
-            hosts,
+            supervisors,
+            Flow::Ingress,
+            &[Message::Query],
+            vec![keys::agent(me)],
+        );
+        p.grant(
+            supervisors,
             Flow::Ingress,
             &[Message::Put],
             vec![format!("formation/*/agent/{me}/stop")],
         );
         p.grant(
-            hosts,
+            supervisors,
             Flow::Ingress,
             &[Message::LivelinessToken],
             vec!["formation/*/supervisor".into()],
@@ -296,6 +300,7 @@ mod tests {
         Members {
             hosts: vec!["a".into(), "b".into(), "c".into()],
             viewers: vec!["lab".into()],
+            supervisors: vec!["a".into()],
         }
     }
 
@@ -304,7 +309,12 @@ mod tests {
         let run = RunPrefix::new("fm_1_").expect("run");
         let p = Policy::run(&placement(), &members(), &run);
         let put = |who: &str, key: &str| {
-            p.allows(who, Flow::Ingress, Message::Put, &format!("formation/fm_1/{key}"))
+            p.allows(
+                who,
+                Flow::Ingress,
+                Message::Put,
+                &format!("formation/fm_1/{key}"),
+            )
         };
         assert!(put("a", "state/3") && put("a", "control") && put("a", "agent/b/stop"));
         assert!(put("b", "cmd/3") && put("b", "peer/3") && put("b", "telemetry/3"));
@@ -345,26 +355,38 @@ mod tests {
         };
         assert!(sub("a") && sub("b") && sub("viewer.lab"));
         assert!(!sub("c") && !sub("viewer.other"));
-        let sent = |who: &str, m: Message| {
-            p.allows(who, Flow::Egress, m, "formation/fm_1/state/3")
-        };
+        let sent = |who: &str, m: Message| p.allows(who, Flow::Egress, m, "formation/fm_1/state/3");
         assert!(sent("b", Message::Put) && sent("viewer.lab", Message::Put));
         assert!(sent("b", Message::DeclareSubscriber));
         assert!(!sent("viewer.lab", Message::DeclareSubscriber) && !sent("c", Message::Put));
     }
 
     #[test]
-    fn an_agent_takes_launches_and_stops_from_hosts_only() {
+    fn an_agent_takes_launches_and_stops_from_its_supervisors_only() {
         let p = Policy::agent("b", &members());
         let may = |who: &str, m: Message, key: &str| p.allows(who, Flow::Ingress, m, key);
         assert!(may("a", Message::Query, "formation/agent/b"));
-        assert!(may("c", Message::Query, "formation/agent/b"));
+        // a host that is no supervisor, and a viewer, launch nothing and stop nothing
+        assert!(!may("c", Message::Query, "formation/agent/b"));
+        assert!(!may("b", Message::Put, "formation/fm_9/agent/b/stop"));
         assert!(!may("viewer.lab", Message::Query, "formation/agent/b"));
         assert!(may("a", Message::Put, "formation/fm_9/agent/b/stop"));
-        assert!(!may("viewer.lab", Message::Put, "formation/fm_9/agent/b/stop"));
+        assert!(!may(
+            "viewer.lab",
+            Message::Put,
+            "formation/fm_9/agent/b/stop"
+        ));
         assert!(!may("a", Message::Put, "formation/fm_9/agent/c/stop"));
-        assert!(may("a", Message::LivelinessToken, "formation/fm_9/supervisor"));
-        assert!(!may("viewer.lab", Message::LivelinessToken, "formation/fm_9/supervisor"));
+        assert!(may(
+            "a",
+            Message::LivelinessToken,
+            "formation/fm_9/supervisor"
+        ));
+        assert!(!may(
+            "viewer.lab",
+            Message::LivelinessToken,
+            "formation/fm_9/supervisor"
+        ));
     }
 
     #[test]

@@ -324,11 +324,9 @@ pub fn run(
         .collect();
     let links = security.links(&me.name)?;
     let acl = match &links {
-        crate::hosts::net::Links::Tls(id) => Some(crate::hosts::acl::Policy::run(
-            &placement,
-            &id.members,
-            run,
-        )),
+        crate::hosts::net::Links::Tls(id) => {
+            Some(crate::hosts::acl::Policy::run(&placement, &id.members, run))
+        }
         crate::hosts::net::Links::Insecure => None,
     };
     let session = crate::hosts::net::open(

@@ -84,6 +84,9 @@ pub struct Members {
     /// Viewer names: each certificate's common name is `viewer.<name>`.
     #[serde(default)]
     pub viewers: Vec<String>,
+    /// The hosts that may supervise a run (the first host of its placement): ask an
+    /// agent to launch, stop a run, hold a run's supervisor token.
+    pub supervisors: Vec<String>,
 }
 
 impl Members {
@@ -112,9 +115,22 @@ impl Members {
                     });
                 }
                 if !seen.insert((what, name)) {
-                    return Err(CertError::Members(format!("{what} {name:?} is named twice")));
+                    return Err(CertError::Members(format!(
+                        "{what} {name:?} is named twice"
+                    )));
                 }
             }
+        }
+        if self.supervisors.is_empty() {
+            return Err(CertError::Members(
+                "no supervisor: name the host that runs the supervisor".into(),
+            ));
+        }
+        if let Some(s) = self.supervisors.iter().find(|s| !self.hosts.contains(s)) {
+            return Err(CertError::Members(format!(
+                "supervisor {s:?} is not one of the hosts {:?}",
+                self.hosts
+            )));
         }
         Ok(())
     }
@@ -172,7 +188,11 @@ pub fn make(dir: &Path, members: &Members, days: u32) -> Result<Made, CertError>
     let toml = toml::to_string(members).map_err(|e| CertError::Members(e.to_string()))?;
     let header = "# The hosts and viewers of this run CA (group_proc certs). Every host needs\n\
                   # this file, ca.crt and its own <host>.crt and <host>.key; ca.key stays here.\n";
-    files.push(write_new(dir, MEMBERS, format!("{header}{toml}").as_bytes())?);
+    files.push(write_new(
+        dir,
+        MEMBERS,
+        format!("{header}{toml}").as_bytes(),
+    )?);
     let hosts = members.hosts.iter().map(|h| (h.clone(), true));
     let viewers = members.viewer_names().into_iter().map(|v| (v, false));
     for (cn, host) in hosts.chain(viewers) {
@@ -343,6 +363,7 @@ mod tests {
         Members {
             hosts: vec!["a".into(), "b".into()],
             viewers: vec!["lab".into()],
+            supervisors: vec!["a".into()],
         }
     }
 
@@ -390,16 +411,18 @@ mod tests {
 
     #[test]
     fn bad_names_and_repeats_are_refused() {
-        for (hosts, viewers, why) in [
-            (vec![], vec![], "no host"),
-            (vec!["A"], vec![], "host name"),
-            (vec!["a.b"], vec![], "host name"),
-            (vec!["a", "a"], vec![], "twice"),
-            (vec!["a"], vec!["x/y"], "viewer name"),
+        for (hosts, viewers, supervisor, why) in [
+            (vec![], vec![], "a", "no host"),
+            (vec!["A"], vec![], "A", "host name"),
+            (vec!["a.b"], vec![], "a.b", "host name"),
+            (vec!["a", "a"], vec![], "a", "twice"),
+            (vec!["a"], vec!["x/y"], "a", "viewer name"),
+            (vec!["a"], vec![], "b", "not one of the hosts"),
         ] {
             let m = Members {
                 hosts: hosts.into_iter().map(String::from).collect(),
                 viewers: viewers.into_iter().map(String::from).collect(),
+                supervisors: vec![supervisor.into()],
             };
             let e = m.check().expect_err("refused");
             assert!(e.to_string().contains(why), "{e}");

@@ -80,9 +80,9 @@ impl Security {
         match self {
             Security::Unset => Err(NetError::NoCertificates),
             Security::Insecure => Ok(Links::Insecure),
-            Security::Certs(dir) => Ok(Links::Tls(Box::new(
-                super::certs::Identity::load(dir, me)?,
-            ))),
+            Security::Certs(dir) => {
+                Ok(Links::Tls(Box::new(super::certs::Identity::load(dir, me)?)))
+            }
         }
     }
 

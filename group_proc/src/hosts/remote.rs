@@ -63,11 +63,9 @@ impl Remote {
             .filter_map(|h| h.agent.clone())
             .collect();
         let acl = match links {
-            net::Links::Tls(id) => Some(crate::hosts::acl::Policy::run(
-                placement,
-                &id.members,
-                run,
-            )),
+            net::Links::Tls(id) => {
+                Some(crate::hosts::acl::Policy::run(placement, &id.members, run))
+            }
             net::Links::Insecure => None,
         };
         let session = net::open(&[], &agents, placement.lease_ms, links, acl.as_ref())?;
@@ -219,6 +217,16 @@ pub fn run_links(
     match &links {
         net::Links::Insecure => tracing::warn!("{}", net::INSECURE_WARNING),
         net::Links::Tls(id) => {
+            let first = &placement.first().name;
+            if !id.members.supervisors.contains(first) {
+                return Err(RemoteError::Launch {
+                    host: first.clone(),
+                    detail: format!(
+                        "the run's certificates let only {:?} supervise (members.toml), and the agents would refuse this host's launches; make the certificates with this host first in --hosts, or --supervisor {first}",
+                        id.members.supervisors
+                    ),
+                });
+            }
             let missing: Vec<&str> = placement
                 .hosts
                 .iter()
