@@ -7,10 +7,14 @@
 //! cmd event until every live robot's command k is in, integrate, repeat. Every wait
 //! has a timeout after which the plant checks that the robots it waits for, and the
 //! supervisor, are still alive: a slow process is waited for, a dead one is reported.
+//! On one host the tick event and the robots' command notifications are the run's
+//! wake-up words instead ([`shared_types::lockstep`]): one broadcast wake for the
+//! tick, one wake of the plant when the last command is in.
 
 use crate::plant::{Lifecycle, Plant, PlantError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
+use shared_types::lockstep::Words;
 use shared_types::messages::{
     ControlKind, ControlMessage, PlantState, PlantTelemetry, RecordAck, VelocityCommand,
 };
@@ -74,6 +78,9 @@ struct Ports {
     supervisor: Notify,
     control: Sub<ControlMessage>,
     ack: Sub<RecordAck>,
+    /// On one host: the run's wake-up words (the tick, the plant's doorbell), in place
+    /// of the tick event and the robots' command notifications.
+    words: Option<Words>,
 }
 
 impl Ports {
@@ -106,6 +113,7 @@ impl Ports {
             cmd_event: t.listener(&services::cmd_event(prefix))?,
             supervisor: t.notifier(&services::supervisor_event(prefix))?,
             control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
+            words: transport::open_words(prefix)?,
         })
     }
 }
@@ -222,6 +230,8 @@ struct Heard {
     hinted: Option<u64>,
     /// Ticks whose record was sent and not yet acknowledged, oldest first.
     in_flight: std::collections::VecDeque<u64>,
+    /// The doorbell's news count last looked at (the cmd event is read when it moves).
+    news: u32,
 }
 
 impl Heard {
@@ -236,12 +246,23 @@ impl Heard {
         timeout: Duration,
     ) -> Result<bool, IpcError> {
         let mut ids = Vec::new();
-        let woke = waiter.wait(
-            &ports.cmd_event,
-            timeout,
-            || ports.robots.iter().any(|r| r.cmd.may_have_samples()),
-            |id| ids.push(id),
-        )?;
+        let commands = || ports.robots.iter().any(|r| r.cmd.may_have_samples());
+        let woke = match &ports.words {
+            // the doorbell: one futex wait at most; the cmd event (a system call) is
+            // read only when someone announced news on it
+            Some(w) => {
+                let seen = w.bell().load(std::sync::atomic::Ordering::Acquire);
+                let news = self.news;
+                let woke =
+                    waiter.wait_word(w.bell(), seen, timeout, || commands() || w.news() != news);
+                if w.news() != self.news {
+                    self.news = w.news();
+                    ports.cmd_event.take_ids(|id| ids.push(id))?;
+                }
+                woke
+            }
+            None => waiter.wait(&ports.cmd_event, timeout, commands, |id| ids.push(id))?,
+        };
         self.take_acks(ports)?;
         // Control is looked at on every wake, notified or not: what the supervisor said
         // before this subscriber existed arrives later through the control service's
@@ -423,6 +444,12 @@ impl<'a> Node<'a> {
                 self.heard.back.remove(&id);
             }
         }
+        let live = |id: u32| !plant.is_gone(id) && plant.state_of(id).is_some();
+        if let Some(w) = &self.ports.words {
+            // before the states: a robot may complete the tick as soon as it has one
+            let robots = self.ports.robots.iter().filter(|r| live(r.id)).count();
+            w.expect(robots as u32);
+        }
         for r in &self.ports.robots {
             if plant.is_gone(r.id) {
                 continue;
@@ -431,7 +458,10 @@ impl<'a> Node<'a> {
                 r.state.send(s)?;
             }
         }
-        self.ports.tick.notify(event_ids::TICK)?;
+        match &self.ports.words {
+            Some(w) => w.publish_tick(),
+            None => self.ports.tick.notify(event_ids::TICK)?,
+        }
         self.latency.published(k);
         Ok(self.ctx.realtime && Instant::now() > self.clock.at(k) + self.clock.dt / 2)
     }

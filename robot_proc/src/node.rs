@@ -7,11 +7,13 @@
 //! there, take the neighbours' messages, step, publish peer k, telemetry k, then cmd k
 //! (so a neighbour's message of tick k is in place before the plant can start k + 1).
 //! Every wait has a timeout after which the process checks that the plant, and the
-//! supervisor that started it, are still alive.
+//! supervisor that started it, are still alive. On one host the tick event and the
+//! command notifications are the run's wake-up words instead ([`shared_types::lockstep`]).
 
 use crate::robot::{Robot, RobotError};
 pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
+use shared_types::lockstep::Words;
 use shared_types::messages::{
     ControlKind, ControlMessage, PeerMessage, PlantState, RecordAck, RobotTelemetry,
     VelocityCommand,
@@ -52,6 +54,9 @@ struct Ports {
     tick: Listen,
     cmd_event: Notify,
     ack: Sub<RecordAck>,
+    /// On one host: the run's wake-up words (the plant's tick, its doorbell), in place
+    /// of the tick event and the command notifications.
+    words: Option<Words>,
 }
 
 impl Ports {
@@ -82,6 +87,7 @@ impl Ports {
             },
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
+            words: transport::open_words(prefix)?,
             tick: t.listener(&services::tick_event(prefix))?,
             cmd_event: t.notifier(&services::cmd_event(prefix))?,
             // the command publisher last: once it exists, every other port does
@@ -128,7 +134,11 @@ struct Node<'a> {
 impl Node<'_> {
     /// Tells the plant that this process's ports exist.
     fn say_ready(&self) -> Result<(), IpcError> {
-        self.ports.cmd_event.notify(event_ids::ready(self.id))
+        self.ports.cmd_event.notify(event_ids::ready(self.id))?;
+        if let Some(w) = &self.ports.words {
+            w.ring_news();
+        }
+        Ok(())
     }
 
     /// The newest state the plant sent, if one came.
@@ -148,12 +158,22 @@ impl Node<'_> {
             WAIT_SLICE
         };
         let state = &self.ports.state;
-        self.ctx.waiter.wait(
-            &self.ports.tick,
-            timeout,
-            || state.may_have_samples(),
-            |_| {},
-        )?;
+        match &self.ports.words {
+            Some(w) => {
+                let seen = w.tick().load(std::sync::atomic::Ordering::Acquire);
+                self.ctx
+                    .waiter
+                    .wait_word(w.tick(), seen, timeout, || state.may_have_samples());
+            }
+            None => {
+                self.ctx.waiter.wait(
+                    &self.ports.tick,
+                    timeout,
+                    || state.may_have_samples(),
+                    |_| {},
+                )?;
+            }
+        }
         if last_check.elapsed() >= WAIT_TIMEOUT {
             *last_check = Instant::now();
             if !self.ctx.supervisor_alive() {
@@ -189,7 +209,10 @@ impl Node<'_> {
         // in lockstep the plant waits for this; in real time it takes what has come at
         // its deadline, so no wake-up is owed (but to a bridge)
         if self.notify_cmd {
-            self.ports.cmd_event.notify(event_ids::cmd(self.id))?;
+            match &self.ports.words {
+                Some(w) => w.command_done(),
+                None => self.ports.cmd_event.notify(event_ids::cmd(self.id))?,
+            }
         }
         Ok(())
     }

@@ -707,6 +707,43 @@ impl Waiter {
         }
         listener.wait_ids(timeout, on_id)
     }
+
+    /// Waits at most `timeout` for `word` to leave `seen` or for `ready()` (a run's
+    /// wake-up words, [`crate::lockstep`]): `block` sleeps in one futex wait,
+    /// `spin-then-block` polls for the spin budget first, `poll` reads shared memory
+    /// only, to the timeout. Returns whether anything came.
+    pub fn wait_word(
+        &self,
+        word: &std::sync::atomic::AtomicU32,
+        seen: u32,
+        timeout: Duration,
+        ready: impl FnMut() -> bool,
+    ) -> bool {
+        let spin = match self.strategy {
+            WaitStrategy::Block => None,
+            WaitStrategy::SpinThenBlock => Some(self.spin),
+            WaitStrategy::Poll => Some(timeout),
+        };
+        crate::lockstep::wait_word(word, seen, timeout, spin, ready)
+    }
+}
+
+/// The run's wake-up words ([`crate::lockstep`]) if it has them (runs on one host do:
+/// the supervisor makes them before any child starts).
+pub fn open_words(prefix: &RunPrefix) -> Result<Option<crate::lockstep::Words>, IpcError> {
+    crate::lockstep::Words::open(prefix).map_err(|e| IpcError::Service {
+        service: crate::lockstep::path(prefix).display().to_string(),
+        detail: e.to_string(),
+    })
+}
+
+/// Makes run `prefix`'s wake-up words (the supervisor, before any child starts); they
+/// are removed when the handle is dropped.
+pub fn create_words(prefix: &RunPrefix) -> Result<crate::lockstep::Words, IpcError> {
+    crate::lockstep::Words::create(prefix).map_err(|e| IpcError::Service {
+        service: crate::lockstep::path(prefix).display().to_string(),
+        detail: e.to_string(),
+    })
 }
 
 /// Leaves a run: removes the resources of the run's dead nodes (a killed supervisor's,

@@ -1,17 +1,17 @@
 //! The floor of a lockstep tick across processes: the minimal shared-memory barrier.
 //!
 //! The plant (this process) and N robot processes (`bench-floor`) share one mapping of
-//! a few words ([`shm_barrier`]). Per tick the plant advances its model, stores the tick
+//! a few words (`shared_types::shm_words`, which the runtime's own wake-up path uses too). Per tick the plant advances its model, stores the tick
 //! number and wakes every waiter with one futex wake; each robot runs its real
 //! controller step ([`Robot::step`]) and counts itself done; the last one wakes the
 //! plant. As many processes as a lockstep run (plant + N robots), nothing else: what a
 //! tick of the runtime could cost at best on this machine. Every wait has a timeout,
 //! after which the waiter checks that the other side is still there.
 
-use super::shm_barrier::{self, Mapping};
 use super::{bench_scenario, histogram, idle_state, BenchError, Percentiles};
 use robot_proc::robot::Robot;
 use serde::Serialize;
+use shared_types::shm_words::{self as shm_barrier, Mapping};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -15,7 +15,6 @@
 
 pub mod floor;
 mod link;
-mod shm_barrier;
 mod throughput;
 mod wire;
 

@@ -26,6 +26,10 @@ pub struct SupervisorNode {
     bridge: Option<Sub<BridgeStatus>>,
     ack: Pub<RecordAck>,
     tick_event: Notify,
+    /// On one host: the run's wake-up words, made here before any child starts (and
+    /// removed with this node); the plant's doorbell is rung after every notification
+    /// of its event.
+    words: Option<shared_types::lockstep::Words>,
     /// Every other service of the run, created here before any child starts.
     _services: Vec<transport::ServiceHandle>,
 }
@@ -74,7 +78,14 @@ impl SupervisorNode {
         } else {
             None
         };
+        // across hosts every process keeps the iceoryx2 events (the bridges block on them)
+        let words = if bridge.is_some() {
+            None
+        } else {
+            Some(transport::create_words(prefix)?)
+        };
         Ok(Self {
+            words,
             bridge,
             ack: transport.publisher(&services::record_ack(prefix), Qos::ACK)?,
             tick_event: transport.notifier(&services::tick_event(prefix))?,
@@ -129,7 +140,16 @@ impl SupervisorNode {
 
     fn control(&self, kind: ControlKind, robot: u32, tick: u64) -> Result<(), IpcError> {
         self.control.send(ControlMessage::new(kind, robot, tick))?;
-        self.plant_event.notify(event_ids::CONTROL)
+        self.plant_event.notify(event_ids::CONTROL)?;
+        self.ring_plant();
+        Ok(())
+    }
+
+    /// Wakes the plant to read its event (on one host, the event alone would not).
+    fn ring_plant(&self) {
+        if let Some(w) = &self.words {
+            w.ring_news();
+        }
     }
 
     /// Tells the plant (and, with `last`, the robots waiting to leave) that `rows` rows
@@ -137,6 +157,7 @@ impl SupervisorNode {
     pub fn acknowledge(&self, rows: u64, last: bool) -> Result<(), IpcError> {
         self.ack.send(RecordAck { rows })?;
         self.plant_event.notify(event_ids::ACK)?;
+        self.ring_plant();
         if last {
             self.tick_event.notify(event_ids::ACK)?;
         }
