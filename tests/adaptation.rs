@@ -70,10 +70,9 @@ fn distance_max(s: &Value) -> Vec<f64> {
 }
 
 /// `mismatch` (every base's σ 1.5 × the controllers' σ̂): with adaptation the largest
-/// tracking error after the start transient is at most half the fixed-σ̂ run's, the
-/// distance errors stay within 10 % of the fixed run's (model.md §10 gives the figures:
-/// they are hundredths of a millimetre either way), σ̂ moves, and the figure of σ̂_i(t)
-/// is drawn.
+/// tracking error after the start transient is at most half the fixed-σ̂ run's, no
+/// pair's largest distance error grows (the normalised law keeps the formation rigid
+/// while it learns, model.md §10), σ̂ moves, and the figure of σ̂_i(t) is drawn.
 #[test]
 fn adaptation_halves_the_tracking_error_under_mismatch_and_keeps_the_distances() {
     let (fixed_dir, adaptive_dir) = (temp_dir("mismatch-fixed"), temp_dir("mismatch-adaptive"));
@@ -95,7 +94,7 @@ fn adaptation_halves_the_tracking_error_under_mismatch_and_keeps_the_distances()
     let (ed_fixed, ed_adaptive) = (distance_max(&fixed), distance_max(&adaptive));
     eprintln!("max |e_d|: fixed {ed_fixed:?} mm, adaptive {ed_adaptive:?} mm");
     for (f, a) in ed_fixed.iter().zip(&ed_adaptive) {
-        assert!(*a <= 1.1 * f, "e_d grew: {a} mm against {f} mm");
+        assert!(a <= f, "e_d grew: {a} mm against {f} mm");
     }
     // σ̂3 of robot 1 learned most of the way to its plant's 1.494 from the nominal 0.996
     let s3 = column(&header, "sigma_hat1_3");

@@ -4,13 +4,20 @@
 //! ```text
 //! Y = [[ϑ1, 0, v, 0],          s = (u_kv − v, u_kω − ω)
 //!      [0, ϑ2, 0, ω]]
-//! σ̂̇ = Γ (Yᵀ s − λ (σ̂ − σ̂₀))     σ̂_k kept within [0.1, 10] × σ̂₀_k
+//! σ̂̇_k = Γ_k (Y_k s_k / (Y_k² + m_k²) − λ (σ̂_k − σ̂₀_k))     σ̂_k kept within [0.1, 10] × σ̂₀_k
 //! ```
 //!
 //! ϑ1, ϑ2 are the dynamic controller's own intermediate terms (eq. 27), v, ω the measured
-//! velocities, s the velocity error the kinematic demand leaves; σ̂₀ is the model the
-//! controller starts from (the scenario's `sigma_hat`, or σ). The leak pulls towards σ̂₀,
-//! not towards zero: model.md §10 says why.
+//! velocities, s the velocity error the kinematic demand leaves (s_k is s_v for σ̂1, σ̂3
+//! and s_ω for σ̂2, σ̂4); σ̂₀ is the model the controller starts from (the scenario's
+//! `sigma_hat`, or σ). The gradient Yᵀ s is *normalised* by each regressor's square, so
+//! every robot of a formation learns at the same relative rate whatever its speed, and
+//! the leak pulls towards σ̂₀, not towards zero: model.md §10 says why, with the figures.
+
+/// The regressor floors m_k of the normalisation: a tenth of paper-circle's cruise
+/// values of ϑ1 (m/s²), ϑ2 (rad/s²), v (m/s) and ω (rad/s) — below them the law is the
+/// plain gradient Yᵀ s / m², so it stays finite at rest.
+pub const REGRESSOR_FLOOR: [f64; 4] = [0.01, 0.01, 0.01, 0.005];
 
 /// The projection bounds, as factors of the starting model σ̂₀.
 pub const PROJECTION: (f64, f64) = (0.1, 10.0);
@@ -18,7 +25,7 @@ pub const PROJECTION: (f64, f64) = (0.1, 10.0);
 /// The adaptation law's gains and the model it starts from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Adaptation {
-    /// Γ, one gain per parameter (σ̂1, σ̂2 in s, σ̂3, σ̂4 dimensionless), ≥ 0.
+    /// Γ, one learning rate per parameter, s⁻¹, ≥ 0 (0 keeps that one fixed).
     pub gain: [f64; 4],
     /// λ ≥ 0, the leak towards σ̂₀: without a regressor σ̂_k − σ̂₀_k decays at Γ_k λ s⁻¹.
     pub leak: f64,
@@ -44,11 +51,12 @@ pub struct Regressor {
 }
 
 impl Adaptation {
-    /// σ̂̇ = Γ (Yᵀ s − λ (σ̂ − σ̂₀)).
+    /// σ̂̇_k = Γ_k (Y_k s_k / (Y_k² + m_k²) − λ (σ̂_k − σ̂₀_k)).
     pub fn rate(&self, sigma_hat: &[f64; 4], y: &Regressor) -> [f64; 4] {
-        let yts = [y.theta1 * y.s_v, y.theta2 * y.s_w, y.v * y.s_v, y.w * y.s_w];
+        let (ys, ss) = ([y.theta1, y.theta2, y.v, y.w], [y.s_v, y.s_w, y.s_v, y.s_w]);
         std::array::from_fn(|k| {
-            self.gain[k] * (yts[k] - self.leak * (sigma_hat[k] - self.nominal[k]))
+            let gradient = ys[k] * ss[k] / (ys[k] * ys[k] + REGRESSOR_FLOOR[k].powi(2));
+            self.gain[k] * (gradient - self.leak * (sigma_hat[k] - self.nominal[k]))
         })
     }
 
@@ -103,13 +111,49 @@ mod tests {
     }
 
     #[test]
-    fn the_rate_is_gamma_times_y_transpose_s() {
+    fn the_rate_is_gamma_times_the_normalised_gradient() {
         let a = law(10.0, 0.0);
         let r = a.rate(&NOMINAL, &regressor(0.01, -0.02));
-        assert_relative_eq!(r[0], 10.0 * 0.5 * 0.01);
-        assert_relative_eq!(r[1], 10.0 * -0.2 * -0.02);
-        assert_relative_eq!(r[2], 10.0 * 0.1 * 0.01);
-        assert_relative_eq!(r[3], 10.0 * 0.05 * -0.02);
+        let m = REGRESSOR_FLOOR.map(|m| m * m);
+        assert_relative_eq!(
+            r[0],
+            10.0 * 0.5 * 0.01 / (0.25 + m[0]),
+            max_relative = 1e-12
+        );
+        assert_relative_eq!(
+            r[1],
+            10.0 * -0.2 * -0.02 / (0.04 + m[1]),
+            max_relative = 1e-12
+        );
+        assert_relative_eq!(
+            r[2],
+            10.0 * 0.1 * 0.01 / (0.01 + m[2]),
+            max_relative = 1e-12
+        );
+        assert_relative_eq!(
+            r[3],
+            10.0 * 0.05 * -0.02 / (0.0025 + m[3]),
+            max_relative = 1e-12
+        );
+    }
+
+    /// The point of the normalisation: two robots of one formation at different speeds,
+    /// both lagging by the same fraction of their speed, learn at the same rate.
+    #[test]
+    fn robots_at_different_speeds_learn_at_nearly_the_same_rate() {
+        let a = law(1.0, 0.0);
+        let at = |v: f64| {
+            let y = Regressor {
+                v,
+                s_v: 0.05 * v,
+                ..regressor(0.0, 0.0)
+            };
+            a.rate(&NOMINAL, &y)[2]
+        };
+        let (inner, outer) = (at(0.075), at(0.125));
+        assert!(outer / inner < 1.02, "{inner} against {outer}");
+        // the plain gradient Yᵀ s would differ by (0.125 / 0.075)² = 2.8
+        assert!(outer > inner);
     }
 
     #[test]

@@ -146,7 +146,7 @@ mod tests {
     fn adaptation_removes_the_lag_a_wrong_model_leaves() {
         let fixed = Dynamic::new(10.0, 10.0, SIGMA);
         let (lag_fixed, _) = lag_on_a_heavier_base(fixed, 3000, true);
-        let adaptive = fixed.adapting([0.0, 0.0, 300.0, 300.0], 0.0);
+        let adaptive = fixed.adapting([0.0, 0.0, 3.0, 3.0], 0.0);
         let (lag_adaptive, learned) = lag_on_a_heavier_base(adaptive, 3000, true);
         assert!(lag_fixed > 1e-3, "{lag_fixed}");
         assert!(

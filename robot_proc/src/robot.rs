@@ -896,7 +896,8 @@ slot_m = [0.0, 0.5]
         assert!(out.peer.is_none(), "it waits to rejoin");
         let kept = out.telemetry.sigma_hat;
         assert!(kept[2] >= learned[2], "{kept:?} against {learned:?}");
-        assert_relative_eq!(kept[2], learned[2], max_relative = 0.01);
+        // the braked tick may learn once more, but nothing is reset
+        assert_relative_eq!(kept[2], learned[2], max_relative = 0.05);
         // a fresh process starts from the nominal model
         let fresh = Robot::new(&s, 2).unwrap().step(&state(2, 200, 0.01, 0.5));
         assert_eq!(fresh.telemetry.sigma_hat, nominal);

@@ -174,7 +174,8 @@ pub struct Gains {
     /// Online adaptation of the dynamic controller's model σ̂ (model.md §10). Default
     /// off (σ̂ fixed). A robot may switch it on or off for itself.
     pub adaptation: bool,
-    /// Γ, the adaptation gain of σ̂1, σ̂2, σ̂3, σ̂4, each ≥ 0 (0 keeps that one fixed).
+    /// Γ, the learning rates of σ̂1, σ̂2, σ̂3, σ̂4 in s⁻¹, each ≥ 0 (0 keeps that one
+    /// fixed).
     /// Default [`ADAPTATION_GAIN`].
     pub adaptation_gain: [f64; 4],
     /// λ ≥ 0, the leak of the adaptation towards the starting model σ̂. Default
@@ -183,7 +184,7 @@ pub struct Gains {
 }
 
 /// The default adaptation gain Γ (model.md §10 gives the measurements behind it).
-pub const ADAPTATION_GAIN: [f64; 4] = [0.0, 0.0, 30.0, 30.0];
+pub const ADAPTATION_GAIN: [f64; 4] = [0.0, 0.0, 0.3, 0.3];
 /// The default adaptation leak λ (model.md §10).
 pub const ADAPTATION_LEAK: f64 = 0.0;
 
