@@ -30,7 +30,8 @@ impl LinkArgs {
     /// The security these flags ask for.
     pub fn security(&self) -> Security {
         match (&self.certs, self.insecure) {
-            (Some(dir), _) => Security::Certs(dir.clone()),
+            // absolute: the bridges it starts may run elsewhere in the file tree
+            (Some(dir), _) => Security::Certs(std::path::absolute(dir).unwrap_or(dir.clone())),
             (None, true) => Security::Insecure,
             (None, false) => Security::Unset,
         }

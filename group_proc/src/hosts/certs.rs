@@ -18,6 +18,7 @@
 //! ECDSA P-384 (rcgen's default, signed with ring), written 0600 in a folder made 0700 and
 //! fresh, never through a symbolic link.
 
+use nix::fcntl::OFlag;
 use std::io::Write;
 use std::os::unix::fs::{DirBuilderExt, MetadataExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
@@ -283,7 +284,7 @@ fn write_new(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf, CertError>
         .write(true)
         .create_new(true)
         .mode(0o600)
-        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .custom_flags(OFlag::O_NOFOLLOW.bits() | OFlag::O_CLOEXEC.bits())
         .open(&path)
         .map_err(io)?
         .write_all(bytes)
