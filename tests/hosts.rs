@@ -285,35 +285,136 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
         .expect("the supervisor's bridge");
     let run = arg_of(bridge.0, "--run").expect("--run");
     let root = format!("formation/{}", run.trim_end_matches('_'));
+    // the run's key, as host a's bridge reads it (the test runs as the same user): the
+    // garbage is sealed by each route's owner, so it is the frames' checks that refuse it
+    let run_dir = Path::new(&arg_of(bridge.0, "--scenario").expect("--scenario"))
+        .parent()
+        .expect("run folder")
+        .to_owned();
+    let key = group_proc::hosts::seal::RunKey::read(&run_dir).expect("run key");
+    let sealed = |owner: &str, frames: &Frames| -> Frames {
+        frames
+            .iter()
+            .map(|(k, f)| {
+                let at = format!("{root}/{k}");
+                (k.clone(), key.host(owner).seal(&at, f.clone()))
+            })
+            .collect()
+    };
     let (to_a, to_b) = garbage();
-    let mut replay = PeerMessage::empty(3);
-    replay.tick = 1;
-    let replayed = ("peer/3".to_owned(), wire::encode(&replay, 3, 0));
+    let (to_a, to_b) = (sealed("b", &to_a), sealed("a", &to_b));
+    // well-formed frames in range from a session that is not the route's owner: robot
+    // 3's state for a tick to come (it would "finish" robot 3), its command for it (it
+    // would make the genuine ones stale), and a STOP — unsealed, sealed by the wrong
+    // host, and sealed by the owner for another key
+    let far = 1999;
+    let state = PlantState {
+        tick: far,
+        t_s: far as f64 * 0.01,
+        ..group_proc::bench::idle_state(3)
+    };
+    let cmd = VelocityCommand {
+        tick: far,
+        robot: 3,
+        flags: 0,
+        u_v: 0.1,
+        u_w: 0.0,
+        sent_ns: 0,
+    };
+    let stop = ControlMessage::new(shared_types::messages::ControlKind::Stop, 0, 0);
+    let (state, cmd, stop) = (
+        wire::encode(&state, 3, 0),
+        wire::encode(&cmd, 3, 0),
+        wire::encode(&stop, 0, 0),
+    );
+    let forged_to_b: Frames = vec![
+        ("state/3".to_owned(), state.clone()),
+        ("control".to_owned(), stop.clone()),
+        (
+            "state/3".to_owned(),
+            key.host("b")
+                .seal(&format!("{root}/state/3"), state.clone()),
+        ),
+        (
+            "control".to_owned(),
+            key.host("a").seal(&format!("{root}/state/3"), stop.clone()),
+        ),
+    ];
+    let forged_to_a: Frames = vec![
+        ("cmd/3".to_owned(), cmd.clone()),
+        (
+            "cmd/3".to_owned(),
+            key.host("a").seal(&format!("{root}/cmd/3"), cmd.clone()),
+        ),
+    ];
+    // sealed by the owner, but for a tick far beyond the receiver's own progress
+    let ahead_to_b: Frames = vec![(
+        "state/3".to_owned(),
+        key.host("a").seal(&format!("{root}/state/3"), state),
+    )];
+    let ahead_to_a: Frames = vec![(
+        "cmd/3".to_owned(),
+        key.host("b").seal(&format!("{root}/cmd/3"), cmd),
+    )];
+    // a genuine frame of robot 3, caught on the wire and put again: stale
+    let (caught_tx, caught) = std::sync::mpsc::sync_channel::<Vec<u8>>(1);
+    let _catch = group_proc::hosts::net::subscribe(&injector, format!("{root}/peer/3"), move |b| {
+        let _ = caught_tx.try_send(b);
+    })
+    .expect("subscribe");
     // the injector's puts go only where it knows a subscriber: wait till it knows both
     // bridges' (they declare them before their liveliness tokens)
     await_bridges(&injector, &root, &["a", "b"]);
-    for (key, frame) in to_a.iter().chain(&to_b).chain([&replayed]) {
+    let genuine = caught
+        .recv_timeout(Duration::from_secs(30))
+        .expect("a genuine peer message of robot 3");
+    let replayed = ("peer/3".to_owned(), genuine);
+    for (key, frame) in to_a
+        .iter()
+        .chain(&to_b)
+        .chain(&forged_to_a)
+        .chain(&forged_to_b)
+        .chain(&ahead_to_a)
+        .chain(&ahead_to_b)
+        .chain([&replayed])
+    {
         injector
             .put(format!("{root}/{key}"), frame.clone())
             .wait()
             .expect("put");
     }
+    // and a stop for host b's agent that the supervisor did not seal
+    injector
+        .put(format!("{root}/agent/b/stop"), "stop")
+        .wait()
+        .expect("put");
     let (s, lines) = completed(sup, progress);
 
-    // every garbage frame was dropped and counted where it landed (a far-future tick
-    // too, which would have made every genuine frame look stale) …
-    assert_eq!(host(&s, "a")["rejected_frames"], to_a.len(), "{s:#}");
-    // … a genuine-looking replay of tick 1 only as stale …
+    // every garbage, forged and far-ahead frame was dropped and counted where it landed
+    // (a far-future tick too, which would have made every genuine frame look stale) …
+    let at_a = to_a.len() + forged_to_a.len() + ahead_to_a.len();
+    let at_b = to_b.len() + forged_to_b.len() + ahead_to_b.len();
+    assert_eq!(host(&s, "a")["rejected_frames"], at_a, "{s:#}");
+    // … a genuine replay only as stale …
     assert_eq!(host(&s, "a")["stale_frames"], 1, "{s:#}");
-    assert_eq!(host(&s, "b")["rejected_frames"], to_b.len(), "{s:#}");
-    assert!(
-        lines
-            .iter()
-            .any(|l| l.contains("dropped frame") && l.contains("peer/3")),
-        "{lines:?}"
-    );
-    // … and the run is exactly the in-process run, row for row, bit for bit
+    assert_eq!(host(&s, "b")["rejected_frames"], at_b, "{s:#}");
+    for (says, key) in [
+        ("dropped frame", "peer/3"),
+        ("not sealed by host b", "cmd/3"),
+        ("beyond this host's progress", "cmd/3"),
+    ] {
+        assert!(
+            lines.iter().any(|l| l.contains(says) && l.contains(key)),
+            "no {says:?} on {key}: {lines:?}"
+        );
+    }
+    // … robot 3 ran to the end (neither the forged STOP nor the forged agent stop
+    // ended it), and the run is exactly the in-process run, row for row, bit for bit
     assert_eq!(s["rejected_messages"], 0);
+    assert_eq!(s["ended"], "completed", "{s:#}");
+    for r in s["robots"].as_array().expect("robots") {
+        assert_eq!(r["alive_at_end"], true, "{s:#}");
+    }
     let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
     let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
     assert!(
@@ -467,6 +568,76 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
     drop(ns);
 }
 
+/// Scenario: lockstep across two hosts on loopback; host b's bridge is killed
+/// (SIGKILL) at a seeded tick, and its agent starts it again. Expected, every try: the
+/// run ends either byte-identical to the in-process run (exit 0) or with exit 1 —
+/// never "completed" with a different CSV. (FORMATION_KILL_TRIES tries; 3 by default.)
+#[test]
+fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
+    let dir = temp_dir("hosts-lockstep-kill");
+    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-lockstep-kill");
+    let reference = dir.join("in-process");
+    let until = ["--until-s", "8"];
+    let out = group_proc()
+        .args(["run", "--in-process", "--scenario"])
+        .arg(&file)
+        .args(until)
+        .arg("--out")
+        .arg(&reference)
+        .output()
+        .expect("in-process run");
+    assert!(out.status.success());
+    let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+    let tries: u64 = std::env::var("FORMATION_KILL_TRIES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let mut outcomes = Vec::new();
+    for n in 0..tries {
+        // a seeded tick in 100..700 of the run's 800
+        let at = 100 + (n * 2654435761 + 17) % 600;
+        let mut agent = agent(group_proc(), &g);
+        let across = dir.join(format!("across-{n}"));
+        let mut sup = group_proc()
+            .args(["run", "--json", "--progress", "lines", "--scenario"])
+            .arg(&file)
+            .args(until)
+            .arg("--out")
+            .arg(&across)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start the supervisor");
+        let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+        let reached = progress.wait_for_tick(at, Duration::from_secs(120));
+        let bridge = children_of(agent.0.id())
+            .into_iter()
+            .find(|(pid, _)| arg_of(*pid, "--run").is_some())
+            .expect("host b's bridge");
+        let run = arg_of(bridge.0, "--run").expect("--run");
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(bridge.0 as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        )
+        .expect("kill the bridge");
+        let output = finish(sup, Duration::from_secs(180));
+        let lines = progress.rest();
+        let code = output.status.code();
+        let same = std::fs::read(across.join("timeseries.csv")).ok() == Some(theirs.clone());
+        // exactly one of: identical and exit 0, or exit 1
+        match (code, same) {
+            (Some(0), true) => outcomes.push(format!("try {n} (tick {reached}): identical")),
+            (Some(1), _) => outcomes.push(format!("try {n} (tick {reached}): exit 1")),
+            _ => panic!(
+                "try {n}, bridge killed at tick {reached}: exit {code:?}, CSV identical: {same}: {lines:?}"
+            ),
+        }
+        assert_agent_exits(&mut agent);
+        assert_clean(&run);
+    }
+    eprintln!("{outcomes:?}");
+}
+
 #[test]
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");
@@ -561,6 +732,9 @@ fn launch_request(file: &Path, run: &str) -> serde_json::Value {
         wait: shared_types::transport::WaitStrategy::Block,
         spin_us: 0,
         realtime: false,
+        key: group_proc::hosts::seal::RunKey::generate()
+            .expect("key")
+            .to_hex(),
     })
     .expect("encode")
 }

@@ -651,9 +651,11 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     let placement = scenario.placement.as_ref().unwrap();
     for len in [38, 40] {
         let run = shared_types::services::RunPrefix::new(&"r".repeat(len)).unwrap();
+        let key = group_proc::hosts::seal::RunKey::generate().unwrap();
         let refused = group_proc::hosts::remote::Remote::launch(
             placement,
             &run,
+            &key,
             &toml,
             shared_types::transport::WaitStrategy::Block,
             30,

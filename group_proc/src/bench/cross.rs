@@ -309,6 +309,13 @@ fn idle_bridges(scenario: &Path, in_ns: &dyn Fn(usize) -> Command) -> Result<[f6
         .map(|k| shared_types::placement::try_host_prefix(&run, k))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| err(e.to_string()))?;
+    // the bridges read their run key next to the scenario
+    let key_file = scenario
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join(crate::hosts::seal::KEY_FILE);
+    let key = crate::hosts::seal::RunKey::generate().map_err(|e| err(e.to_string()))?;
+    std::fs::write(&key_file, key.to_hex()).map_err(|e| err(e.to_string()))?;
     let mut bridges = Vec::new();
     for (k, (prefix, name)) in prefixes.iter().zip(["a", "b"]).enumerate() {
         let child = in_ns(k)

@@ -25,6 +25,7 @@
 //! the token's deletion once the lease runs out, and as its return once Zenoh has
 //! reconnected by itself.
 
+use crate::hosts::seal;
 use shared_types::child::RunContext;
 use shared_types::messages::{
     BridgeHostStatus, BridgeStatus, ControlMessage, PeerMessage, PlantState, RobotTelemetry,
@@ -39,6 +40,7 @@ use shared_types::transport::{
 };
 use shared_types::wire;
 use std::fmt::Debug;
+use std::os::unix::fs::OpenOptionsExt;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -104,6 +106,24 @@ impl Route {
             Route::Control => (services::control(prefix), Qos::CONTROL),
             Route::Ready(_) => return None,
         })
+    }
+
+    /// The host of `placement` whose frames on this route are taken: the plant's
+    /// (the first) for states and control, robot i's for everything robot i sends.
+    pub fn owner(&self, placement: &Placement) -> usize {
+        match *self {
+            Route::State(_) | Route::Control => 0,
+            Route::Cmd(i) | Route::Peer(i) | Route::Telemetry(i) | Route::Ready(i) => {
+                placement.host_of(i).unwrap_or(0)
+            }
+        }
+    }
+
+    /// How many ticks a frame of this route may lead the newest state tick its
+    /// receiver knows (in lockstep the state of tick k + 1 follows the commands of k;
+    /// everything else a robot sends answers a state it has).
+    fn lead(&self) -> u64 {
+        u64::from(matches!(self, Route::State(_)))
     }
 
     /// The robot the route belongs to (0: control).
@@ -184,10 +204,111 @@ struct Counters {
     frames_out: AtomicU64,
     rejected: AtomicU64,
     stale: AtomicU64,
+    /// Lockstep: frames known lost in flight (a gap in a route's ticks, or a
+    /// predecessor that died holding frames). Once it is not 0 nothing more goes in.
+    lost: AtomicU64,
 }
+
+/// In a run folder: the bridge of this host has forwarded frames. A bridge started
+/// again that finds it cannot know what its predecessor held when it died.
+const FORWARDED_MARK: &str = "bridge-forwarded";
 
 /// Per robot: the tick and time (ns) of the last state sent to it, for the cycle.
 type SentStates = Arc<Mutex<Vec<(u64, u64)>>>;
+
+/// The newest state tick this host knows the run has reached — the plant's host: the
+/// newest state it sent out; another host: the newest state it took in, or command its
+/// robots sent — and when it moved. A receiver's own progress: a frame whose tick is
+/// far beyond it is refused, whatever the network says.
+#[derive(Debug)]
+struct Progress {
+    newest: AtomicU64,
+    at_ns: AtomicU64,
+}
+
+impl Progress {
+    const NONE: u64 = u64::MAX;
+
+    fn new() -> Self {
+        Self {
+            newest: AtomicU64::new(Self::NONE),
+            at_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Tick `tick` was reached here.
+    fn saw(&self, tick: u64) {
+        let mut cur = self.newest.load(Ordering::SeqCst);
+        while cur == Self::NONE || cur < tick {
+            match self
+                .newest
+                .compare_exchange(cur, tick, Ordering::SeqCst, Ordering::SeqCst)
+            {
+                Ok(_) => {
+                    self.at_ns
+                        .store(transport::monotonic_ns(), Ordering::SeqCst);
+                    return;
+                }
+                Err(c) => cur = c,
+            }
+        }
+    }
+
+    /// The newest tick and when it was reached (ns), if any.
+    fn get(&self) -> Option<(u64, u64)> {
+        let n = self.newest.load(Ordering::SeqCst);
+        (n != Self::NONE).then(|| (n, self.at_ns.load(Ordering::SeqCst)))
+    }
+}
+
+/// How far ahead of its receiver's progress a frame's tick may be.
+#[derive(Debug, Clone, Copy)]
+struct Window {
+    /// The newest state tick known here (None: none yet; a bridge started again
+    /// mid-run knows nothing until the next one).
+    newest: Option<u64>,
+    /// Ticks the run may have gone on since (real time: the wall clock since the newest
+    /// moved, in ticks; lockstep: 0 — nothing moves without this host).
+    since: u64,
+    /// Reordering between routes (a neighbour's peer message of tick k may overtake
+    /// the state of k), and jitter in real time.
+    slack: u64,
+}
+
+/// Slack of the progress window in lockstep, ticks.
+const LOCKSTEP_SLACK: u64 = 2;
+/// … in real time, ticks (on top of the wall clock's).
+const REALTIME_SLACK: u64 = 10;
+
+impl Window {
+    fn of(progress: &Progress, realtime: bool, dt_s: f64, now: u64) -> Self {
+        let newest = progress.get();
+        let since = match newest {
+            Some((_, at)) if realtime && dt_s > 0.0 => {
+                (now.saturating_sub(at) as f64 / (dt_s * 1e9)).ceil() as u64
+            }
+            _ => 0,
+        };
+        Self {
+            newest: newest.map(|(n, _)| n),
+            since,
+            slack: if realtime {
+                REALTIME_SLACK
+            } else {
+                LOCKSTEP_SLACK
+            },
+        }
+    }
+
+    /// The largest tick a frame of a route with lead `lead` may carry now.
+    fn bound(&self, lead: u64) -> Option<u64> {
+        self.newest.map(|n| {
+            n.saturating_add(lead)
+                .saturating_add(self.since)
+                .saturating_add(self.slack)
+        })
+    }
+}
 
 /// What the Zenoh callbacks hand to the `in` thread.
 enum Inbound {
@@ -315,6 +436,18 @@ pub fn run(
 ) -> Result<shared_types::child::Outcome, BridgeError> {
     let (placement, host) = this_host(scenario, ctx, run)?;
     let plan = Plan::new(scenario, &placement, host);
+    // every host's key: frames are taken only as sealed by their route's owner
+    let run_key = ctx
+        .run_dir
+        .as_deref()
+        .ok_or_else(|| BridgeError::Placement("the bridge has no run folder".into()))
+        .and_then(|dir| seal::RunKey::read(dir).map_err(BridgeError::Placement))?;
+    let host_keys: Vec<seal::HostKey> = placement
+        .hosts
+        .iter()
+        .map(|h| run_key.host(&h.name))
+        .collect();
+    drop(run_key);
     let me = &placement.hosts[host];
     // every host listens on its own endpoint and connects to the hosts listed before it
     let connect: Vec<String> = placement.hosts[..host]
@@ -330,9 +463,26 @@ pub fn run(
     let t = Transport::join(&ctx.prefix, "bridge", true)?;
     // a bridge that was killed and started again finds its old ports here
     t.cleanup_dead_nodes();
-    let counters = Arc::new(Counters::default());
     let stop = AtomicBool::new(false);
     let resend = AtomicBool::new(false);
+    let counters = Arc::new(Counters::default());
+    let progress = Progress::new();
+    let fresh_start = Mutex::new(Vec::new());
+    let mark_path = ctx.run_dir.as_deref().map(|d| d.join(FORWARDED_MARK));
+    let inherited = mark_path.as_deref().is_some_and(|p| p.exists());
+    let mark = Mark {
+        path: mark_path,
+        done: AtomicBool::new(inherited),
+    };
+    if inherited && !ctx.realtime {
+        // its predecessor died with frames on their way in or out that nobody else
+        // holds: the run can no longer be the run on one host
+        counters.lost.store(1, Ordering::SeqCst);
+        tracing::error!(
+            "bridge of host {}: started again after its predecessor had forwarded frames; what it held is lost, so this lockstep run cannot stay equal to the run on one host and is stopped here",
+            me.name
+        );
+    }
     let sent: SentStates = Arc::new(Mutex::new(vec![
         (u64::MAX, 0);
         shared_types::MAX_ROBOTS + 1
@@ -348,6 +498,11 @@ pub fn run(
         sent: &sent,
         stop: &stop,
         resend: &resend,
+        keys: &host_keys,
+        progress: &progress,
+        realtime: ctx.realtime,
+        fresh_start: &fresh_start,
+        mark: &mark,
     };
     let listening = Listening::declare(&link)?;
     let token = crate::hosts::net::token(&session, keys::alive(run, &me.name))?;
@@ -492,12 +647,50 @@ struct Link<'a> {
     stop: &'a AtomicBool,
     /// Set when a host came back: the last frames go again.
     resend: &'a AtomicBool,
+    /// Every host's key, by placement index.
+    keys: &'a [seal::HostKey],
+    /// The newest state tick this host knows.
+    progress: &'a Progress,
+    /// Real-time mode.
+    realtime: bool,
+    /// Robots whose routes start afresh (they died, or came back): a gap in their
+    /// ticks is no loss. Set by the control messages either thread sees.
+    fresh_start: &'a Mutex<Vec<u32>>,
+    /// Where [`FORWARDED_MARK`] goes, and whether it is there.
+    mark: &'a Mark,
+}
+
+/// [`FORWARDED_MARK`] of this bridge's run folder.
+struct Mark {
+    path: Option<std::path::PathBuf>,
+    done: AtomicBool,
+}
+
+impl Mark {
+    /// Leaves the mark, once.
+    fn set(&self) {
+        if !self.done.swap(true, Ordering::SeqCst) {
+            if let Some(p) = &self.path {
+                let _ = std::fs::OpenOptions::new()
+                    .write(true)
+                    .create(true)
+                    .truncate(false)
+                    .custom_flags(libc::O_NOFOLLOW)
+                    .open(p);
+            }
+        }
+    }
 }
 
 impl Link<'_> {
     /// The run's QoS of peer messages.
     fn peer_qos(&self) -> Qos {
         Qos::peer(self.scenario.max_neighbours())
+    }
+
+    /// This host's key.
+    fn own_key(&self) -> &seal::HostKey {
+        &self.keys[self.plan.host]
     }
 }
 
@@ -506,6 +699,8 @@ struct OutRoute {
     route: Route,
     port: RoutePort<Taking>,
     zenoh: zenoh::pubsub::Publisher<'static>,
+    /// The route's Zenoh key (what the seal covers).
+    key: String,
 }
 
 impl OutRoute {
@@ -520,21 +715,30 @@ impl OutRoute {
         &self,
         now: u64,
         ids: &[usize],
-        sent: &SentStates,
+        link: &Link<'_>,
         mut frame: impl FnMut(Vec<u8>),
     ) -> Result<(), IpcError> {
         let id = self.route.robot();
+        let progress = link.progress;
         match &self.port {
             RoutePort::State(s) => s.drain(|p| {
-                if let Ok(mut sent) = sent.lock() {
+                if let Ok(mut sent) = link.sent.lock() {
                     sent[id as usize] = (p.tick, now);
                 }
+                progress.saw(p.tick);
                 frame(wire::encode(&p, id, now));
             })?,
-            RoutePort::Cmd(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            RoutePort::Cmd(s) => s.drain(|p| {
+                // a robot here answered the state of this tick
+                progress.saw(p.tick);
+                frame(wire::encode(&p, id, now))
+            })?,
             RoutePort::Peer(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
             RoutePort::Telemetry(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
-            RoutePort::Control(s) => s.drain(|p| frame(wire::encode(&p, 0, now)))?,
+            RoutePort::Control(s) => s.drain(|p| {
+                note_fresh_start(link, &p);
+                frame(wire::encode(&p, 0, now))
+            })?,
             RoutePort::Ready => {
                 if ids.contains(&event_ids::ready(id)) {
                     frame(wire::encode_empty(wire::Kind::Ready, id, now));
@@ -543,6 +747,19 @@ impl OutRoute {
             }
         };
         Ok(())
+    }
+}
+
+/// A robot that died or came back starts its routes afresh.
+fn note_fresh_start(link: &Link<'_>, m: &ControlMessage) {
+    use shared_types::messages::ControlKind;
+    if matches!(
+        m.kind(),
+        Ok(ControlKind::RobotGone) | Ok(ControlKind::RobotBack)
+    ) {
+        if let Ok(mut v) = link.fresh_start.lock() {
+            v.push(m.robot);
+        }
     }
 }
 
@@ -569,6 +786,7 @@ impl Outbound {
                 route,
                 port: RoutePort::open(route, t, &ctx.prefix, link.peer_qos())?,
                 zenoh: publisher(link.session, route.key(link.run), lossless)?,
+                key: route.key(link.run),
             });
         }
         let states_go_out = link
@@ -588,8 +806,9 @@ impl Outbound {
     }
 
     /// Takes every pending notification and what they announce: the frames to send,
-    /// by route, states and commands last.
-    fn collect(&self, sent: &SentStates) -> Result<Vec<(usize, Vec<u8>)>, IpcError> {
+    /// sealed with this host's key, by route, states and commands last.
+    fn collect(&self, link: &Link<'_>) -> Result<Vec<(usize, Vec<u8>)>, IpcError> {
+        let own = link.own_key();
         let mut ids = Vec::new();
         self.cmd_event.take_ids(|id| ids.push(id))?;
         if let Some(l) = &self.tick_event {
@@ -605,7 +824,9 @@ impl Outbound {
             .enumerate()
             .filter(|(_, r)| r.goes_last())
         {
-            r.take(now, &ids, sent, |bytes| late.push((k, bytes)))?;
+            r.take(now, &ids, link, |bytes| {
+                late.push((k, own.seal(&r.key, bytes)))
+            })?;
         }
         let mut frames = Vec::new();
         for (k, r) in self
@@ -614,7 +835,9 @@ impl Outbound {
             .enumerate()
             .filter(|(_, r)| !r.goes_last())
         {
-            r.take(now, &ids, sent, |bytes| frames.push((k, bytes)))?;
+            r.take(now, &ids, link, |bytes| {
+                frames.push((k, own.seal(&r.key, bytes)))
+            })?;
         }
         frames.append(&mut late);
         Ok(frames)
@@ -687,7 +910,10 @@ fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(),
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)
                 .map_err(|e| waitset_error(format!("{e:?}")))?;
         }
-        let frames = out.collect(link.sent)?;
+        let frames = out.collect(link)?;
+        if !frames.is_empty() {
+            link.mark.set();
+        }
         let resend = link.resend.swap(false, Ordering::SeqCst);
         out.send(frames, resend, &mut last_sent, link.counters);
         if stopping {
@@ -771,8 +997,14 @@ impl Report {
         let mut changed = false;
         while let Ok(event) = events.try_recv() {
             match event {
-                Inbound::Stats(k, bytes) => match wire::decode::<BridgeHostStatus>(&bytes, 0) {
-                    Ok((_, s)) if k != me => {
+                Inbound::Stats(k, bytes) => match link.keys[k]
+                    .open(
+                        &keys::stats(link.run, &link.placement.hosts[k].name),
+                        &bytes,
+                    )
+                    .map(|b| wire::decode::<BridgeHostStatus>(b, 0))
+                {
+                    Some(Ok((_, s))) if k != me => {
                         let h = &mut self.hosts[k];
                         *h = BridgeHostStatus {
                             up: h.up,
@@ -840,7 +1072,10 @@ impl Report {
             })?;
         }
         if let Some(z) = &self.stats {
-            let _ = z.put(wire::encode(&own, 0, 0)).wait();
+            let key = keys::stats(link.run, &link.placement.hosts[link.plan.host].name);
+            let _ = z
+                .put(link.own_key().seal(&key, wire::encode(&own, 0, 0)))
+                .wait();
         }
         Ok(())
     }
@@ -851,6 +1086,10 @@ struct InRoute {
     route: Route,
     port: RoutePort<Giving>,
     last_tick: Option<u64>,
+    /// The route's Zenoh key (what the seal covers).
+    key: String,
+    /// The host whose seal the route's frames must carry ([`Route::owner`]).
+    owner: usize,
 }
 
 /// The `in` thread's side: its routes, the events it wakes receivers with, its report.
@@ -862,6 +1101,8 @@ struct InboundSide<'a> {
     /// The plant waits on it for commands, ready calls and control.
     cmd_event: Notify,
     report: Report,
+    /// Frames dropped so far, by [`Delivery::class`].
+    said: [u64; 3],
 }
 
 impl<'a> InboundSide<'a> {
@@ -872,6 +1113,8 @@ impl<'a> InboundSide<'a> {
                 route,
                 port: RoutePort::open(route, t, link.prefix, link.peer_qos())?,
                 last_tick: None,
+                key: route.key(link.run),
+                owner: route.owner(link.placement),
             });
         }
         Ok(Self {
@@ -880,6 +1123,7 @@ impl<'a> InboundSide<'a> {
             tick: t.notifier(&services::tick_event(link.prefix))?,
             cmd_event: t.notifier(&services::cmd_event(link.prefix))?,
             report: Report::open(link, t)?,
+            said: [0; 3],
         })
     }
 
@@ -922,34 +1166,80 @@ impl<'a> InboundSide<'a> {
 
     /// Delivers one frame of inbound route `k` and counts it: in, stale or rejected
     /// (the first few rejections, then one in a thousand, are said on stderr: a flood
-    /// stays readable).
-    fn take_frame(&mut self, k: usize, bytes: &[u8]) -> Result<(), IpcError> {
+    /// stays readable). A frame is taken only as sealed by the route's owner, and
+    /// with a tick within this host's progress window.
+    fn take_frame(&mut self, k: usize, sealed: &[u8]) -> Result<(), IpcError> {
         let counters = self.link.counters;
+        if let Ok(mut robots) = self.link.fresh_start.lock() {
+            for id in robots.drain(..) {
+                for r in self.routes.iter_mut().filter(|r| r.route.robot() == id) {
+                    r.last_tick = None;
+                }
+            }
+        }
+        if counters.lost.load(Ordering::SeqCst) > 0 {
+            // lockstep after a loss: nothing more goes in (the run stalls and ends
+            // with exit 1 rather than go on different from the run on one host)
+            counters.stale.fetch_add(1, Ordering::Relaxed);
+            return Ok(());
+        }
         let r = &mut self.routes[k];
+        let now = transport::monotonic_ns();
         let mut d = Delivering {
             tick: &self.tick,
             cmd_event: &self.cmd_event,
-            now: transport::monotonic_ns(),
+            now,
             oneway: &mut self.report.oneway,
             cycle: &mut self.report.cycle,
             sent: self.link.sent,
             ticks: self.link.scenario.ticks(),
+            window: Window::of(
+                self.link.progress,
+                self.link.realtime,
+                self.link.scenario.dt_s,
+                now,
+            ),
+            progress: self.link.progress,
+            lockstep: !self.link.realtime,
         };
-        match r.port.deliver(r.route, &mut r.last_tick, bytes, &mut d) {
-            Ok(true) => counters.frames_in.fetch_add(1, Ordering::Relaxed),
+        let delivered = match self.link.keys[r.owner].open(&r.key, sealed) {
+            Some(bytes) => r.port.deliver(r.route, &mut r.last_tick, bytes, &mut d),
+            None => Err(Delivery::Forged(
+                self.link.placement.hosts[r.owner].name.clone(),
+            )),
+        };
+        if let Some(m) = matches!(r.route, Route::Control)
+            .then(|| self.link.keys[r.owner].open(&r.key, sealed))
+            .flatten()
+            .and_then(|b| wire::decode::<ControlMessage>(b, 0).ok())
+        {
+            note_fresh_start(self.link, &m.1);
+        }
+        match delivered {
+            Ok(true) => {
+                self.link.mark.set();
+                counters.frames_in.fetch_add(1, Ordering::Relaxed)
+            }
+            Err(Delivery::Lost { from, to }) => {
+                counters.lost.fetch_add(to - from + 1, Ordering::SeqCst);
+                tracing::error!(
+                    "{}: ticks {from}..={to} never came (lost in flight); this lockstep run cannot stay equal to the run on one host and is stopped here",
+                    r.key
+                );
+                0
+            }
             Ok(false) => counters.stale.fetch_add(1, Ordering::Relaxed),
-            Err(Delivery::Rejected(why)) => {
+            Err(Delivery::Ipc(e)) => return Err(e),
+            Err(why) => {
                 let n = counters.rejected.fetch_add(1, Ordering::Relaxed);
-                if n < 5 || n.is_multiple_of(1000) {
-                    tracing::warn!(
-                        "dropped frame {} on {}: {why}",
-                        n + 1,
-                        r.route.key(self.link.run)
-                    );
+                // each reason its own few lines: a flood of one hides no other
+                let seen = &mut self.said[why.class()];
+                *seen += 1;
+                if *seen <= 5 || seen.is_multiple_of(1000) {
+                    tracing::warn!("dropped frame {} on {}: {why}", n + 1, r.key);
                 }
                 n
             }
-            Err(Delivery::Ipc(e)) => return Err(e),
         };
         Ok(())
     }
@@ -970,9 +1260,45 @@ fn inbound_loop(
     result
 }
 
+/// Why a frame was not delivered.
+#[derive(Debug, thiserror::Error)]
 enum Delivery {
+    /// Invalid ([`wire`]'s checks).
+    #[error("{0}")]
     Rejected(wire::Reject),
+    /// Not sealed by its route's owner, host `String`.
+    #[error("not sealed by host {0}, which owns this route (forged, or of another run)")]
+    Forged(String),
+    /// Lockstep: the ticks `from..=to` of its route never came.
+    #[error("ticks {from}..={to} lost")]
+    Lost {
+        /// The first missing tick.
+        from: u64,
+        /// The last.
+        to: u64,
+    },
+    /// Its tick is beyond this host's progress window.
+    #[error("tick {tick} is beyond this host's progress (at most {bound} now)")]
+    Ahead {
+        /// The frame's tick.
+        tick: u64,
+        /// The largest tick taken now.
+        bound: u64,
+    },
+    /// iceoryx2 failed.
+    #[error(transparent)]
     Ipc(IpcError),
+}
+
+impl Delivery {
+    /// 0: invalid, 1: forged, 2: ahead (and iceoryx2's, which are not counted).
+    fn class(&self) -> usize {
+        match self {
+            Delivery::Rejected(_) | Delivery::Ipc(_) | Delivery::Lost { .. } => 0,
+            Delivery::Forged(_) => 1,
+            Delivery::Ahead { .. } => 2,
+        }
+    }
 }
 
 impl From<IpcError> for Delivery {
@@ -998,6 +1324,13 @@ struct Delivering<'a> {
     sent: &'a SentStates,
     /// The run's length: a frame for a tick past it is refused.
     ticks: u64,
+    /// How far this host's progress is: a frame for a tick beyond it is refused.
+    window: Window,
+    /// The states taken in move it.
+    progress: &'a Progress,
+    /// Lockstep: every route of a running robot carries every tick, so a tick skipped
+    /// is a frame lost.
+    lockstep: bool,
 }
 
 impl Delivering<'_> {
@@ -1005,12 +1338,27 @@ impl Delivering<'_> {
     /// it is the newest). A tick outside the run is refused (one forged frame with a
     /// huge tick would otherwise make every genuine one look stale); a tick the route
     /// already forwarded (a duplicate, or overtaken) is not news.
-    fn fresh(&self, last: &mut Option<u64>, k: u64) -> Result<bool, Delivery> {
+    fn fresh(&self, route: Route, last: &mut Option<u64>, k: u64) -> Result<bool, Delivery> {
         if k >= self.ticks {
             return Err(Delivery::Rejected(wire::Reject::Field("tick")));
         }
+        // nor a tick far ahead of this host's own progress: a frame for a future tick
+        // would be taken for the robot's last, or make the genuine ones look stale
+        if let Some(bound) = self.window.bound(route.lead()) {
+            if k > bound {
+                return Err(Delivery::Ahead { tick: k, bound });
+            }
+        }
         if last.is_some_and(|l| k <= l) {
             return Ok(false);
+        }
+        if let Some(l) = *last {
+            if self.lockstep && k > l + 1 {
+                return Err(Delivery::Lost {
+                    from: l + 1,
+                    to: k - 1,
+                });
+            }
         }
         *last = Some(k);
         Ok(true)
@@ -1042,15 +1390,16 @@ impl RoutePort<Giving> {
         match self {
             RoutePort::State(p) => {
                 let (_, s) = wire::decode::<PlantState>(bytes, id)?;
-                if !d.fresh(last, s.tick)? {
+                if !d.fresh(route, last, s.tick)? {
                     return Ok(false);
                 }
+                d.progress.saw(s.tick);
                 p.send(s)?;
                 d.tick.notify(event_ids::TICK)?;
             }
             RoutePort::Cmd(p) => {
                 let (_, c) = wire::decode::<VelocityCommand>(bytes, id)?;
-                if !d.fresh(last, c.tick)? {
+                if !d.fresh(route, last, c.tick)? {
                     return Ok(false);
                 }
                 d.time_cycle(id, c.tick);
@@ -1059,7 +1408,7 @@ impl RoutePort<Giving> {
             }
             RoutePort::Peer(p) => {
                 let (h, m) = wire::decode::<PeerMessage>(bytes, id)?;
-                if !d.fresh(last, m.tick)? {
+                if !d.fresh(route, last, m.tick)? {
                     return Ok(false);
                 }
                 if h.sent_ns > 0 && d.now > h.sent_ns {
@@ -1069,7 +1418,7 @@ impl RoutePort<Giving> {
             }
             RoutePort::Telemetry(p) => {
                 let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;
-                if !d.fresh(last, m.tick)? {
+                if !d.fresh(route, last, m.tick)? {
                     return Ok(false);
                 }
                 p.send(m)?;
@@ -1142,6 +1491,47 @@ mod tests {
         assert!(!a.outbound.contains(&Route::Cmd(1)));
         assert!(a.outbound.contains(&Route::Peer(1)) && a.inbound.contains(&Route::Peer(3)));
         assert!(b.inbound.contains(&Route::Control));
+    }
+
+    #[test]
+    fn routes_are_owned_by_the_host_their_placement_gives_them() {
+        let s = lab_across_two_hosts();
+        let p = s.placement.clone().unwrap();
+        assert_eq!(Route::State(3).owner(&p), 0);
+        assert_eq!(Route::Control.owner(&p), 0);
+        for r in [
+            Route::Cmd(3),
+            Route::Peer(3),
+            Route::Telemetry(3),
+            Route::Ready(3),
+        ] {
+            assert_eq!(r.owner(&p), 1, "{r:?}");
+        }
+        assert_eq!(Route::Peer(1).owner(&p), 0);
+    }
+
+    #[test]
+    fn a_tick_far_beyond_the_receivers_progress_is_refused() {
+        let progress = Progress::new();
+        // nothing known yet (a bridge just started): only the run's length bounds
+        assert_eq!(Window::of(&progress, false, 0.01, 0).bound(1), None);
+        progress.saw(500);
+        progress.saw(499); // never backwards
+        let lockstep = Window::of(&progress, false, 0.01, u64::MAX / 2);
+        // lockstep: the next state, and a peer message overtaking its state, pass …
+        assert_eq!(lockstep.bound(Route::State(3).lead()), Some(503));
+        assert_eq!(lockstep.bound(Route::Cmd(3).lead()), Some(502));
+        // … however long the run has been waiting for this host
+        let at = progress.get().unwrap().1;
+        let later = Window::of(&progress, false, 0.01, at + 60_000_000_000);
+        assert_eq!(later.bound(0), Some(502));
+        // real time: the run goes on with the wall clock (3 s cut: 300 ticks more)
+        let cut = Window::of(&progress, true, 0.01, at + 3_000_000_000);
+        assert_eq!(cut.bound(1), Some(500 + 1 + 300 + REALTIME_SLACK));
+        assert_eq!(
+            Window::of(&progress, true, 0.01, at).bound(0),
+            Some(500 + REALTIME_SLACK)
+        );
     }
 
     #[test]

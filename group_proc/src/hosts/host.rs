@@ -13,6 +13,7 @@
 //! run).
 
 use crate::hosts::net::{self, AgentStatus, CheckedLaunch, LaunchRequest, NetError};
+use crate::hosts::seal;
 use crate::running::procs::{HostPart, Role, BRIDGE_RESTARTS};
 use crate::running::stale;
 use crate::running::supervisor::{sibling, SupervisorError};
@@ -56,6 +57,9 @@ pub struct AgentOptions {
     /// Where the agent's runs' bridge and robots write their logs (`--log-dir`).
     pub log_dir: Option<std::path::PathBuf>,
 }
+
+/// How many stops this agent ignored: not the supervisor's.
+static FORGED_STOPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 /// How many launch requests this agent has refused.
 static REFUSED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
@@ -146,11 +150,13 @@ fn serve_run(
     tracing::info!("run {} started: bridge and robots {:?}", p.run, p.robots);
     let watch = SupervisorWatch::open(session, &p, opts)?;
     let status_key = keys::agent_status(&p.run, &opts.name);
-    net::put_json(session, &status_key, &AgentStatus::Started)?;
+    // what the agent tells the supervisor is sealed with this host's key
+    let own = p.key.host(&opts.name);
+    seal::put_json(session, &status_key, &own, &AgentStatus::Started)?;
     let mut bridge_restarts = 0;
     let interrupted = loop {
         answer_while_busy(queryable, &p, opts);
-        report_ended_robots(session, &status_key, &mut local);
+        report_ended_robots(session, &status_key, &own, &mut local);
         if !local.table.has_robots() {
             break false;
         }
@@ -170,7 +176,7 @@ fn serve_run(
         }
     };
     drop(local);
-    let _ = net::put_json(session, &status_key, &AgentStatus::Done);
+    let _ = seal::put_json(session, &status_key, &own, &AgentStatus::Done);
     tracing::info!("run {} ended", p.run);
     Ok(if interrupted {
         Served::Interrupted
@@ -201,6 +207,10 @@ fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorE
     let run_dir = stale::RunDir::create(&dir).map_err(io)?;
     let file = run_dir
         .write_new("scenario.toml", p.request.scenario.as_bytes())
+        .map_err(io)?;
+    // the bridge seals and checks frames with it (0600, like the folder: the agent's)
+    run_dir
+        .write_new(crate::hosts::seal::KEY_FILE, p.key.to_hex().as_bytes())
         .map_err(io)?;
     let common = shared_types::child::ChildArgs {
         scenario: file.clone(),
@@ -249,7 +259,12 @@ fn answer_while_busy(
 }
 
 /// Tells the supervisor of every robot process that ended, and forgets it.
-fn report_ended_robots(session: &zenoh::Session, status_key: &str, local: &mut HostPart) {
+fn report_ended_robots(
+    session: &zenoh::Session,
+    status_key: &str,
+    own: &seal::HostKey,
+    local: &mut HostPart,
+) {
     for (id, status) in local.table.ended_robots() {
         local.table.remove(Role::Robot(id));
         // 0: ran to the end; 3: stopped when asked
@@ -257,9 +272,10 @@ fn report_ended_robots(session: &zenoh::Session, status_key: &str, local: &mut H
         if !success {
             tracing::warn!("robot_proc {id} died ({status})");
         }
-        let _ = net::put_json(
+        let _ = seal::put_json(
             session,
             status_key,
+            own,
             &AgentStatus::RobotExited {
                 robot: id,
                 success,
@@ -289,8 +305,19 @@ impl SupervisorWatch {
     ) -> Result<Self, AgentError> {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
-        let stop_sub = net::subscribe(session, keys::agent_stop(&p.run, &opts.name), move |_| {
-            flag.store(true, Ordering::SeqCst)
+        // only the supervisor's stop counts: sealed with its host's key on this key
+        let supervisor = p.key.host(&p.supervisor_host);
+        let stop_key = keys::agent_stop(&p.run, &opts.name);
+        let on = stop_key.clone();
+        let stop_sub = net::subscribe(session, stop_key, move |b| {
+            if supervisor.open(&on, &b).is_some() {
+                flag.store(true, Ordering::SeqCst);
+            } else {
+                let n = FORGED_STOPS.fetch_add(1, Ordering::SeqCst) + 1;
+                tracing::warn!(
+                    "ignored a stop on {on} not sealed by the supervisor ({n} so far): forged, or of another run"
+                );
+            }
         })?;
         // the token goes with the supervisor, but also with the link to it: only a token
         // gone for longer than the orphan timeout stops the run (a cut link may come

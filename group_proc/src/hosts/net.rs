@@ -105,6 +105,11 @@ pub struct LaunchRequest {
     pub spin_us: u64,
     /// Real-time mode.
     pub realtime: bool,
+    /// The run key, 64 hex digits ([`crate::hosts::seal`]): what the host's bridge
+    /// seals its frames with and checks the others' against (a request without one is
+    /// refused).
+    #[serde(default)]
+    pub key: String,
 }
 
 /// The longest launch request an agent reads, bytes (a scenario is a few KB).
@@ -153,6 +158,9 @@ pub enum LaunchRefusal {
     /// The scenario does not parse or validate, or gives this host no robots.
     #[error("scenario: {0}")]
     Scenario(String),
+    /// The run key is missing or malformed.
+    #[error("run key: {0}")]
+    Key(String),
 }
 
 impl LaunchRefusal {
@@ -176,6 +184,10 @@ pub struct CheckedLaunch {
     pub prefix: shared_types::services::RunPrefix,
     /// The robots this host runs (its own in the scenario's `[placement]`, no other).
     pub robots: Vec<u32>,
+    /// The run key.
+    pub key: crate::hosts::seal::RunKey,
+    /// The supervisor's host (the placement's first): its key seals the stop.
+    pub supervisor_host: String,
 }
 
 impl LaunchRequest {
@@ -183,7 +195,7 @@ impl LaunchRequest {
     /// `cores` cores: its size, its run name (a valid prefix with every host's suffix),
     /// its host, its spin budget, its wait strategy against the host's cores, its
     /// scenario (parsed and validated, with this host in its `[placement]` after the
-    /// first and robots of its own).
+    /// first and robots of its own), its run key.
     pub fn check(bytes: &[u8], me: &str, cores: usize) -> Result<CheckedLaunch, LaunchRefusal> {
         use shared_types::placement::{try_host_prefix, MAX_RUN_LEN};
         use shared_types::services::RunPrefix;
@@ -237,11 +249,14 @@ impl LaunchRequest {
             });
         }
         let prefix = try_host_prefix(&run, index).map_err(|e| LaunchRefusal::run_name(name, e))?;
+        let key = crate::hosts::seal::RunKey::from_hex(&request.key).map_err(LaunchRefusal::Key)?;
         Ok(CheckedLaunch {
             request,
             run,
             prefix,
             robots,
+            key,
+            supervisor_host: placement.first().name.clone(),
         })
     }
 }

@@ -7,6 +7,7 @@
 //! robot outlives its supervisor on any host by more than that.
 
 use crate::hosts::net::{self, AgentStatus, LaunchRequest, NetError};
+use crate::hosts::seal;
 use shared_types::placement::Placement;
 use shared_types::services::{keys, RunPrefix};
 use std::sync::mpsc;
@@ -35,6 +36,8 @@ pub enum RemoteError {
 struct RemoteHost {
     name: String,
     done: bool,
+    /// Its key: what its agent says is sealed with it.
+    key: seal::HostKey,
 }
 
 /// The other hosts of a run, as the supervisor sees them.
@@ -45,18 +48,25 @@ pub struct Remote {
     rx: mpsc::Receiver<(usize, Vec<u8>)>,
     run: RunPrefix,
     hosts: Vec<RemoteHost>,
+    /// The supervisor's host's key: it seals the stops.
+    own: seal::HostKey,
+    /// Agent statuses ignored: not sealed by their host.
+    forged: u64,
 }
 
 impl Remote {
-    /// Asks every host but the first to start its part of run `run`.
+    /// Asks every host but the first to start its part of run `run`, whose frames are
+    /// sealed with `key`.
     pub fn launch(
         placement: &Placement,
         run: &RunPrefix,
+        key: &seal::RunKey,
         scenario_toml: &str,
         wait: shared_types::transport::WaitStrategy,
         spin_us: u64,
         realtime: bool,
     ) -> Result<Remote, RemoteError> {
+        let own = key.host(&placement.first().name);
         let agents: Vec<String> = placement.hosts[1..]
             .iter()
             .filter_map(|h| h.agent.clone())
@@ -68,13 +78,14 @@ impl Remote {
         let mut hosts = Vec::new();
         for (k, h) in placement.hosts.iter().enumerate().skip(1) {
             let tx = tx.clone();
-            let key = keys::agent_status(run, &h.name);
-            status.push(net::subscribe(&session, key, move |b| {
+            let status_key = keys::agent_status(run, &h.name);
+            status.push(net::subscribe(&session, status_key, move |b| {
                 let _ = tx.send((k - 1, b));
             })?);
             hosts.push(RemoteHost {
                 name: h.name.clone(),
                 done: false,
+                key: key.host(&h.name),
             });
         }
         for h in &placement.hosts[1..] {
@@ -85,14 +96,14 @@ impl Remote {
                 wait,
                 spin_us,
                 realtime,
+                key: key.to_hex(),
             };
             if let Err(e) = ask(&session, h, &request) {
                 // the hosts already started stop at once rather than after their orphan
                 // timeout
                 for started in placement.hosts[1..].iter().take_while(|x| x.name != h.name) {
-                    let _ = session
-                        .put(keys::agent_stop(run, &started.name), "stop")
-                        .wait();
+                    let stop = keys::agent_stop(run, &started.name);
+                    let _ = seal::put(&session, &stop, &own, b"stop".to_vec());
                 }
                 return Err(e);
             }
@@ -104,6 +115,8 @@ impl Remote {
             rx,
             run: run.clone(),
             hosts,
+            own,
+            forged: 0,
         })
     }
 
@@ -111,7 +124,17 @@ impl Remote {
     pub fn poll(&mut self) -> Vec<(String, AgentStatus)> {
         let mut out = Vec::new();
         while let Ok((k, bytes)) = self.rx.try_recv() {
-            let Ok(status) = serde_json::from_slice::<AgentStatus>(&bytes) else {
+            let key = keys::agent_status(&self.run, &self.hosts[k].name);
+            let Some(json) = self.hosts[k].key.open(&key, &bytes) else {
+                self.forged += 1;
+                tracing::warn!(
+                    "ignored a status on {key} not sealed by host {}'s agent ({} so far): forged, or of another run",
+                    self.hosts[k].name,
+                    self.forged
+                );
+                continue;
+            };
+            let Ok(status) = serde_json::from_slice::<AgentStatus>(json) else {
                 continue;
             };
             if status == AgentStatus::Done {
@@ -130,10 +153,8 @@ impl Remote {
     /// Asks every agent to stop the run's processes.
     pub fn stop(&self) {
         for h in &self.hosts {
-            let _ = self
-                .session
-                .put(keys::agent_stop(&self.run, &h.name), "stop")
-                .wait();
+            let stop = keys::agent_stop(&self.run, &h.name);
+            let _ = seal::put(&self.session, &stop, &self.own, b"stop".to_vec());
         }
     }
 }

@@ -23,6 +23,7 @@
 //! dead plant ends the run: what was recorded is kept, and the exit code says so. A run
 //! that makes no progress for the stall timeout says what the plant waits for.
 
+use crate::hosts::seal::RunKey;
 use crate::reporting::metrics::EventKind;
 use crate::running::node::{DrainError, SupervisorNode};
 use crate::running::procs::{
@@ -236,14 +237,17 @@ pub fn run_processes(
         Some(_) => shared_types::placement::try_host_prefix(&run_prefix, 0)?,
         None => run_prefix.clone(),
     };
-    let (mut run, common) = run_folder(scenario, opts, &prefix)?;
+    let (mut run, common, key) = run_folder(scenario, opts, &prefix)?;
     let node = SupervisorNode::open(
         &prefix,
         &scenario.robot_ids(),
         scenario.max_neighbours(),
         scenario.placement.is_some(),
     )?;
-    let mut remote = start_other_hosts(&mut run, scenario, opts, &common, &run_prefix)?;
+    let mut remote = match &key {
+        Some(key) => start_other_hosts(&mut run, scenario, opts, &common, &run_prefix, key)?,
+        None => None,
+    };
     run.table.spawn(Role::Plant, &plant_bin, common.clone())?;
     let here = |id: &u32| (scenario.placement.as_ref()).is_none_or(|p| p.host_of(*id) == Some(0));
     for id in scenario.robot_ids().into_iter().filter(here) {
@@ -289,19 +293,29 @@ pub fn run_processes(
 }
 
 /// Makes this host's private run folder, writes the resolved scenario into it (every
-/// child reads that file) and returns the table for the run's processes with the
-/// command line they share.
+/// child reads that file) and, across hosts, a fresh run key (the bridge's); returns
+/// the table for the run's processes with the command line they share, and the key.
 fn run_folder(
     scenario: &Scenario,
     opts: &ProcessOptions,
     prefix: &RunPrefix,
-) -> Result<(HostPart, Vec<String>), SupervisorError> {
+) -> Result<(HostPart, Vec<String>, Option<RunKey>), SupervisorError> {
     let dir = std::env::temp_dir().join(format!("formation-{prefix}"));
     let io = |path: &Path| {
         let path = path.display().to_string();
         move |source| SupervisorError::Io { path, source }
     };
     let run_dir = crate::running::stale::RunDir::create(&dir).map_err(io(&dir))?;
+    let key = match scenario.placement {
+        Some(_) => {
+            let key = RunKey::generate().map_err(io(Path::new("/dev/urandom")))?;
+            run_dir
+                .write_new(crate::hosts::seal::KEY_FILE, key.to_hex().as_bytes())
+                .map_err(io(&dir))?;
+            Some(key)
+        }
+        None => None,
+    };
     let run = HostPart::new(prefix.clone(), run_dir);
     let scenario_file = dir.join("scenario.toml");
     let common = shared_types::child::ChildArgs {
@@ -331,7 +345,7 @@ fn run_folder(
             .display(),
         transport::CONFIG_FILE
     );
-    Ok((run, common))
+    Ok((run, common, key))
 }
 
 /// Across hosts: this host's bridge first (the others connect to it), then the other
@@ -343,6 +357,7 @@ fn start_other_hosts(
     opts: &ProcessOptions,
     common: &[String],
     run_prefix: &RunPrefix,
+    key: &RunKey,
 ) -> Result<Option<crate::hosts::remote::Remote>, SupervisorError> {
     let Some(p) = &scenario.placement else {
         return Ok(None);
@@ -358,6 +373,7 @@ fn start_other_hosts(
     Ok(Some(crate::hosts::remote::Remote::launch(
         p,
         run_prefix,
+        key,
         &scenario.to_toml()?,
         opts.waiter.strategy,
         opts.waiter.spin.as_micros() as u64,
