@@ -638,6 +638,57 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     eprintln!("{outcomes:?}");
 }
 
+/// Scenario: real time across two hosts on loopback, every frame host b's bridge takes
+/// held back 15 ms (a slow link; `tc netem` is not everywhere), so robot 3's command
+/// misses every tick's deadline. Expected: its record (reference, start, clock, links)
+/// is in the rows all the same — the recorder waits for it rather than taking a row
+/// without robot 3's command for finished.
+#[test]
+fn a_remote_robots_record_is_kept_when_its_command_misses_the_tick() {
+    let dir = temp_dir("hosts-late-record");
+    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-late");
+    let mut slow = group_proc();
+    slow.env(group_proc::hosts::bridge::TEST_DELAY_ENV, "15");
+    let mut agent = agent(slow, &g);
+    let out = dir.join("out");
+    let sup = group_proc()
+        .args(["run", "--realtime", "--json", "--progress", "lines"])
+        .args(["--until-s", "8", "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let mut sup = sup;
+    let progress = Progress::new(sup.stderr.take().expect("stderr"));
+    let (s, _) = completed(sup, progress);
+    let text = std::fs::read_to_string(out.join("timeseries.csv")).expect("csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    };
+    let (x_ref3, x_ref1) = (col("x_ref3_m"), col("x_ref1_m"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let kept = |c: usize| rows.iter().filter(|r| !r[c].is_empty()).count();
+    // robot 1 (on the plant's host) as the yardstick: robot 3's rows as complete
+    assert!(rows.len() >= 700, "{} rows", rows.len());
+    assert!(
+        kept(x_ref3) * 100 >= kept(x_ref1) * 99,
+        "robot 3's record in {} rows, robot 1's in {} (of {}): {s:#}",
+        kept(x_ref3),
+        kept(x_ref1),
+        rows.len()
+    );
+    assert_agent_exits(&mut agent);
+    assert_clean(s["service_prefix"].as_str().expect("prefix"));
+}
+
 #[test]
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");

@@ -1103,6 +1103,27 @@ struct InboundSide<'a> {
     report: Report,
     /// Frames dropped so far, by [`Delivery::class`].
     said: [u64; 3],
+    /// Frames held back until they are due ([`TEST_DELAY_ENV`]; else none).
+    held: std::collections::VecDeque<(Instant, usize, Vec<u8>)>,
+    /// How long every frame is held back (tests only: zero).
+    delay: Duration,
+}
+
+/// Tests only: every frame this bridge takes from Zenoh is held back this many ms
+/// (at most 1000) before it goes in — a slow link where `tc netem` is not available.
+pub const TEST_DELAY_ENV: &str = "FORMATION_BRIDGE_TEST_DELAY_MS";
+
+/// The test-only delay of [`TEST_DELAY_ENV`] (zero when unset).
+fn test_delay() -> Result<Duration, BridgeError> {
+    match std::env::var(TEST_DELAY_ENV) {
+        Err(_) => Ok(Duration::ZERO),
+        Ok(v) => match v.trim().parse::<u64>() {
+            Ok(ms) if ms <= 1000 => Ok(Duration::from_millis(ms)),
+            _ => Err(BridgeError::Placement(format!(
+                "{TEST_DELAY_ENV}={v:?}: a number of milliseconds, at most 1000"
+            ))),
+        },
+    }
 }
 
 impl<'a> InboundSide<'a> {
@@ -1124,6 +1145,8 @@ impl<'a> InboundSide<'a> {
             cmd_event: t.notifier(&services::cmd_event(link.prefix))?,
             report: Report::open(link, t)?,
             said: [0; 3],
+            held: std::collections::VecDeque::new(),
+            delay: test_delay()?,
         })
     }
 
@@ -1138,22 +1161,37 @@ impl<'a> InboundSide<'a> {
             // on the way out: what is queued still goes in, and a last report follows
             let last = self.link.stop.load(Ordering::SeqCst);
             let changed = self.report.take_events(self.link, events);
+            let now = Instant::now();
             let wait = if last {
                 Duration::ZERO
             } else {
-                self.report.wait()
+                let due = self
+                    .held
+                    .front()
+                    .map(|(at, ..)| at.saturating_duration_since(now));
+                self.report.wait().min(due.unwrap_or(Duration::MAX))
             };
             let frame = match frames.recv_timeout(wait) {
                 Ok(Inbound::Frame(k, bytes)) => Some((k, bytes)),
                 Ok(_) | Err(mpsc::RecvTimeoutError::Timeout) => None,
                 Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
             };
-            if let Some((k, bytes)) = &frame {
-                self.take_frame(*k, bytes)?;
-                if last {
-                    // drain the queue before the last report
-                    continue;
+            let got = frame.is_some();
+            if let Some((k, bytes)) = frame {
+                self.held.push_back((Instant::now() + self.delay, k, bytes));
+            }
+            // (the test-only delay: what is due; without it, the frame just taken)
+            while let Some((at, ..)) = self.held.front() {
+                if !last && *at > Instant::now() {
+                    break;
                 }
+                if let Some((_, k, bytes)) = self.held.pop_front() {
+                    self.take_frame(k, &bytes)?;
+                }
+            }
+            if got && last {
+                // drain the queue before the last report
+                continue;
             }
             if changed || last || self.report.due() {
                 self.report.send(self.link)?;

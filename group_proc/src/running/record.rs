@@ -193,7 +193,16 @@ pub struct Recorder {
     sinks: Vec<Box<dyn RowSink>>,
     /// Events already handed to the sinks.
     events_sent: usize,
+    /// The base's velocity-loop rate (`k_v`, s⁻¹): a remote robot's loop delayed by
+    /// τ is well damped while k_v·τ stays under [`DELAY_DAMPED`].
+    k_v: f64,
+    /// Whether the cycle through the bridges was already said to be too long.
+    warned_delay: bool,
 }
+
+/// k·τ of a first-order loop of rate k delayed by τ below which it stays well damped
+/// (README, "Which link delays the group tolerates"); it is unstable past π/2.
+pub const DELAY_DAMPED: f64 = 0.4;
 
 impl Recorder {
     /// A recorder for `scenario`; with `csv`, rows go to that file as they complete.
@@ -226,6 +235,8 @@ impl Recorder {
             excused: vec![None; n],
             sinks: Vec::new(),
             events_sent: 0,
+            k_v: scenario.gains.k_v,
+            warned_delay: false,
         })
     }
 
@@ -335,11 +346,14 @@ impl Recorder {
     }
 
     /// A row is complete once the plant's record is in (it comes after the tick's
-    /// commands) and every robot that took part in the tick has reported.
-    fn complete(ids: &[u32], excused: &[Option<u64>], p: &Pending) -> bool {
+    /// commands) and every robot that took part in the tick has reported — in real
+    /// time (`late`) every robot not gone, even one whose command missed the tick: its
+    /// record (a remote robot's, on a slow link) may still come, and the row waits for
+    /// it until it is overdue.
+    fn complete(ids: &[u32], excused: &[Option<u64>], p: &Pending, late: bool) -> bool {
         p.plant
             .as_ref()
-            .is_some_and(|plant| Self::reported(ids, excused, plant, &p.robots))
+            .is_some_and(|plant| Self::reported(ids, excused, plant, &p.robots, late))
     }
 
     /// Real time: the plant's records come in tick order, so ticks before the oldest
@@ -364,16 +378,19 @@ impl Recorder {
     /// Whether every robot that took part in `plant`'s tick has its record in `robots`.
     /// The robots (by index) that took part in `plant`'s tick and whose record is not
     /// in `robots`.
+    /// With `late`, a robot whose command missed the tick counts as taking part.
     fn missing<'r>(
         ids: &'r [u32],
         plant: &'r PlantTelemetry,
         robots: &'r [Option<RobotTelemetry>],
+        late: bool,
     ) -> impl Iterator<Item = usize> + 'r {
+        let not = if late { GONE } else { GONE | NO_COMMAND };
         ids.iter()
             .zip(robots)
             .enumerate()
-            .filter_map(|(i, (id, r))| {
-                let took_part = plant.records[*id as usize - 1].flags & (GONE | NO_COMMAND) == 0;
+            .filter_map(move |(i, (id, r))| {
+                let took_part = plant.records[*id as usize - 1].flags & not == 0;
                 (r.is_none() && took_part).then_some(i)
             })
     }
@@ -385,8 +402,9 @@ impl Recorder {
         excused: &[Option<u64>],
         plant: &PlantTelemetry,
         robots: &[Option<RobotTelemetry>],
+        late: bool,
     ) -> bool {
-        Self::missing(ids, plant, robots)
+        Self::missing(ids, plant, robots, late)
             .all(|i| excused[i].is_some_and(|through| plant.tick <= through))
     }
 
@@ -422,7 +440,12 @@ impl Recorder {
             // record in (real time: a robot's record that never came)
             let ready = force
                 || (overdue && has_plant)
-                || Self::complete(&self.ids, &self.excused, entry.get());
+                || Self::complete(
+                    &self.ids,
+                    &self.excused,
+                    entry.get(),
+                    self.late_rows.is_some(),
+                );
             if !ready {
                 if overdue && !has_plant {
                     // robots' records of a tick whose plant record was lost
@@ -437,7 +460,7 @@ impl Recorder {
             let Some(plant) = row.plant else { continue };
             self.lost += tick - self.next_tick;
             self.next_tick = tick + 1;
-            if Self::missing(&self.ids, &plant, &row.robots)
+            if Self::missing(&self.ids, &plant, &row.robots, false)
                 .next()
                 .is_some()
             {
@@ -576,6 +599,25 @@ impl TelemetrySink for Recorder {
     fn bridge(&mut self, s: &BridgeStatus) -> io::Result<()> {
         let tick = self.next_tick;
         self.metrics.hosts(tick, s);
+        // real time: a remote robot's command loop is delayed by the cycle through the
+        // bridges (plant's host: state out, command back) and up to a tick
+        let cycle_s = s.entries[0].cycle_p99_us * 1e-6;
+        let tau = cycle_s + self.dt;
+        // (after the first 2 s: the links' first cycles include their warm-up)
+        let settled = tick as f64 * self.dt >= 2.0;
+        if self.late_rows.is_some() && settled && cycle_s > 0.0 && !self.warned_delay {
+            if self.k_v * tau > DELAY_DAMPED {
+                self.warned_delay = true;
+                tracing::warn!(
+                    "the command loop of the remote robots takes {:.0} ms (cycle through the bridges p99 {:.0} ms, plus a tick): with k_v = {} the group stays as on one host below {:.0} ms, and past {:.0} ms it cannot (README, \"Which link delays the group tolerates\")",
+                    tau * 1e3,
+                    cycle_s * 1e3,
+                    self.k_v,
+                    DELAY_DAMPED / self.k_v * 1e3,
+                    std::f64::consts::FRAC_PI_2 / self.k_v * 1e3
+                );
+            }
+        }
         Ok(())
     }
 }
@@ -664,6 +706,51 @@ mod tests {
             (done.rows, done.lost_rows, done.incomplete_rows),
             (370, 30, 0)
         );
+    }
+
+    #[test]
+    fn real_time_keeps_a_robots_record_that_comes_after_its_late_command() {
+        let s = scenario(40);
+        let t = tape(&s);
+        let dir =
+            std::env::temp_dir().join(format!("formation-record-late-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("timeseries.csv");
+        let mut r = Recorder::new(&s, Some(&csv)).unwrap().closing_late_rows();
+        let of = |tick: u64, id: u32| {
+            *t.robots
+                .iter()
+                .find(|x| x.tick == tick && x.robot == id)
+                .unwrap()
+        };
+        // robot 3's command missed ticks 10..15 (the plant says so), and its records of
+        // them come five ticks late, after the plant's
+        for tick in 0..40u64 {
+            for id in [1, 2] {
+                r.robot(&of(tick, id)).unwrap();
+            }
+            let mut plant = t.plant[tick as usize];
+            if (10..15).contains(&tick) {
+                plant.records[2].flags |= NO_COMMAND;
+            } else {
+                r.robot(&of(tick, 3)).unwrap();
+            }
+            r.plant(&plant).unwrap();
+            if (15..20).contains(&tick) {
+                r.robot(&of(tick - 5, 3)).unwrap();
+            }
+        }
+        let done = r.finish().unwrap();
+        assert_eq!((done.rows, done.incomplete_rows), (40, 0));
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = header.iter().position(|h| *h == "x_ref3_m").unwrap();
+        for (k, line) in lines.enumerate() {
+            let cell = line.split(',').nth(col).unwrap();
+            assert!(!cell.is_empty(), "row {k}: robot 3's record was dropped");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
