@@ -437,17 +437,18 @@ pub fn run(
     let (placement, host) = this_host(scenario, ctx, run)?;
     let plan = Plan::new(scenario, &placement, host);
     // every host's key: frames are taken only as sealed by their route's owner
-    let run_key = ctx
-        .run_dir
-        .as_deref()
-        .ok_or_else(|| BridgeError::Placement("the bridge has no run folder".into()))
-        .and_then(|dir| seal::RunKey::read(dir).map_err(BridgeError::Placement))?;
-    let host_keys: Vec<seal::HostKey> = placement
-        .hosts
-        .iter()
-        .map(|h| run_key.host(&h.name))
-        .collect();
-    drop(run_key);
+    let host_keys: Vec<seal::HostKey> = {
+        let run_key = ctx
+            .run_dir
+            .as_deref()
+            .ok_or_else(|| BridgeError::Placement("the bridge has no run folder".into()))
+            .and_then(|dir| seal::RunKey::read(dir).map_err(BridgeError::Placement))?;
+        placement
+            .hosts
+            .iter()
+            .map(|h| run_key.host(&h.name))
+            .collect()
+    };
     let me = &placement.hosts[host];
     // every host listens on its own endpoint and connects to the hosts listed before it
     let connect: Vec<String> = placement.hosts[..host]

@@ -605,18 +605,21 @@ impl TelemetrySink for Recorder {
         let tau = cycle_s + self.dt;
         // (after the first 2 s: the links' first cycles include their warm-up)
         let settled = tick as f64 * self.dt >= 2.0;
-        if self.late_rows.is_some() && settled && cycle_s > 0.0 && !self.warned_delay {
-            if self.k_v * tau > DELAY_DAMPED {
-                self.warned_delay = true;
-                tracing::warn!(
-                    "the command loop of the remote robots takes {:.0} ms (cycle through the bridges p99 {:.0} ms, plus a tick): with k_v = {} the group stays as on one host below {:.0} ms, and past {:.0} ms it cannot (README, \"Which link delays the group tolerates\")",
-                    tau * 1e3,
-                    cycle_s * 1e3,
-                    self.k_v,
-                    DELAY_DAMPED / self.k_v * 1e3,
-                    std::f64::consts::FRAC_PI_2 / self.k_v * 1e3
-                );
-            }
+        if self.late_rows.is_some()
+            && settled
+            && cycle_s > 0.0
+            && !self.warned_delay
+            && self.k_v * tau > DELAY_DAMPED
+        {
+            self.warned_delay = true;
+            tracing::warn!(
+                "the command loop of the remote robots takes {:.0} ms (cycle through the bridges p99 {:.0} ms, plus a tick): with k_v = {} the group stays as on one host below {:.0} ms, and past {:.0} ms it cannot (README, \"Which link delays the group tolerates\")",
+                tau * 1e3,
+                cycle_s * 1e3,
+                self.k_v,
+                DELAY_DAMPED / self.k_v * 1e3,
+                std::f64::consts::FRAC_PI_2 / self.k_v * 1e3
+            );
         }
         Ok(())
     }
