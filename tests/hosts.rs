@@ -783,11 +783,21 @@ fn launch_request(file: &Path, run: &str) -> serde_json::Value {
         wait: shared_types::transport::WaitStrategy::Block,
         spin_us: 0,
         realtime: false,
-        key: group_proc::hosts::seal::RunKey::generate()
-            .expect("key")
-            .to_hex(),
+        key: test_key().to_hex(),
     })
     .expect("encode")
+}
+
+/// The run key of the tests' own launch requests.
+fn test_key() -> group_proc::hosts::seal::RunKey {
+    group_proc::hosts::seal::RunKey::from_hex(&"5e".repeat(32)).expect("key")
+}
+
+/// Asks agent b to stop run `run` as its supervisor (host a) would: sealed.
+fn stop_as_supervisor(session: &zenoh::Session, run: &shared_types::services::RunPrefix) {
+    let key = shared_types::services::keys::agent_stop(run, "b");
+    group_proc::hosts::seal::put(session, &key, &test_key().host("a"), b"stop".to_vec())
+        .expect("stop");
 }
 
 /// Sends `request` to agent b over `session` until it answers (bounded): its answer,
@@ -892,13 +902,7 @@ fn the_agent_never_follows_a_link_planted_where_its_run_folders_go() {
     );
 
     let run_prefix = shared_types::services::RunPrefix::new(run).expect("run");
-    session
-        .put(
-            shared_types::services::keys::agent_stop(&run_prefix, "b"),
-            "stop",
-        )
-        .wait()
-        .expect("stop");
+    stop_as_supervisor(&session, &run_prefix);
     assert_agent_exits(&mut agent);
     assert!(!folder.exists(), "the run folder stays after the run");
     assert_eq!(names_in(&target), ["keep"]);
@@ -968,10 +972,7 @@ fn launch_requests_are_checked_field_by_field_and_the_agent_keeps_serving() {
             std::time::Instant::now() < until,
             "the agent did not stop its run"
         );
-        session
-            .put(shared_types::services::keys::agent_stop(&run, "b"), "stop")
-            .wait()
-            .expect("stop");
+        stop_as_supervisor(&session, &run);
         std::thread::sleep(Duration::from_millis(200));
     }
     assert_agent_exits(&mut agent);
