@@ -676,7 +676,7 @@ impl Mark {
                     .write(true)
                     .create(true)
                     .truncate(false)
-                    .custom_flags(libc::O_NOFOLLOW)
+                    .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
                     .open(p);
             }
         }
