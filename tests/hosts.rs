@@ -119,6 +119,20 @@ fn with_certs(certs: &Path) -> Vec<String> {
     vec!["--certs".into(), certs.display().to_string()]
 }
 
+/// `group_proc run --json --progress lines` with `args`, stdout and stderr piped; the
+/// child and its progress lines.
+fn supervise(args: &[&std::ffi::OsStr]) -> (Child, Progress) {
+    let mut sup = group_proc()
+        .args(["run", "--json", "--progress", "lines"])
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the supervisor");
+    let progress = Progress::new(sup.stderr.take().expect("stderr"));
+    (sup, progress)
+}
+
 /// Mutual TLS as `name` of the certificates in `certs`.
 fn tls(certs: &Path, name: &str) -> Links {
     Links::Tls(Box::new(Identity::load(certs, name).expect("identity")))
@@ -311,23 +325,13 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     // until they listen)
     let injector = peer(&Links::Insecure, &[a.clone(), b.clone()]);
     let across = dir.join("across");
-    let mut sup = group_proc()
-        .args([
-            "run",
-            "--insecure",
-            "--json",
-            "--progress",
-            "lines",
-            "--scenario",
-        ])
-        .arg(&file)
-        .arg("--out")
-        .arg(&across)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start the supervisor");
-    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    let (sup, mut progress) = supervise(&[
+        "--insecure".as_ref(),
+        "--scenario".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        across.as_os_str(),
+    ]);
     progress.wait_for_tick(500, Duration::from_secs(60));
     let bridge = children_of(sup.id())
         .into_iter()
@@ -649,6 +653,7 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
         .expect("in-process run");
     assert!(out.status.success());
     let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+    let certs = certs(&dir);
     let tries: u64 = std::env::var("FORMATION_KILL_TRIES")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -657,19 +662,18 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     for n in 0..tries {
         // a seeded tick in 100..700 of the run's 800
         let at = 100 + (n * 2654435761 + 17) % 600;
-        let mut agent = agent(group_proc(), &g);
+        let mut agent = agent(group_proc(), &g, &with_certs(&certs));
         let across = dir.join(format!("across-{n}"));
-        let mut sup = group_proc()
-            .args(["run", "--json", "--progress", "lines", "--scenario"])
-            .arg(&file)
-            .args(until)
-            .arg("--out")
-            .arg(&across)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start the supervisor");
-        let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+        let (sup, mut progress) = supervise(&[
+            "--certs".as_ref(),
+            certs.as_os_str(),
+            "--scenario".as_ref(),
+            file.as_os_str(),
+            until[0].as_ref(),
+            until[1].as_ref(),
+            "--out".as_ref(),
+            across.as_os_str(),
+        ]);
         let reached = progress.wait_for_tick(at, Duration::from_secs(120));
         let bridge = children_of(agent.0.id())
             .into_iter()
@@ -708,22 +712,22 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
 fn a_remote_robots_record_is_kept_when_its_command_misses_the_tick() {
     let dir = temp_dir("hosts-late-record");
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-late");
+    let certs = certs(&dir);
     let mut slow = group_proc();
     slow.env(group_proc::hosts::bridge::TEST_DELAY_ENV, "15");
-    let mut agent = agent(slow, &g);
+    let mut agent = agent(slow, &g, &with_certs(&certs));
     let out = dir.join("out");
-    let sup = group_proc()
-        .args(["run", "--realtime", "--json", "--progress", "lines"])
-        .args(["--until-s", "8", "--scenario"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start the supervisor");
-    let mut sup = sup;
-    let progress = Progress::new(sup.stderr.take().expect("stderr"));
+    let (sup, progress) = supervise(&[
+        "--certs".as_ref(),
+        certs.as_os_str(),
+        "--realtime".as_ref(),
+        "--until-s".as_ref(),
+        "8".as_ref(),
+        "--scenario".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
     let (s, _) = completed(sup, progress);
     let text = std::fs::read_to_string(out.join("timeseries.csv")).expect("csv");
     let mut lines = text.lines();
@@ -777,24 +781,15 @@ fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-kill");
     let certs = certs(&dir);
     let mut agent = agent(group_proc(), &g, &with_certs(&certs));
-    let mut sup = group_proc()
-        .arg("run")
-        .args(with_certs(&certs))
-        .args([
-            "--realtime",
-            "--json",
-            "--progress",
-            "lines",
-            "--until-s",
-            "12",
-        ])
-        .arg("--scenario")
-        .arg(&file)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start the supervisor");
-    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    let (sup, mut progress) = supervise(&[
+        "--certs".as_ref(),
+        certs.as_os_str(),
+        "--realtime".as_ref(),
+        "--until-s".as_ref(),
+        "12".as_ref(),
+        "--scenario".as_ref(),
+        file.as_os_str(),
+    ]);
     progress.wait_for_tick(400, Duration::from_secs(60));
     let bridge = children_of(agent.0.id())
         .into_iter()
@@ -1180,18 +1175,14 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
     let viewer = peer(&tls(&certs, "viewer.lab"), &everywhere);
     let rogue = peer(&tls(&certs, "b"), &everywhere);
     let across = dir.join("across");
-    let mut sup = group_proc()
-        .arg("run")
-        .args(with_certs(&certs))
-        .args(["--json", "--progress", "lines", "--scenario"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&across)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start the supervisor");
-    let mut progress = Progress::new(sup.stderr.take().expect("stderr"));
+    let (sup, mut progress) = supervise(&[
+        "--certs".as_ref(),
+        certs.as_os_str(),
+        "--scenario".as_ref(),
+        file.as_os_str(),
+        "--out".as_ref(),
+        across.as_os_str(),
+    ]);
     progress.wait_for_tick(500, Duration::from_secs(60));
     let bridge = children_of(sup.id())
         .into_iter()

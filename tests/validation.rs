@@ -667,18 +667,19 @@ fn a_host_agent_answers_a_run_name_too_long_and_keeps_serving() {
     for len in [38, 40] {
         let run = shared_types::services::RunPrefix::new(&"r".repeat(len)).unwrap();
         let key = group_proc::hosts::seal::RunKey::generate().unwrap();
-        let refused = group_proc::hosts::remote::Remote::launch(
-            placement,
-            &run,
-            &key,
-            &toml,
-            shared_types::transport::WaitStrategy::Block,
-            30,
-            false,
-            &links,
-        )
-        .err()
-        .expect("the launch is refused");
+        let request = group_proc::hosts::net::LaunchRequest {
+            run: run.to_string(),
+            host: String::new(),
+            scenario: toml.clone(),
+            wait: shared_types::transport::WaitStrategy::Block,
+            spin_us: 30,
+            realtime: false,
+            key: key.to_hex(),
+        };
+        let refused =
+            group_proc::hosts::remote::Remote::launch(placement, &run, &key, request, &links)
+                .err()
+                .expect("the launch is refused");
         let why = refused.to_string();
         assert!(
             why.contains("host b") && why.contains("a run name has at most 37"),

@@ -249,27 +249,15 @@ fn fresh_folder(dir: &Path) -> Result<(), CertError> {
 
 /// Whether `dir` is a folder of this user's (not a link) that nobody else may write.
 fn private_folder(dir: &Path) -> Result<(), CertError> {
-    let meta = std::fs::symlink_metadata(dir).map_err(|e| CertError::Io {
+    let io = |detail: String| CertError::Io {
         path: dir.to_path_buf(),
-        detail: e.to_string(),
-    })?;
-    let why = if meta.file_type().is_symlink() {
-        Some("is a symbolic link (not followed)")
-    } else if !meta.is_dir() {
-        Some("is not a folder")
-    } else if meta.uid() != nix::unistd::geteuid().as_raw() {
-        Some("belongs to another user")
-    } else if meta.mode() & 0o022 != 0 {
-        Some("may be written by other users; chmod go-w it")
-    } else {
-        None
+        detail,
     };
-    why.map_or(Ok(()), |why| {
-        Err(CertError::Io {
-            path: dir.to_path_buf(),
-            detail: why.into(),
-        })
-    })
+    match crate::running::stale::refusal_of_folder(dir, 0o022) {
+        Ok(None) => Ok(()),
+        Ok(Some(why)) => Err(io(why)),
+        Err(e) => Err(io(e.to_string())),
+    }
 }
 
 /// Writes the new file `name` in `dir`, mode 0600: never over a file, never through a

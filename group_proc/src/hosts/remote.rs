@@ -56,15 +56,13 @@ pub struct Remote {
 
 impl Remote {
     /// Asks every host but the first to start its part of run `run`, whose frames are
-    /// sealed with `key`.
+    /// sealed with `key`: `request` is what every agent is asked, its `host` filled in
+    /// for each.
     pub fn launch(
         placement: &Placement,
         run: &RunPrefix,
         key: &seal::RunKey,
-        scenario_toml: &str,
-        wait: shared_types::transport::WaitStrategy,
-        spin_us: u64,
-        realtime: bool,
+        request: LaunchRequest,
         links: &net::Links,
     ) -> Result<Remote, RemoteError> {
         let own = key.host(&placement.first().name);
@@ -97,13 +95,8 @@ impl Remote {
         }
         for h in &placement.hosts[1..] {
             let request = LaunchRequest {
-                run: run.to_string(),
                 host: h.name.clone(),
-                scenario: scenario_toml.to_owned(),
-                wait,
-                spin_us,
-                realtime,
-                key: key.to_hex(),
+                ..request.clone()
             };
             if let Err(e) = ask(&session, h, &request, links) {
                 // the hosts already started stop at once rather than after their orphan

@@ -76,25 +76,34 @@ pub fn private_root() -> io::Result<PathBuf> {
 /// Whether `dir` is a folder of this user's (not a link to one) that only it can write
 /// or enter: an error saying why not otherwise.
 fn private(dir: &Path) -> io::Result<()> {
-    let meta = std::fs::symlink_metadata(dir)?;
-    let why = if meta.file_type().is_symlink() {
-        Some("is a symbolic link (not followed)")
-    } else if !meta.is_dir() {
-        Some("is not a folder")
-    } else if meta.uid() != nix::unistd::geteuid().as_raw() {
-        Some("belongs to another user")
-    } else if meta.mode() & 0o077 != 0 {
-        Some("is open to other users (mode is not 0700)")
-    } else {
-        None
-    };
-    match why {
+    match refusal_of_folder(dir, 0o077)? {
         None => Ok(()),
         Some(why) => Err(io::Error::new(
             io::ErrorKind::PermissionDenied,
             format!("{} {why}", dir.display()),
         )),
     }
+}
+
+/// Why `dir` is not a folder of this user's, not a link to one, whose mode grants other
+/// users none of the bits `forbidden` (0o077: they may not even enter; 0o022: they may
+/// not write) — None when it is.
+pub(crate) fn refusal_of_folder(dir: &Path, forbidden: u32) -> io::Result<Option<String>> {
+    let meta = std::fs::symlink_metadata(dir)?;
+    Ok(if meta.file_type().is_symlink() {
+        Some("is a symbolic link (not followed)".to_owned())
+    } else if !meta.is_dir() {
+        Some("is not a folder".to_owned())
+    } else if meta.uid() != nix::unistd::geteuid().as_raw() {
+        Some("belongs to another user".to_owned())
+    } else if meta.mode() & forbidden != 0 {
+        let (mode, allowed) = (meta.mode() & 0o777, 0o777 & !forbidden);
+        Some(format!(
+            "is open to other users (mode {mode:03o}; chmod it to at most {allowed:03o})"
+        ))
+    } else {
+        None
+    })
 }
 
 /// Opens `path` for a lock: created if `create_new` (and then it must not exist), never

@@ -374,15 +374,17 @@ fn start_other_hosts(
     args.extend(["--run".to_owned(), run_prefix.to_string()]);
     args.extend(opts.security.to_args());
     run.table.spawn(Role::Bridge, &exe, args)?;
+    let request = crate::hosts::net::LaunchRequest {
+        run: run_prefix.to_string(),
+        host: String::new(),
+        scenario: scenario.to_toml()?,
+        wait: opts.waiter.strategy,
+        spin_us: opts.waiter.spin.as_micros() as u64,
+        realtime: opts.realtime,
+        key: key.to_hex(),
+    };
     Ok(Some(crate::hosts::remote::Remote::launch(
-        p,
-        run_prefix,
-        key,
-        &scenario.to_toml()?,
-        opts.waiter.strategy,
-        opts.waiter.spin.as_micros() as u64,
-        opts.realtime,
-        &links,
+        p, run_prefix, key, request, &links,
     )?))
 }
 
