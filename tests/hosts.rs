@@ -119,6 +119,24 @@ fn with_certs(certs: &Path) -> Vec<String> {
     vec!["--certs".into(), certs.display().to_string()]
 }
 
+/// `group_proc run --in-process --scenario file` with `extra`, its output in `out`
+/// (the reference a run across hosts must equal); it must succeed.
+fn in_process_run(file: &Path, extra: &[&str], out: &Path) {
+    let done = group_proc()
+        .args(["run", "--in-process", "--scenario"])
+        .arg(file)
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("in-process run");
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+}
+
 /// `group_proc run --json --progress lines` with `args`, stdout and stderr piped; the
 /// child and its progress lines.
 fn supervise(args: &[&std::ffi::OsStr]) -> (Child, Progress) {
@@ -309,14 +327,7 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
     let dir = temp_dir("hosts-garbage");
     let (file, [a, b, g], _ports) = on_loopback(&dir, "lab-hosts");
     let reference = dir.join("in-process");
-    let out = group_proc()
-        .args(["run", "--in-process", "--scenario"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&reference)
-        .output()
-        .expect("in-process run");
-    assert!(out.status.success());
+    in_process_run(&file, &[], &reference);
 
     // plain TCP: the injector needs no certificate to put anything anywhere
     let insecure = ["--insecure".to_owned()];
@@ -643,15 +654,7 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-lockstep-kill");
     let reference = dir.join("in-process");
     let until = ["--until-s", "8"];
-    let out = group_proc()
-        .args(["run", "--in-process", "--scenario"])
-        .arg(&file)
-        .args(until)
-        .arg("--out")
-        .arg(&reference)
-        .output()
-        .expect("in-process run");
-    assert!(out.status.success());
+    in_process_run(&file, &until, &reference);
     let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
     let certs = certs(&dir);
     let tries: u64 = std::env::var("FORMATION_KILL_TRIES")
@@ -1161,14 +1164,7 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
     let (file, [a, b, g], _ports) = on_loopback(&dir, "lab-tls");
     let certs = certs(&dir);
     let reference = dir.join("in-process");
-    let out = group_proc()
-        .args(["run", "--in-process", "--scenario"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&reference)
-        .output()
-        .expect("in-process run");
-    assert!(out.status.success());
+    in_process_run(&file, &[], &reference);
 
     let mut agent = agent(group_proc(), &g, &with_certs(&certs));
     let everywhere = [a.clone(), b.clone(), g.clone()];
