@@ -386,9 +386,17 @@ impl<'a> Node<'a> {
         if !self.ctx.supervisor_alive() {
             return Err(NodeError::SupervisorGone);
         }
-        for &id in missing {
-            if !self.remote.contains(&id) && !self.t.node_alive(&node_names::robot(id)) {
-                plant.set_gone(id, true);
+        let local: Vec<u32> = missing
+            .iter()
+            .copied()
+            .filter(|id| !self.remote.contains(id))
+            .collect();
+        if !local.is_empty() {
+            let alive = self.t.alive_nodes();
+            for id in local {
+                if !alive.contains(&node_names::robot(id)) {
+                    plant.set_gone(id, true);
+                }
             }
         }
         Ok(false)

@@ -208,13 +208,27 @@ pub const WAIT_SLICE: Duration = Duration::from_millis(100);
 /// a supervisor this far behind is stuck or dead.
 pub const BACKPRESSURE_LIMIT: Duration = Duration::from_secs(10);
 
-/// The iceoryx2 configuration of a run: the default one with the run's prefix.
+/// The iceoryx2 configuration of a run: the default one with the run's prefix, and no
+/// search for dead nodes on every service open.
+///
+/// iceoryx2 by default looks at every node attached to a service each time the service
+/// is opened, reading each one's details file (TOML) and its lock: a complete graph of
+/// 64 opens ~4,500 peer services with up to 64 nodes each, and that search was ~7 s of
+/// its ~9 s start-up. Dead nodes are still cleaned up: by every node's creation (a
+/// restarted robot's included, iceoryx2's `cleanup_dead_nodes_on_creation`) and by the
+/// supervisor after it reaps a child and before it restarts one.
 pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
     let mut cfg = Config::default();
     cfg.global.prefix = FileName::new(prefix.as_str().as_bytes()).map_err(|e| IpcError::Node {
         node: String::new(),
         detail: format!("prefix {prefix:?} is not a valid file name: {e:?}"),
     })?;
+    cfg.global.service.cleanup_dead_nodes_on_open = false;
+    let root = Path::new(ICEORYX2_ROOT.as_bytes()).map_err(|e| IpcError::Node {
+        node: String::new(),
+        detail: format!("{ICEORYX2_ROOT} is not a valid path: {e:?}"),
+    })?;
+    cfg.global.set_root_path(&root);
     Ok(cfg)
 }
 
@@ -478,18 +492,19 @@ impl Transport {
             })
     }
 
-    /// Whether a node named `name` of this run is alive (dead nodes are cleaned up on
-    /// the way, so their ports free their slots).
+    /// Whether a node named `name` of this run is alive.
     pub fn node_alive(&self, name: &str) -> bool {
-        let mut alive = false;
+        self.alive_nodes().iter().any(|n| n == name)
+    }
+
+    /// The names of this run's live nodes. One listing reads every node's details file,
+    /// so a process asking about many nodes asks once.
+    pub fn alive_nodes(&self) -> Vec<String> {
+        let mut alive = Vec::new();
         let _ = Node::<Ipc>::list(&self.config, |state| {
             if let NodeState::Alive(view) = &state {
-                if view
-                    .details()
-                    .as_ref()
-                    .is_some_and(|d| d.name().as_str() == name)
-                {
-                    alive = true;
+                if let Some(d) = view.details() {
+                    alive.push(d.name().as_str().to_owned());
                 }
             }
             CallbackProgression::Continue
@@ -775,8 +790,15 @@ pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>
     }
 }
 
-/// Where iceoryx2 keeps its files besides `/dev/shm` (its default root).
-pub const ICEORYX2_ROOT: &str = "/tmp/iceoryx2";
+/// Where a run's shared memory lives: iceoryx2's segments, our lockstep words, and
+/// (under [`ICEORYX2_ROOT`]) iceoryx2's other files.
+pub const SHM_ROOT: &str = "/dev/shm";
+
+/// Where iceoryx2 keeps its node and service files: on the tmpfs of [`SHM_ROOT`], not in
+/// iceoryx2's default `/tmp/iceoryx2`. Every port of every process makes a file there,
+/// and on this kind of machine `/tmp` is ext4, whose inode allocation after many runs'
+/// deletions made file creation a quarter of a complete graph's start-up.
+pub const ICEORYX2_ROOT: &str = "/dev/shm/iceoryx2";
 
 fn walk_run_files(dir: &std::path::Path, prefix: &str, out: &mut Vec<std::path::PathBuf>) {
     let Ok(entries) = std::fs::read_dir(dir) else {
@@ -792,13 +814,11 @@ fn walk_run_files(dir: &std::path::Path, prefix: &str, out: &mut Vec<std::path::
     }
 }
 
-/// Every file and folder named with the run's prefix under `/dev/shm` and the iceoryx2
-/// root folder.
+/// Every file and folder named with the run's prefix under `/dev/shm` (the iceoryx2
+/// root folder included).
 pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
     let mut out = Vec::new();
-    for root in ["/dev/shm", ICEORYX2_ROOT] {
-        walk_run_files(std::path::Path::new(root), prefix, &mut out);
-    }
+    walk_run_files(std::path::Path::new(SHM_ROOT), prefix, &mut out);
     out
 }
 

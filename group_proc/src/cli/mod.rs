@@ -76,7 +76,7 @@ pub enum Command {
     /// CA cannot connect, and each certificate may publish only the keys its host's
     /// placement gives it; a viewer may only subscribe. Prints each file written.
     Certs(hosts::CertsArgs),
-    /// Remove what runs whose processes all died left in /dev/shm, /tmp/iceoryx2 and the
+    /// Remove what runs whose processes all died left in /dev/shm (iceoryx2's /dev/shm/iceoryx2 included) and the
     /// temp folder.
     ///
     /// A run killed whole (`kill -9` of every process, or of the supervisor as it starts)

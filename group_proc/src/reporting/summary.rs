@@ -53,7 +53,7 @@ pub struct Summary {
     /// Stopped (`--until-s`) before the scenario's own end: the paper's figures, which
     /// are for whole runs, are not shown beside it.
     pub shortened: bool,
-    /// The run's iceoryx2 prefix (its files in /dev/shm and /tmp/iceoryx2 start with it);
+    /// The run's iceoryx2 prefix (its files in /dev/shm and /dev/shm/iceoryx2 start with it);
     /// empty in process.
     pub service_prefix: String,
     /// Where the results come from: version, commit, command line, start time (UTC),

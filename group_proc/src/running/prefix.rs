@@ -11,7 +11,7 @@
 
 use super::stale;
 use shared_types::services::{InvalidPrefix, RunPrefix};
-use shared_types::transport::{self, ICEORYX2_ROOT};
+use shared_types::transport::{self, SHM_ROOT};
 use std::path::PathBuf;
 
 /// Why a `--prefix` cannot be used.
@@ -51,13 +51,11 @@ fn overlap(a: &str, b: &str) -> bool {
     a.starts_with(b) || b.starts_with(a)
 }
 
-/// Files and folders under `/dev/shm` and the iceoryx2 root whose names start with a
+/// Files and folders under `/dev/shm` (the iceoryx2 root included) whose names start with a
 /// prefix that overlaps `prefix`, with that name.
 fn overlapping_files(prefix: &str) -> Vec<(String, PathBuf)> {
     let mut out = Vec::new();
-    for root in ["/dev/shm", ICEORYX2_ROOT] {
-        walk(std::path::Path::new(root), prefix, &mut out);
-    }
+    walk(std::path::Path::new(SHM_ROOT), prefix, &mut out);
     out
 }
 

@@ -7,7 +7,7 @@
 //!   live run from a dead one without trusting a pid.
 //! * [`scan`] / [`clean`] — the leftovers of runs whose processes are all dead (a
 //!   `kill -9` of every process at once, a supervisor killed while it started): their
-//!   files in `/dev/shm` and the iceoryx2 root folder and their run folders. `group_proc
+//!   files in `/dev/shm` (the iceoryx2 root folder in it) and their run folders. `group_proc
 //!   clean` removes them on demand, every multi-process `run` as it starts.
 //! * [`OutLock`] — one run at a time in an `--out` folder, and a finished run's files
 //!   replaced only with `--force`.
@@ -26,7 +26,7 @@
 use iceoryx2::prelude::*;
 use nix::fcntl::{Flock, FlockArg, OFlag};
 use shared_types::services::RunPrefix;
-use shared_types::transport::{self, Ipc, ICEORYX2_ROOT};
+use shared_types::transport::{self, Ipc, SHM_ROOT};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{self, Read, Write};
@@ -346,7 +346,7 @@ struct Roots {
 impl Roots {
     fn system() -> Self {
         Roots {
-            ipc: vec![PathBuf::from("/dev/shm"), PathBuf::from(ICEORYX2_ROOT)],
+            ipc: vec![PathBuf::from(SHM_ROOT)],
             tmp: [std::env::temp_dir(), private_root_path()]
                 .into_iter()
                 .filter(|d| private(d).is_ok() || *d == std::env::temp_dir())
