@@ -5,7 +5,7 @@
 use group_proc::running::scenarios::{self, EMBEDDED};
 use integration::{arg_of, children_of, group_proc, summary, temp_dir, Progress};
 use proptest::prelude::*;
-use shared_types::messages::{PeerMessage, VelocityCommand};
+use shared_types::messages::{PeerEntry, PeerHeader, PeerMessage, VelocityCommand};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, RunPrefix};
 use shared_types::transport::{self, Qos, Transport};
@@ -192,20 +192,28 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let t = Transport::join(&prefix, "injector", false).unwrap();
     // paper-circle: a complete graph of three, two neighbours each
     let peer = t
-        .publisher::<PeerMessage>(&services::peer(&prefix, 1), Qos::peer(2))
+        .sliced_publisher::<PeerHeader, PeerEntry>(&services::peer(&prefix, 1), Qos::peer(2), 4)
         .unwrap();
     let cmd = t
         .publisher::<VelocityCommand>(&services::cmd(&prefix, 1), Qos::CMD)
         .unwrap();
-    // three bad peer messages "from robot 1" (robots 2 and 3 both receive them) …
+    // five bad peer messages "from robot 1" (robots 2 and 3 both receive them): a NaN,
+    // an infinity, a tick to come, a slice longer than its header counts, an echo
+    // about no robot …
     let mut nan = PeerMessage::empty(1);
-    nan.xi[0] = f64::NAN;
+    nan.header.xi[0] = f64::NAN;
     let mut inf = PeerMessage::empty(1);
-    inf.e[1] = f64::INFINITY;
+    inf.header.e[1] = f64::INFINITY;
     let mut future = PeerMessage::empty(1);
-    future.tick = u64::MAX / 2;
-    for m in [nan, inf, future] {
-        peer.send(m).unwrap();
+    future.header.tick = u64::MAX / 2;
+    let mut long = PeerMessage::empty(1);
+    long.entries = vec![PeerEntry::default(); 3];
+    long.header.echoes = 2;
+    let mut stranger = PeerMessage::empty(1);
+    stranger.entries = vec![PeerEntry::default()];
+    stranger.header.echoes = 1;
+    for m in [nan, inf, future, long, stranger] {
+        peer.send_peer(&m.view()).unwrap();
     }
     // … and three bad commands on robot 1's command service
     let bad = VelocityCommand {
@@ -235,7 +243,7 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let s = summary(&output.stdout);
     assert_eq!(
         s["rejected_messages"],
-        3 * 2 + 3,
+        5 * 2 + 3,
         "every bad message counted, once per receiver"
     );
     let csv = |d: &std::path::Path| std::fs::read(d.join("timeseries.csv")).unwrap();

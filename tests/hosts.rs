@@ -17,7 +17,7 @@ use group_proc::hosts::net::Links;
 use integration::{
     arg_of, children_of, group_proc, leftover_files, summary, temp_dir, Port, Progress,
 };
-use shared_types::messages::{ControlMessage, PeerMessage, PlantState, VelocityCommand};
+use shared_types::messages::{ControlMessage, PeerEntry, PeerMessage, PlantState, VelocityCommand};
 use shared_types::wire::{self, Kind};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -253,9 +253,24 @@ type Frames = Vec<(String, Vec<u8>)>;
 /// and robots 1-2's): (key suffix, frame). Each is refused for a different reason.
 fn garbage() -> (Frames, Frames) {
     let mut wrong_sender = PeerMessage::empty(2);
-    wrong_sender.tick = 1;
+    wrong_sender.header.tick = 1;
     let mut nan = PeerMessage::empty(3);
-    nan.xi[1] = f64::NAN;
+    nan.header.xi[1] = f64::NAN;
+    // robot 3 of three has two neighbours (and an error table of three at most): a
+    // frame of 64 echoes fits none of its peer messages; one whose header counts fewer
+    // entries than it carries is torn
+    let mut too_long = PeerMessage::empty(3);
+    too_long.header.tick = 1;
+    too_long.header.echoes = shared_types::MAX_ROBOTS as u32;
+    too_long.entries = vec![
+        PeerEntry {
+            robot: 1,
+            ..PeerEntry::default()
+        };
+        shared_types::MAX_ROBOTS
+    ];
+    let mut miscounted = too_long.clone();
+    miscounted.header.echoes = 1;
     let cmd = VelocityCommand {
         tick: 1,
         robot: 3,
@@ -267,13 +282,16 @@ fn garbage() -> (Frames, Frames) {
     let mut version = wire::encode_empty(Kind::Telemetry, 3, 0);
     version[4] = 9;
     let mut future = PeerMessage::empty(3);
-    future.tick = u64::MAX - 1;
+    future.header.tick = u64::MAX - 1;
+    let peer = |m: &PeerMessage| wire::encode_peer(&m.view(), 3, 0);
     let to_a = vec![
-        ("peer/3".to_owned(), wire::encode(&future, 3, 0)),
+        ("peer/3".to_owned(), peer(&future)),
         ("peer/3".to_owned(), (0..100u8).collect()),
         ("peer/3".to_owned(), wire::encode_empty(Kind::Peer, 3, 0)),
-        ("peer/3".to_owned(), wire::encode(&wrong_sender, 3, 0)),
-        ("peer/3".to_owned(), wire::encode(&nan, 3, 0)),
+        ("peer/3".to_owned(), peer(&wrong_sender)),
+        ("peer/3".to_owned(), peer(&nan)),
+        ("peer/3".to_owned(), peer(&too_long)),
+        ("peer/3".to_owned(), peer(&miscounted)),
         ("cmd/3".to_owned(), wire::encode(&cmd, 3, 0)),
         ("ready/3".to_owned(), wire::encode_empty(Kind::Ready, 9, 0)),
         ("telemetry/3".to_owned(), version),

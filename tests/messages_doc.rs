@@ -35,17 +35,13 @@ fn layouts() -> Vec<Layout> {
         layout!(VelocityCommand, "formation::VelocityCommand", [
             tick: "u64", robot: "u32", flags: "u32", u_v: "f64", u_w: "f64", sent_ns: "u64",
         ]),
-        layout!(PeerMessage, "formation::PeerMessage", [
+        layout!(PeerHeader, "formation::PeerHeader", [
             tick: "u64", from: "u32", flags: "u32", clock_s: "f64", tau_s: "f64",
             offset_s: "f64", xi: "[f64; 3]", xi_dot: "[f64; 3]", e: "[f64; 2]",
-            lambda_s: "f64", lambda_dot: "f64", echoes: "[Echo; 64]",
-            errors: "[ErrorEntry; 64]",
+            lambda_s: "f64", lambda_dot: "f64", echoes: "u32", errors: "u32",
         ]),
-        layout!(Echo, "formation::Echo", [
-            valid: "u32", reserved: "u32", sent_clock_s: "f64", received_clock_s: "f64",
-        ]),
-        layout!(ErrorEntry, "formation::ErrorEntry", [
-            valid: "u32", reserved: "u32", stamp_s: "f64", error_m: "f64",
+        layout!(PeerEntry, "formation::PeerEntry", [
+            robot: "u32", reserved: "u32", stamp_s: "f64", value: "f64",
         ]),
         layout!(RobotTelemetry, "formation::RobotTelemetry", [
             tick: "u64", robot: "u32", flags: "u32", clock_s: "f64", tau_s: "f64",

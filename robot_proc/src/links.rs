@@ -7,14 +7,19 @@
 //! for bit. Counters are taken when a message is *released*, which is also independent of
 //! when the transport handed it over.
 //!
-//! A message is checked before it enters a queue; one with non-finite numbers, from a
-//! robot that is not a neighbour, or stamped with a tick still to come is rejected and
-//! counted, and never reaches the controller.
+//! A message is checked before it enters a queue; one with non-finite numbers, entries
+//! its header does not count, from a robot that is not a neighbour, or stamped with a
+//! tick still to come is rejected and counted, and never reaches the controller.
+//!
+//! A message is read where the transport holds it and only what robot i uses is kept:
+//! the header, the echo of i's own message and, with formation feedback, the error
+//! entries. So a held message is small whatever the sender's neighbourhood.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared_types::messages::{LinkStats, PeerMessage};
+use shared_types::messages::{Echo, LinkStats, PeerEntry, PeerHeader, PeerView};
 use shared_types::MAX_ROBOTS;
+use std::collections::VecDeque;
 
 /// The model of one link.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,20 +34,27 @@ pub struct LinkModel {
     pub timeout_s: f64,
 }
 
-/// A released message and when it arrived (in the receiver's hardware clock).
+/// A released message, as far as the receiver keeps it, and when it arrived (in the
+/// receiver's hardware clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Delivered {
-    /// The message as sent.
-    pub msg: PeerMessage,
+    /// The message's header as sent.
+    pub msg: PeerHeader,
+    /// The sender's echo of the receiver's own newest message, if it had one.
+    pub echo: Option<Echo>,
     /// c_i at delivery, s (t2/t4 of model.md §8).
     pub arrival_clock_s: f64,
 }
 
+/// A message in a hold queue: what the receiver keeps of it until it is due.
 #[derive(Debug, Clone)]
 struct Held {
     release_tick: u64,
     lost: bool,
-    msg: PeerMessage,
+    msg: PeerHeader,
+    echo: Option<Echo>,
+    /// The sender's error table (formation feedback only; else empty).
+    errors: Vec<PeerEntry>,
 }
 
 #[derive(Debug, Clone)]
@@ -50,7 +62,7 @@ struct Link {
     from: u32,
     model: LinkModel,
     rng: ChaCha8Rng,
-    queue: Vec<Held>,
+    queue: VecDeque<Held>,
     newest: Option<Delivered>,
     stats: LinkStats,
 }
@@ -64,6 +76,9 @@ pub enum Rejection {
     /// A number in the message is NaN or infinite.
     #[error("message from robot {0} has a non-finite field")]
     NotFinite(u32),
+    /// The message's entries are not what its header counts, or name no robot.
+    #[error("message from robot {0}: {1}")]
+    Malformed(u32, shared_types::messages::PeerShapeError),
     /// The message claims a tick that has not happened yet.
     #[error("message from robot {from} stamped tick {tick}, now is {now}")]
     FromTheFuture {
@@ -87,28 +102,40 @@ pub fn link_seed(seed: u64, from: u32, to: u32) -> u64 {
 /// Robot i's incoming links.
 #[derive(Debug, Clone)]
 pub struct Inbox {
+    me: u32,
     timeout_s: f64,
+    /// Whether the error tables are kept for delivery (formation feedback).
+    keep_errors: bool,
     links: Vec<Link>,
     rejected: u64,
 }
 
 impl Inbox {
     /// Links from each neighbour (id and link model) to robot `me`, seeded from the
-    /// scenario `seed`; `timeout_s` is every link's liveness timeout.
-    pub fn new(me: u32, neighbours: &[(u32, LinkModel)], timeout_s: f64, seed: u64) -> Self {
+    /// scenario `seed`; `timeout_s` is every link's liveness timeout. The senders' error
+    /// tables are kept only with `keep_errors` (formation feedback).
+    pub fn new(
+        me: u32,
+        neighbours: &[(u32, LinkModel)],
+        timeout_s: f64,
+        seed: u64,
+        keep_errors: bool,
+    ) -> Self {
         let links = neighbours
             .iter()
             .map(|&(from, model)| Link {
                 from,
                 model,
                 rng: ChaCha8Rng::seed_from_u64(link_seed(seed, from, me)),
-                queue: Vec::new(),
+                queue: VecDeque::new(),
                 newest: None,
                 stats: LinkStats::default(),
             })
             .collect();
         Self {
+            me,
             timeout_s,
+            keep_errors,
             links,
             rejected: 0,
         }
@@ -124,41 +151,54 @@ impl Inbox {
         self.timeout_s
     }
 
-    /// Takes a message from the transport (any time up to the tick it is due).
-    pub fn accept(&mut self, msg: PeerMessage, now_tick: u64) -> Result<(), Rejection> {
+    /// Takes a message from the transport (any time up to the tick it is due), read
+    /// where it lies: what the robot uses of it is copied into the link's hold queue.
+    pub fn accept(&mut self, msg: PeerView<'_>, now_tick: u64) -> Result<(), Rejection> {
         let verdict = self.check(&msg, now_tick);
         if verdict.is_err() {
             self.rejected += 1;
             return verdict;
         }
-        let Some(link) = self.links.iter_mut().find(|l| l.from == msg.from) else {
-            return Err(Rejection::UnknownSender(msg.from));
+        let from = msg.header.from;
+        let Some(link) = self.links.iter_mut().find(|l| l.from == from) else {
+            return Err(Rejection::UnknownSender(from));
         };
         let m = link.model;
         let lost = link.rng.gen::<f64>() < m.loss;
         let j = m.jitter_ticks as i64;
         let jitter = if j > 0 { link.rng.gen_range(-j..=j) } else { 0 };
         let delay = (m.delay_ticks as i64 + jitter).max(1) as u64;
-        link.queue.push(Held {
-            release_tick: msg.tick + delay,
+        link.queue.push_back(Held {
+            release_tick: msg.header.tick + delay,
             lost,
-            msg,
+            msg: *msg.header,
+            echo: msg.echo_of(self.me),
+            errors: if self.keep_errors {
+                msg.errors().to_vec()
+            } else {
+                Vec::new()
+            },
         });
         Ok(())
     }
 
-    fn check(&self, msg: &PeerMessage, now_tick: u64) -> Result<(), Rejection> {
-        if !self.links.iter().any(|l| l.from == msg.from) {
-            return Err(Rejection::UnknownSender(msg.from));
+    fn check(&self, msg: &PeerView<'_>, now_tick: u64) -> Result<(), Rejection> {
+        let from = msg.header.from;
+        if !self.links.iter().any(|l| l.from == from) {
+            return Err(Rejection::UnknownSender(from));
         }
+        msg.check_shape()
+            .map_err(|e| Rejection::Malformed(from, e))?;
         // every float of the message: the wire's own description of it
-        if !shared_types::wire::all_finite(msg) {
-            return Err(Rejection::NotFinite(msg.from));
+        let finite = shared_types::wire::all_finite(msg.header)
+            && msg.entries.iter().all(shared_types::wire::all_finite);
+        if !finite {
+            return Err(Rejection::NotFinite(from));
         }
-        if msg.tick > now_tick {
+        if msg.header.tick > now_tick {
             return Err(Rejection::FromTheFuture {
-                from: msg.from,
-                tick: msg.tick,
+                from,
+                tick: msg.header.tick,
                 now: now_tick,
             });
         }
@@ -166,24 +206,27 @@ impl Inbox {
     }
 
     /// Releases everything due at `tick`, stamped with the receiver's clocks; calls
-    /// `on_delivery` for each released message in queue order. Returns nothing: the
-    /// newest message per link is kept ([`Inbox::newest`]).
+    /// `on_delivery` for each released message in queue order, with the sender's error
+    /// table (empty unless the inbox keeps them). Returns nothing: the newest message
+    /// per link is kept ([`Inbox::newest`]).
     pub fn deliver(
         &mut self,
         tick: u64,
         clock_s: f64,
         tau_s: f64,
-        mut on_delivery: impl FnMut(&Delivered),
+        mut on_delivery: impl FnMut(&Delivered, &[PeerEntry]),
     ) {
         let timeout = self.timeout_s;
         for link in &mut self.links {
-            let mut i = 0;
-            while i < link.queue.len() {
-                if link.queue[i].release_tick > tick {
-                    i += 1;
+            // one turn of the queue: what is due goes, the rest keeps its order
+            for _ in 0..link.queue.len() {
+                let Some(held) = link.queue.pop_front() else {
+                    break;
+                };
+                if held.release_tick > tick {
+                    link.queue.push_back(held);
                     continue;
                 }
-                let held = link.queue.remove(i);
                 link.stats.sent += 1;
                 if held.lost {
                     link.stats.dropped += 1;
@@ -191,16 +234,25 @@ impl Inbox {
                 }
                 let d = Delivered {
                     msg: held.msg,
+                    echo: held.echo,
                     arrival_clock_s: clock_s,
                 };
                 let age = (tau_s - held.msg.tau_s).clamp(0.0, timeout);
                 link.stats.age_max_s = link.stats.age_max_s.max(age);
-                on_delivery(&d);
+                on_delivery(&d, &held.errors);
                 if link.newest.is_none_or(|n| held.msg.clock_s > n.msg.clock_s) {
                     link.newest = Some(d);
                 }
             }
         }
+    }
+
+    /// Every link's newest message, in the order of the neighbours given to
+    /// [`Inbox::new`], with its sender.
+    pub fn newest_all(&self) -> impl Iterator<Item = (u32, &Delivered)> + '_ {
+        self.links
+            .iter()
+            .filter_map(|l| l.newest.as_ref().map(|d| (l.from, d)))
     }
 
     /// The newest message from `from` (highest send stamp), if any arrived.
@@ -252,6 +304,7 @@ impl Inbox {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shared_types::messages::PeerMessage;
 
     fn model(delay: u32, jitter: u32, loss: f64) -> LinkModel {
         LinkModel {
@@ -264,22 +317,22 @@ mod tests {
 
     fn msg(from: u32, tick: u64) -> PeerMessage {
         let mut m = PeerMessage::empty(from);
-        m.tick = tick;
-        m.clock_s = tick as f64 * 0.01;
-        m.tau_s = m.clock_s;
+        m.header.tick = tick;
+        m.header.clock_s = tick as f64 * 0.01;
+        m.header.tau_s = m.header.clock_s;
         m
     }
 
     /// Sends one message a tick from robot 2 and returns the ticks at which robot 1
     /// received each (by send tick).
     fn run(model: LinkModel, seed: u64, ticks: u64) -> (Vec<(u64, u64)>, LinkStats) {
-        let mut inbox = Inbox::new(1, &[(2, model)], model.timeout_s, seed);
+        let mut inbox = Inbox::new(1, &[(2, model)], model.timeout_s, seed, false);
         let mut got = Vec::new();
         for k in 0..ticks {
-            inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d| {
+            inbox.deliver(k, k as f64 * 0.01, k as f64 * 0.01, |d, _| {
                 got.push((d.msg.tick, k))
             });
-            inbox.accept(msg(2, k), k).unwrap();
+            inbox.accept(msg(2, k).view(), k).unwrap();
         }
         (got, inbox.stats()[1])
     }
@@ -319,9 +372,9 @@ mod tests {
 
     #[test]
     fn link_dies_after_its_timeout() {
-        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
-        inbox.accept(msg(2, 0), 0).unwrap();
-        inbox.deliver(1, 0.01, 0.01, |_| {});
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1, false);
+        inbox.accept(msg(2, 0).view(), 0).unwrap();
+        inbox.deliver(1, 0.01, 0.01, |_, _| {});
         assert!(inbox.alive(2, 0.01));
         assert!(inbox.alive(2, 0.50));
         assert!(!inbox.alive(2, 0.52));
@@ -330,25 +383,66 @@ mod tests {
 
     #[test]
     fn newest_is_the_highest_send_stamp() {
-        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
-        inbox.accept(msg(2, 5), 5).unwrap();
-        inbox.accept(msg(2, 3), 5).unwrap();
-        inbox.deliver(10, 0.1, 0.1, |_| {});
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1, false);
+        inbox.accept(msg(2, 5).view(), 5).unwrap();
+        inbox.accept(msg(2, 3).view(), 5).unwrap();
+        inbox.deliver(10, 0.1, 0.1, |_, _| {});
         assert_eq!(inbox.newest(2).unwrap().msg.tick, 5);
     }
 
     #[test]
     fn malformed_messages_are_rejected_and_counted() {
-        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1);
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1, false);
         let mut nan = msg(2, 1);
-        nan.xi[1] = f64::NAN;
-        assert_eq!(inbox.accept(nan, 3), Err(Rejection::NotFinite(2)));
-        assert_eq!(inbox.accept(msg(9, 1), 3), Err(Rejection::UnknownSender(9)));
+        nan.header.xi[1] = f64::NAN;
+        assert_eq!(inbox.accept(nan.view(), 3), Err(Rejection::NotFinite(2)));
+        assert_eq!(
+            inbox.accept(msg(9, 1).view(), 3),
+            Err(Rejection::UnknownSender(9))
+        );
         assert!(matches!(
-            inbox.accept(msg(2, 4), 3),
+            inbox.accept(msg(2, 4).view(), 3),
             Err(Rejection::FromTheFuture { .. })
         ));
-        assert_eq!(inbox.rejected(), 3);
-        inbox.deliver(10, 0.1, 0.1, |_| panic!("nothing malformed is delivered"));
+        // a slice longer than its header counts, an entry about no robot
+        let mut long = msg(2, 1);
+        long.entries.push(PeerEntry::default());
+        assert!(matches!(
+            inbox.accept(long.view(), 3),
+            Err(Rejection::Malformed(2, _))
+        ));
+        long.header.echoes = 1;
+        assert!(matches!(
+            inbox.accept(long.view(), 3),
+            Err(Rejection::Malformed(2, _))
+        ));
+        assert_eq!(inbox.rejected(), 5);
+        inbox.deliver(10, 0.1, 0.1, |_, _| {
+            panic!("nothing malformed is delivered")
+        });
+    }
+
+    #[test]
+    fn a_held_message_keeps_the_echo_addressed_to_the_receiver_and_no_other() {
+        let echo = |t: f64| Echo {
+            sent_clock_s: t,
+            received_clock_s: t + 0.1,
+        };
+        let sent = PeerMessage::new(
+            msg(2, 1).header,
+            [PeerEntry::echo(3, echo(5.0)), PeerEntry::echo(1, echo(7.0))],
+            [],
+        );
+        let mut inbox = Inbox::new(1, &[(2, model(1, 0, 0.0))], 0.5, 1, false);
+        inbox.accept(sent.view(), 1).unwrap();
+        let mut got = Vec::new();
+        inbox.deliver(2, 0.02, 0.02, |d, errors| {
+            got.push(d.echo);
+            assert!(
+                errors.is_empty(),
+                "no error table without formation feedback"
+            );
+        });
+        assert_eq!(got, vec![Some(echo(7.0))]);
     }
 }

@@ -15,13 +15,14 @@ pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::lockstep::Words;
 use shared_types::messages::{
-    ControlKind, ControlMessage, PeerMessage, PlantState, RecordAck, RobotTelemetry,
+    ControlKind, ControlMessage, PeerEntry, PeerHeader, PlantState, RecordAck, RobotTelemetry,
     VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, WAIT_SLICE, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, Transport, WAIT_SLICE,
+    WAIT_TIMEOUT,
 };
 use std::time::{Duration, Instant};
 
@@ -46,9 +47,10 @@ pub enum NodeError {
 struct Ports {
     state: Sub<PlantState>,
     cmd: Pub<VelocityCommand>,
-    peer: Pub<PeerMessage>,
+    /// The robot's peer messages, in shared memory sized to its neighbourhood.
+    peer: PeerPub,
     /// Each neighbour's peer messages.
-    neighbours: Vec<Sub<PeerMessage>>,
+    neighbours: Vec<PeerSub>,
     telemetry: Pub<RobotTelemetry>,
     control: Sub<ControlMessage>,
     tick: Listen,
@@ -71,12 +73,16 @@ impl Ports {
         let neighbours = scenario
             .neighbours(id)
             .into_iter()
-            .map(|j| t.subscriber(&services::peer(prefix, j), qos))
+            .map(|j| t.sliced_subscriber::<PeerHeader, PeerEntry>(&services::peer(prefix, j), qos))
             .collect::<Result<_, _>>()?;
         let telemetry = services::robot_telemetry(prefix, id);
         Ok(Self {
             state: t.subscriber(&services::state(prefix, id), Qos::STATE)?,
-            peer: t.publisher(&services::peer(prefix, id), qos)?,
+            peer: t.sliced_publisher(
+                &services::peer(prefix, id),
+                qos,
+                scenario.peer_entries(id),
+            )?,
             // real time: a supervisor that lags never holds the robot up (the recorder
             // counts what it missed); lockstep never fills the buffer (the plant's
             // record window)
@@ -192,14 +198,14 @@ impl Node<'_> {
     fn step(&self, robot: &mut Robot, state: &PlantState) -> Result<(), IpcError> {
         let k = state.tick;
         for sub in &self.ports.neighbours {
-            sub.drain(|m| {
-                // refused messages are counted by the robot's inbox
+            sub.drain_peers(|m| {
+                // read in place; refused messages are counted by the robot's inbox
                 let _ = robot.accept(m, k);
             })?;
         }
         let out = robot.step(state);
-        if let Some(peer) = out.peer {
-            self.ports.peer.send(peer)?;
+        if let Some(peer) = &out.peer {
+            self.ports.peer.send_peer(&peer.view())?;
         }
         self.ports.telemetry.send(out.telemetry)?;
         self.ports.cmd.send(VelocityCommand {

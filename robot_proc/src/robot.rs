@@ -16,9 +16,9 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerMessage, PlantState, RobotTelemetry, VelocityCommand, COMMAND_INVALID,
-    LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED, TELEMETRY_INVALID_COMMAND,
-    TELEMETRY_STARTED, WATCHDOG,
+    Echo, PeerEntry, PeerHeader, PeerMessage, PeerView, PlantState, RobotTelemetry,
+    VelocityCommand, COMMAND_INVALID, LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED,
+    TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -32,7 +32,7 @@ pub enum RobotError {
 }
 
 /// What one tick of a robot produces.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct TickOutput {
     /// For the base.
     pub cmd: VelocityCommand,
@@ -307,7 +307,13 @@ fn inbox_of(scenario: &Scenario, id: u32) -> Inbox {
             (j, model)
         })
         .collect();
-    Inbox::new(id, &links, scenario.links.timeout_s, scenario.seed)
+    Inbox::new(
+        id,
+        &links,
+        scenario.links.timeout_s,
+        scenario.seed,
+        scenario.formation_feedback(),
+    )
 }
 
 impl Robot {
@@ -356,8 +362,10 @@ impl Robot {
                 MAX_ROBOTS,
             ),
             inbox: inbox_of(scenario, id),
-            feedback: (g.kappa > 0.0 && scenario.control == ControlMode::Full)
-                .then(|| FormationFeedback::new(g.kappa, g.gamma, links.timeout_s)),
+            feedback: scenario.formation_feedback().then(|| {
+                let robots = scenario.robot_ids().last().copied().unwrap_or(0) as usize;
+                FormationFeedback::new(g.kappa, g.gamma, links.timeout_s, robots)
+            }),
             started: false,
             running: None,
             last_tick: None,
@@ -375,8 +383,9 @@ impl Robot {
         self.inbox.rejected()
     }
 
-    /// Hands over a neighbour's message (at any time before the tick it is due).
-    pub fn accept(&mut self, msg: PeerMessage, now_tick: u64) -> Result<(), Rejection> {
+    /// Hands over a neighbour's message (at any time before the tick it is due), read
+    /// where it lies.
+    pub fn accept(&mut self, msg: PeerView<'_>, now_tick: u64) -> Result<(), Rejection> {
         self.inbox.accept(msg, now_tick)
     }
 
@@ -445,11 +454,13 @@ impl Robot {
     fn hear(&mut self, state: &PlantState) -> Heard {
         let clock = self.clock.read(state.t_s);
         let tau = self.sync.tau(clock);
-        let (me, sync, feedback) = (self.id, &mut self.sync, &mut self.feedback);
-        self.inbox.deliver(state.tick, clock, tau, |d| {
-            sync.observe(me, &d.msg, d.arrival_clock_s);
+        let (sync, feedback) = (&mut self.sync, &mut self.feedback);
+        self.inbox.deliver(state.tick, clock, tau, |d, errors| {
+            if let Some(echo) = &d.echo {
+                sync.observe(d.msg.from, echo, d.msg.clock_s, d.arrival_clock_s);
+            }
             if let Some(f) = feedback.as_mut() {
-                f.merge(&d.msg);
+                f.merge(errors);
             }
         });
         let heard: Vec<Delivered> = self.inbox.live(clock).copied().collect();
@@ -524,33 +535,36 @@ impl Robot {
         run: &Running,
         d: &Decision,
     ) -> PeerMessage {
-        let mut peer = PeerMessage::empty(self.id);
-        peer.tick = k;
-        peer.flags = if self.started { STARTED } else { 0 }
-            | if run.governor.returning { REJOINING } else { 0 };
-        peer.clock_s = heard.clock;
-        peer.tau_s = heard.tau;
-        peer.offset_s = self.sync.correction_s();
-        peer.xi = run.xi.to_array();
-        peer.xi_dot = d.xi_dot.to_array();
-        peer.e = [d.e.x, d.e.y];
-        peer.lambda_s = r.time;
-        peer.lambda_dot = r.rate;
-        if let Some(f) = self.feedback.as_mut() {
-            f.refresh_own(self.id, heard.tau, d.e.norm());
-            peer.errors = *f.table();
-        }
-        for j in 1..=MAX_ROBOTS as u32 {
-            if let Some(n) = self.inbox.newest(j) {
-                peer.echoes[j as usize - 1] = Echo {
-                    valid: 1,
-                    reserved: 0,
-                    sent_clock_s: n.msg.clock_s,
-                    received_clock_s: n.arrival_clock_s,
-                };
+        let header = PeerHeader {
+            tick: k,
+            from: self.id,
+            flags: if self.started { STARTED } else { 0 }
+                | if run.governor.returning { REJOINING } else { 0 },
+            clock_s: heard.clock,
+            tau_s: heard.tau,
+            offset_s: self.sync.correction_s(),
+            xi: run.xi.to_array(),
+            xi_dot: d.xi_dot.to_array(),
+            e: [d.e.x, d.e.y],
+            lambda_s: r.time,
+            lambda_dot: r.rate,
+            echoes: 0,
+            errors: 0,
+        };
+        let echoes = self.inbox.newest_all().map(|(j, n)| {
+            let echo = Echo {
+                sent_clock_s: n.msg.clock_s,
+                received_clock_s: n.arrival_clock_s,
+            };
+            PeerEntry::echo(j, echo)
+        });
+        match self.feedback.as_mut() {
+            Some(f) => {
+                f.refresh_own(self.id, heard.tau, d.e.norm());
+                PeerMessage::new(header, echoes, f.entries())
             }
+            None => PeerMessage::new(header, echoes, []),
         }
-        peer
     }
 
     /// Telemetry k, for the supervisor's metrics.
@@ -803,11 +817,12 @@ slot_m = [0.0, 0.5]
         let mut r = Robot::new(&s, 2).unwrap();
         // it has waited one tick already
         assert!(r.step(&state(2, 99, 0.3, 0.4)).peer.is_none());
-        r.accept(from_1, 100).unwrap();
+        r.accept(from_1.view(), 100).unwrap();
         let out = r.step(&state(2, 100, 0.3, 0.4));
         let peer = out.peer.expect("a peer message once it rejoined");
+        let from_1 = from_1.header;
         assert_eq!(
-            peer.flags & REJOINING,
+            peer.header.flags & REJOINING,
             REJOINING,
             "it says it is on its way back"
         );
@@ -850,10 +865,10 @@ slot_m = [0.0, 0.5]
         let s = scenario("full");
         let mut r1 = Robot::new(&s, 1).unwrap();
         let mut r2 = Robot::new(&s, 2).unwrap();
-        let mut to_2 = None;
+        let mut to_2: Option<PeerMessage> = None;
         for k in 0..20 {
             if let Some(m) = to_2.take() {
-                r2.accept(m, k).unwrap();
+                r2.accept(m.view(), k).unwrap();
             }
             to_2 = r1.step(&state(1, k, 0.0, 0.0)).peer;
             assert!(r2.step(&state(2, k, 0.0, 0.5)).peer.is_some());
@@ -868,10 +883,10 @@ slot_m = [0.0, 0.5]
         );
         assert_eq!((out.cmd.u_v, out.cmd.u_w), (0.0, 0.0));
         let from_1 = lone_robot_1(&s, 100);
-        r2.accept(from_1, 101).unwrap();
+        r2.accept(from_1.view(), 101).unwrap();
         let out = r2.step(&state(2, 101, 0.05, 0.5));
         let peer = out.peer.expect("rejoined");
-        assert_eq!(peer.flags & REJOINING, REJOINING);
+        assert_eq!(peer.header.flags & REJOINING, REJOINING);
         assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.05, 0.5));
     }
 
@@ -911,7 +926,7 @@ slot_m = [0.0, 0.5]
         // a skipped tick alone (real time: a late state) keeps the robot's memory
         let out = r.step(&state(2, 5, 0.0, 0.5));
         assert!(out.peer.is_some());
-        assert_eq!(out.peer.unwrap().flags & REJOINING, 0);
+        assert_eq!(out.peer.unwrap().header.flags & REJOINING, 0);
     }
 
     #[test]
@@ -922,8 +937,8 @@ slot_m = [0.0, 0.5]
         let peer = out.peer.unwrap();
         // ξ_2(0) is the reference's start pose, so the slot is (0, 0.5)
         assert_eq!(out.telemetry.slot, [0.0, 0.5]);
-        assert_relative_eq!(peer.e[0], 0.02, epsilon = 1e-15);
-        assert_relative_eq!(peer.e[1], -0.03, epsilon = 1e-15);
+        assert_relative_eq!(peer.header.e[0], 0.02, epsilon = 1e-15);
+        assert_relative_eq!(peer.header.e[1], -0.03, epsilon = 1e-15);
         // p_2(0) is the slot, and L2 tracks it
         assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.0, 0.5));
     }

@@ -8,7 +8,7 @@
 //! clock filter), and an average-consensus step moves a_i towards its neighbours:
 //! a_i ← a_i + κ_s dt Σ_j g_ij (θ_ij + a_j − a_i). A `clock_reference` keeps a_i = 0.
 
-use shared_types::messages::PeerMessage;
+use shared_types::messages::Echo;
 use std::collections::VecDeque;
 
 /// Samples kept per neighbour for the clock filter.
@@ -81,22 +81,22 @@ impl ClockSync {
         clock_s + self.correction_s
     }
 
-    /// Takes the two-way sample carried by a message from j, delivered at `arrival_clock_s`
-    /// (c_i), if j has echoed one of ours (`me`).
-    pub fn observe(&mut self, me: u32, msg: &PeerMessage, arrival_clock_s: f64) {
-        let Some(echo) = msg.echoes.get(me as usize - 1) else {
-            return;
-        };
-        if echo.valid == 0 {
-            return;
-        }
+    /// Takes the two-way sample of a message from robot `from`, sent at `sent_clock_s`
+    /// (c_j, t3) and delivered at `arrival_clock_s` (c_i, t4), that carries `echo`, j's
+    /// echo of one of ours (t1, t2).
+    pub fn observe(&mut self, from: u32, echo: &Echo, sent_clock_s: f64, arrival_clock_s: f64) {
         let sample = offset_from_stamps(
             echo.sent_clock_s,
             echo.received_clock_s,
-            msg.clock_s,
+            sent_clock_s,
             arrival_clock_s,
         );
-        let ring = &mut self.samples[msg.from as usize - 1];
+        let Some(ring) = (from as usize)
+            .checked_sub(1)
+            .and_then(|j| self.samples.get_mut(j))
+        else {
+            return;
+        };
         if ring.len() == FILTER_SAMPLES {
             ring.pop_front();
         }
@@ -173,18 +173,14 @@ mod tests {
     #[test]
     fn filter_prefers_the_least_round_trip() {
         let mut sync = ClockSync::new(true, false, 2.0, 4);
-        let mut msg = PeerMessage::empty(2);
-        msg.echoes[0].valid = 1;
+        let echo = |sent_clock_s, received_clock_s| Echo {
+            sent_clock_s,
+            received_clock_s,
+        };
         // slow exchange: off by 0.05
-        msg.echoes[0].sent_clock_s = 0.0;
-        msg.echoes[0].received_clock_s = 0.4;
-        msg.clock_s = 0.4;
-        sync.observe(1, &msg, 0.1);
+        sync.observe(2, &echo(0.0, 0.4), 0.4, 0.1);
         // fast exchange: exact offset 0.25
-        msg.echoes[0].sent_clock_s = 1.0;
-        msg.echoes[0].received_clock_s = 1.26;
-        msg.clock_s = 1.26;
-        sync.observe(1, &msg, 1.02);
+        sync.observe(2, &echo(1.0, 1.26), 1.26, 1.02);
         assert_relative_eq!(sync.offset_to(2).unwrap(), 0.25, epsilon = 1e-12);
     }
 

@@ -79,54 +79,28 @@ pub struct VelocityCommand {
     pub sent_ns: u64,
 }
 
-/// One neighbour's two-way time-stamp echo inside a [`PeerMessage`] (model.md §8).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("formation::Echo"))]
-pub struct Echo {
-    /// 1 when the sender has heard from this neighbour, else 0 and the stamps are unset.
-    pub valid: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
-    /// Send stamp of that neighbour's newest message, in the neighbour's hardware clock, s.
-    pub sent_clock_s: f64,
-    /// When the sender received it, in the sender's hardware clock, s.
-    pub received_clock_s: f64,
-}
-
-/// One robot's entry of the group error table (model.md §7, formation feedback).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(
-    feature = "ipc",
-    derive(ZeroCopySend),
-    type_name("formation::ErrorEntry")
-)]
-pub struct ErrorEntry {
-    /// 1 when the entry holds a value.
-    pub valid: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
-    /// Synchronized time at which the robot measured its error, s.
-    pub stamp_s: f64,
-    /// The robot's tracking error ‖e_q‖, m.
-    pub error_m: f64,
-}
-
-/// `PeerMessage::flags`: the sender has started its reference (τ ≥ t_start).
+/// `PeerHeader::flags`: the sender has started its reference (τ ≥ t_start).
 pub const STARTED: u32 = 1 << 0;
-/// `PeerMessage::flags`: the sender restarted and is still driving back to its slot.
+/// `PeerHeader::flags`: the sender restarted and is still driving back to its slot.
 pub const REJOINING: u32 = 1 << 1;
 
-/// What robot j tells its neighbours once a tick (service `peer/j`, model.md §16 step 7).
+/// The most entries a peer message can have: an echo per neighbour and an error per
+/// robot of the group, each at most [`MAX_ROBOTS`].
+pub const MAX_PEER_ENTRIES: usize = 2 * MAX_ROBOTS;
+
+/// The fixed part of what robot j tells its neighbours once a tick (service `peer/j`,
+/// model.md §16 step 7): iceoryx2's user header of the sample, whose payload is the
+/// slice of [`PeerEntry`]s it counts — `echoes` echoes, then `errors` error entries.
+/// Sizing the slice to what the sender knows keeps a message as small as its
+/// neighbourhood (and, with formation feedback, its group), not [`MAX_ROBOTS`].
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
-    type_name("formation::PeerMessage")
+    type_name("formation::PeerHeader")
 )]
-pub struct PeerMessage {
+pub struct PeerHeader {
     /// The sender's tick index.
     pub tick: u64,
     /// Sender's robot id (1-based).
@@ -149,29 +123,218 @@ pub struct PeerMessage {
     pub lambda_s: f64,
     /// Its rate λ̇_j.
     pub lambda_dot: f64,
-    /// Per robot k (index k − 1): the echo of k's newest message.
-    pub echoes: [Echo; MAX_ROBOTS],
-    /// Per robot q (index q − 1): the newest error the sender knows of.
-    pub errors: [ErrorEntry; MAX_ROBOTS],
+    /// How many of the entries are echoes (the first ones).
+    pub echoes: u32,
+    /// How many are error-table entries (the ones after the echoes).
+    pub errors: u32,
+}
+
+/// One entry of a peer message's slice: an echo of a neighbour's newest message (model.md
+/// §8) or one robot's entry of the group error table (model.md §7, formation feedback).
+/// Both kinds are a robot and two numbers, so one type serves both and the header says
+/// which entries are which.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("formation::PeerEntry")
+)]
+pub struct PeerEntry {
+    /// The robot the entry is about (1-based): the neighbour echoed, or the robot whose
+    /// error it is.
+    pub robot: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Echo: the send stamp of that neighbour's newest message, in the neighbour's
+    /// hardware clock, s. Error: the synchronized time at which the robot measured it, s.
+    pub stamp_s: f64,
+    /// Echo: when the sender received that message, in the sender's hardware clock, s.
+    /// Error: the robot's tracking error ‖e_q‖, m.
+    pub value: f64,
+}
+
+/// One neighbour's two-way time-stamp echo (model.md §8), as a receiver keeps it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Echo {
+    /// Send stamp of the echoed message, in the echoed robot's hardware clock, s.
+    pub sent_clock_s: f64,
+    /// When the echoing robot received it, in its own hardware clock, s.
+    pub received_clock_s: f64,
+}
+
+/// One robot's entry of the group error table (model.md §7, formation feedback).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ErrorEntry {
+    /// Synchronized time at which the robot measured its error, s.
+    pub stamp_s: f64,
+    /// The robot's tracking error ‖e_q‖, m.
+    pub error_m: f64,
+}
+
+impl PeerEntry {
+    /// The echo of robot `robot`'s newest message.
+    pub fn echo(robot: u32, echo: Echo) -> Self {
+        Self {
+            robot,
+            reserved: 0,
+            stamp_s: echo.sent_clock_s,
+            value: echo.received_clock_s,
+        }
+    }
+
+    /// Robot `robot`'s error entry.
+    pub fn error(robot: u32, entry: ErrorEntry) -> Self {
+        Self {
+            robot,
+            reserved: 0,
+            stamp_s: entry.stamp_s,
+            value: entry.error_m,
+        }
+    }
+
+    /// The entry read as an echo.
+    pub fn as_echo(&self) -> Echo {
+        Echo {
+            sent_clock_s: self.stamp_s,
+            received_clock_s: self.value,
+        }
+    }
+
+    /// The entry read as an error entry.
+    pub fn as_error(&self) -> ErrorEntry {
+        ErrorEntry {
+            stamp_s: self.stamp_s,
+            error_m: self.value,
+        }
+    }
+}
+
+/// Why a peer message's slice does not fit its header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PeerShapeError {
+    /// The header counts `counted` entries, the slice holds `len`.
+    #[error("{len} entries where the header counts {counted}")]
+    Length {
+        /// Entries in the slice.
+        len: usize,
+        /// Echoes plus errors of the header.
+        counted: u64,
+    },
+    /// More entries than any group has ([`MAX_PEER_ENTRIES`]).
+    #[error("{0} entries, more than any group has")]
+    TooLong(usize),
+    /// An entry names no robot a group can have, or its reserved field is not zero.
+    #[error("an entry about robot {0}: not a robot id")]
+    Entry(u32),
+}
+
+/// A peer message as it lies in shared memory (or in a frame just read): its header and
+/// its entries, borrowed. A receiver reads it in place and keeps only what it needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeerView<'a> {
+    /// The fixed part.
+    pub header: &'a PeerHeader,
+    /// The echoes, then the error entries.
+    pub entries: &'a [PeerEntry],
+}
+
+impl<'a> PeerView<'a> {
+    /// Whether the slice is what the header says it is: its length the header's counts
+    /// (at most [`MAX_PEER_ENTRIES`]), every entry about a robot id a group can have.
+    pub fn check_shape(&self) -> Result<(), PeerShapeError> {
+        let len = self.entries.len();
+        let counted = u64::from(self.header.echoes) + u64::from(self.header.errors);
+        if len > MAX_PEER_ENTRIES {
+            return Err(PeerShapeError::TooLong(len));
+        }
+        if counted != len as u64 {
+            return Err(PeerShapeError::Length { len, counted });
+        }
+        let robots = 1..=MAX_ROBOTS as u32;
+        match self
+            .entries
+            .iter()
+            .find(|e| !robots.contains(&e.robot) || e.reserved != 0)
+        {
+            Some(bad) => Err(PeerShapeError::Entry(bad.robot)),
+            None => Ok(()),
+        }
+    }
+
+    /// The echoes (empty if the shape is wrong: [`PeerView::check_shape`] says why).
+    pub fn echoes(&self) -> &'a [PeerEntry] {
+        let n = (self.header.echoes as usize).min(self.entries.len());
+        &self.entries[..n]
+    }
+
+    /// The error entries (empty if the shape is wrong).
+    pub fn errors(&self) -> &'a [PeerEntry] {
+        let start = (self.header.echoes as usize).min(self.entries.len());
+        let n = (self.header.errors as usize).min(self.entries.len() - start);
+        &self.entries[start..start + n]
+    }
+
+    /// The echo the sender holds of robot `me`'s newest message, if it holds one.
+    pub fn echo_of(&self, me: u32) -> Option<Echo> {
+        self.echoes()
+            .iter()
+            .find(|e| e.robot == me)
+            .map(PeerEntry::as_echo)
+    }
+
+    /// An owned copy.
+    pub fn to_message(&self) -> PeerMessage {
+        PeerMessage {
+            header: *self.header,
+            entries: self.entries.to_vec(),
+        }
+    }
+}
+
+/// A peer message a robot builds (model.md §16 step 7): the header and the entries it
+/// counts. It travels as a header and a slice ([`PeerView`]), never as this struct.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PeerMessage {
+    /// The fixed part; `echoes` and `errors` count the entries.
+    pub header: PeerHeader,
+    /// The echoes, then the error entries.
+    pub entries: Vec<PeerEntry>,
 }
 
 impl PeerMessage {
-    /// An all-zero message from robot `from` (the starting point for filling one in).
+    /// A message from robot `from` with no entries and every number zero (the starting
+    /// point for filling one in).
     pub fn empty(from: u32) -> Self {
         Self {
-            tick: 0,
-            from,
-            flags: 0,
-            clock_s: 0.0,
-            tau_s: 0.0,
-            offset_s: 0.0,
-            xi: [0.0; 3],
-            xi_dot: [0.0; 3],
-            e: [0.0; 2],
-            lambda_s: 0.0,
-            lambda_dot: 0.0,
-            echoes: [Echo::default(); MAX_ROBOTS],
-            errors: [ErrorEntry::default(); MAX_ROBOTS],
+            header: PeerHeader {
+                from,
+                ..PeerHeader::default()
+            },
+            entries: Vec::new(),
+        }
+    }
+
+    /// A message of `header` with these echoes and error entries; the header's counts
+    /// are set to them.
+    pub fn new(
+        mut header: PeerHeader,
+        echoes: impl IntoIterator<Item = PeerEntry>,
+        errors: impl IntoIterator<Item = PeerEntry>,
+    ) -> Self {
+        let mut entries: Vec<PeerEntry> = echoes.into_iter().collect();
+        let n_echoes = entries.len();
+        entries.extend(errors);
+        header.echoes = n_echoes as u32;
+        header.errors = (entries.len() - n_echoes) as u32;
+        Self { header, entries }
+    }
+
+    /// The message as it travels.
+    pub fn view(&self) -> PeerView<'_> {
+        PeerView {
+            header: &self.header,
+            entries: &self.entries,
         }
     }
 }

@@ -9,6 +9,7 @@
 //! is paired with an event service (`services::*_event`): the sender notifies after it
 //! sends, the receiver blocks on its listener with a timeout.
 
+use crate::messages::{PeerEntry, PeerHeader, PeerView};
 use crate::services::RunPrefix;
 use crate::MAX_ROBOTS;
 use core::fmt::Debug;
@@ -29,6 +30,14 @@ pub use iceoryx2::prelude::ZeroCopySend;
 pub type Pub<T> = Port<Publisher<Ipc, T, ()>>;
 /// A subscriber of payload `T`, named.
 pub type Sub<T> = Port<Subscriber<Ipc, T, ()>>;
+/// A publisher of header `H` and a slice of `E`, named.
+pub type SlicePub<H, E> = Port<Publisher<Ipc, [E], H>>;
+/// A subscriber of header `H` and a slice of `E`, named.
+pub type SliceSub<H, E> = Port<Subscriber<Ipc, [E], H>>;
+/// Robot j's peer messages, sent: a [`PeerHeader`] and its [`PeerEntry`]s.
+pub type PeerPub = SlicePub<PeerHeader, PeerEntry>;
+/// A neighbour's peer messages, received.
+pub type PeerSub = SliceSub<PeerHeader, PeerEntry>;
 /// An event notifier, named.
 pub type Notify = Port<Notifier<Ipc>>;
 /// An event listener, named.
@@ -264,6 +273,20 @@ pub fn write_config(
     Ok(path)
 }
 
+/// A publish/subscribe service builder with a [`Qos`] applied (one list of settings for
+/// the fixed and the sliced payloads, whose builders are different types).
+macro_rules! with_qos {
+    ($builder:expr, $qos:expr) => {
+        $builder
+            .max_publishers($qos.publishers)
+            .max_subscribers($qos.subscribers)
+            .max_nodes(MAX_ROBOTS + 2 * SPARE)
+            .subscriber_max_buffer_size($qos.buffer)
+            .history_size($qos.history)
+            .enable_safe_overflow($qos.overflow)
+    };
+}
+
 /// A service kept open (see [`Transport::hold_service`]); dropping it lets it go.
 pub struct ServiceHandle(#[allow(dead_code)] Box<dyn std::any::Any>);
 
@@ -348,15 +371,33 @@ impl Transport {
         qos: Qos,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, IpcError>
     {
-        self.node
+        let builder = self
+            .node
             .service_builder(&Self::service_name(name)?)
-            .publish_subscribe::<T>()
-            .max_publishers(qos.publishers)
-            .max_subscribers(qos.subscribers)
-            .max_nodes(MAX_ROBOTS + 2 * SPARE)
-            .subscriber_max_buffer_size(qos.buffer)
-            .history_size(qos.history)
-            .enable_safe_overflow(qos.overflow)
+            .publish_subscribe::<T>();
+        with_qos!(builder, qos)
+            .open_or_create()
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// Like [`Transport::pubsub`], for a service of header `H` and a slice of `E`.
+    fn sliced<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static>(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [E], H>,
+        IpcError,
+    > {
+        let builder = self
+            .node
+            .service_builder(&Self::service_name(name)?)
+            .publish_subscribe::<[E]>()
+            .user_header::<H>();
+        with_qos!(builder, qos)
             .open_or_create()
             .map_err(|e| IpcError::Service {
                 service: name.to_owned(),
@@ -374,6 +415,18 @@ impl Transport {
         qos: Qos,
     ) -> Result<ServiceHandle, IpcError> {
         Ok(ServiceHandle(Box::new(self.pubsub::<T>(name, qos)?)))
+    }
+
+    /// Like [`Transport::hold_service`], for a service of header `H` and a slice of `E`.
+    pub fn hold_sliced_service<
+        H: Debug + ZeroCopySend + 'static,
+        E: Debug + ZeroCopySend + 'static,
+    >(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<ServiceHandle, IpcError> {
+        Ok(ServiceHandle(Box::new(self.sliced::<H, E>(name, qos)?)))
     }
 
     /// Like [`Transport::hold_service`], for event service `name`.
@@ -440,6 +493,51 @@ impl Transport {
         qos: Qos,
     ) -> Result<Sub<T>, IpcError> {
         self.pubsub::<T>(name, qos)?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map(|p| Port::new(p, name))
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("subscriber: {e:?}"),
+            })
+    }
+
+    /// A publisher of header `H` and slices of at most `max_len` entries on `name`, on
+    /// a service that overwrites (the peer messages): its shared memory is sized to
+    /// `max_len`, so a sender's memory grows with what it sends, not with [`MAX_ROBOTS`].
+    pub fn sliced_publisher<
+        H: Debug + ZeroCopySend + 'static,
+        E: Debug + ZeroCopySend + 'static,
+    >(
+        &self,
+        name: &str,
+        qos: Qos,
+        max_len: usize,
+    ) -> Result<SlicePub<H, E>, IpcError> {
+        self.sliced::<H, E>(name, qos)?
+            .publisher_builder()
+            .max_loaned_samples(2)
+            // iceoryx2 cannot loan an empty slice's worth of memory for none at all
+            .initial_max_slice_len(max_len.max(1))
+            .create()
+            .map(|p| Port::new(p, name))
+            .map_err(|e| IpcError::Service {
+                service: name.to_owned(),
+                detail: format!("publisher: {e:?}"),
+            })
+    }
+
+    /// A subscriber of header `H` and slices of `E` on `name`.
+    pub fn sliced_subscriber<
+        H: Debug + ZeroCopySend + 'static,
+        E: Debug + ZeroCopySend + 'static,
+    >(
+        &self,
+        name: &str,
+        qos: Qos,
+    ) -> Result<SliceSub<H, E>, IpcError> {
+        self.sliced::<H, E>(name, qos)?
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
@@ -552,6 +650,64 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     /// report the failure).
     pub fn may_have_samples(&self) -> bool {
         self.port.has_samples().unwrap_or(true)
+    }
+}
+
+impl<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    > SlicePub<H, E>
+{
+    /// The most entries one sample can hold.
+    pub fn max_len(&self) -> usize {
+        self.port.initial_max_slice_len()
+    }
+
+    /// Sends `header` with `entries` (at most [`SlicePub::max_len`] of them).
+    pub fn send(&self, header: &H, entries: &[E]) -> Result<(), IpcError> {
+        let mut sample = self
+            .port
+            .loan_slice_uninit(entries.len())
+            .map_err(|e| self.error("loan", e))?;
+        *sample.user_header_mut() = *header;
+        sample
+            .write_from_slice(entries)
+            .send()
+            .map(|_| ())
+            .map_err(|e| self.error("send", e))
+    }
+}
+
+impl PeerPub {
+    /// Sends a peer message.
+    pub fn send_peer(&self, msg: &PeerView<'_>) -> Result<(), IpcError> {
+        self.send(msg.header, msg.entries)
+    }
+}
+
+impl<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> SliceSub<H, E> {
+    /// Takes every sample waiting, oldest first, and hands each to `f` where it lies in
+    /// shared memory (header and entries borrowed: nothing is copied out unless `f`
+    /// copies it); returns how many there were.
+    pub fn drain_in_place(&self, mut f: impl FnMut(&H, &[E])) -> Result<usize, IpcError> {
+        let mut n = 0;
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => {
+                    f(sample.user_header(), sample.payload());
+                    n += 1;
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => return Err(self.error("receive", e)),
+            }
+        }
+    }
+}
+
+impl PeerSub {
+    /// Like [`SliceSub::drain_in_place`], each sample as a peer message.
+    pub fn drain_peers(&self, mut f: impl FnMut(PeerView<'_>)) -> Result<usize, IpcError> {
+        self.drain_in_place(|header, entries| f(PeerView { header, entries }))
     }
 }
 

@@ -18,8 +18,8 @@
 //! keep ([`Fields`]); writing, reading and checking all walk that list.
 
 use crate::messages::{
-    BenchCmd, BenchState, BridgeHostStatus, ControlMessage, Echo, ErrorEntry, LinkStats,
-    PeerMessage, PlantState, RobotTelemetry, VelocityCommand,
+    BenchCmd, BenchState, BridgeHostStatus, ControlMessage, LinkStats, PeerEntry, PeerHeader,
+    PeerMessage, PeerView, PlantState, RobotTelemetry, VelocityCommand,
 };
 use crate::MAX_ROBOTS;
 
@@ -38,7 +38,7 @@ pub enum Kind {
     State = 1,
     /// [`VelocityCommand`], robot → plant.
     Cmd = 2,
-    /// [`PeerMessage`], robot → neighbours.
+    /// A peer message ([`PeerHeader`] and its [`PeerEntry`]s), robot → neighbours.
     Peer = 3,
     /// [`RobotTelemetry`], robot → supervisor.
     Telemetry = 4,
@@ -326,6 +326,16 @@ pub struct Header {
 /// Checks a frame's header against the type `kind` its key carries and a payload of
 /// `len` bytes; returns the header and the payload's bytes.
 pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Reject> {
+    let (h, body) = open_any(bytes, kind)?;
+    if body.len() != len {
+        return Err(Reject::Size(bytes.len()));
+    }
+    Ok((h, body))
+}
+
+/// Checks a frame's header against the type `kind` its key carries and its length field
+/// against its size; returns the header and the payload's bytes, of any length.
+fn open_any(bytes: &[u8], kind: Kind) -> Result<(Header, &[u8]), Reject> {
     if bytes.len() < HEADER_LEN {
         return Err(Reject::Size(bytes.len()));
     }
@@ -348,7 +358,7 @@ pub fn open(bytes: &[u8], kind: Kind, len: usize) -> Result<(Header, &[u8]), Rej
     let declared = u32::from_le_bytes(r.take()) as usize;
     let sender = u32::from_le_bytes(r.take());
     let sent_ns = u64::from_le_bytes(r.take());
-    if declared != len || bytes.len() != HEADER_LEN + len {
+    if bytes.len() != HEADER_LEN + declared {
         return Err(Reject::Size(bytes.len()));
     }
     Ok((Header { sender, sent_ns }, &bytes[HEADER_LEN..]))
@@ -364,6 +374,64 @@ pub fn decode<P: Payload>(bytes: &[u8], robot: u32) -> Result<(Header, P), Rejec
     }
     p.check()?;
     Ok((h, p))
+}
+
+/// A payload that is a fixed header and a slice of entries whose length the header
+/// counts (iceoryx2's user header and slice payload; the peer message): on the wire the
+/// header's fields, then every entry's.
+pub trait Sliced: Payload {
+    /// The slice's element.
+    type Entry: Fields;
+    /// How many entries the header counts (the header's rules bound it).
+    fn entries(&self) -> u64;
+}
+
+/// `head` and its `entries` as one frame from `sender`, stamped `sent_ns`.
+pub fn encode_sliced<P: Sliced>(
+    head: &P,
+    entries: &[P::Entry],
+    sender: u32,
+    sent_ns: u64,
+) -> Vec<u8> {
+    let len = std::mem::size_of::<P>() + std::mem::size_of_val(entries);
+    let mut w = Writer(Vec::with_capacity(HEADER_LEN + len));
+    header(&mut w, P::KIND, len as u32, sender, sent_ns);
+    put(head, &mut w);
+    for e in entries {
+        put(e, &mut w);
+    }
+    w.0
+}
+
+/// Decodes and checks a frame that should carry a sliced `P` of robot `robot`: the
+/// header's checks, as many entries as it counts (no more, no fewer bytes), each entry
+/// against its rules.
+pub fn decode_sliced<P: Sliced>(
+    bytes: &[u8],
+    robot: u32,
+) -> Result<(Header, P, Vec<P::Entry>), Reject> {
+    let (h, body) = open_any(bytes, P::KIND)?;
+    let head_len = std::mem::size_of::<P>();
+    let entry_len = std::mem::size_of::<P::Entry>();
+    let Some(rest) = body.get(head_len..) else {
+        return Err(Reject::Size(bytes.len()));
+    };
+    if rest.len() % entry_len != 0 {
+        return Err(Reject::Size(bytes.len()));
+    }
+    let p: P = get(&body[..head_len]);
+    if h.sender != robot || p.robot() != robot {
+        return Err(Reject::Sender(h.sender));
+    }
+    p.check()?;
+    if p.entries() != (rest.len() / entry_len) as u64 {
+        return Err(Reject::Size(bytes.len()));
+    }
+    let entries: Vec<P::Entry> = rest.chunks_exact(entry_len).map(get).collect();
+    for e in &entries {
+        check_fields(e)?;
+    }
+    Ok((h, p, entries))
 }
 
 impl Fields for PlantState {
@@ -413,33 +481,9 @@ impl Payload for VelocityCommand {
     }
 }
 
-impl Fields for Echo {
+impl Fields for PeerHeader {
     fn blank() -> Self {
         Self::default()
-    }
-    fn fields(&mut self, v: &mut impl Visit) {
-        v.u32("echo valid", &mut self.valid, Rule::AtMost(1));
-        v.u32("echo reserved", &mut self.reserved, Rule::AtMost(0));
-        v.f64("echo sent", &mut self.sent_clock_s, Rule::Finite);
-        v.f64("echo received", &mut self.received_clock_s, Rule::Finite);
-    }
-}
-
-impl Fields for ErrorEntry {
-    fn blank() -> Self {
-        Self::default()
-    }
-    fn fields(&mut self, v: &mut impl Visit) {
-        v.u32("error entry valid", &mut self.valid, Rule::AtMost(1));
-        v.u32("error entry reserved", &mut self.reserved, Rule::AtMost(0));
-        v.f64("error entry stamp", &mut self.stamp_s, Rule::Finite);
-        v.f64("error entry error", &mut self.error_m, Rule::Finite);
-    }
-}
-
-impl Fields for PeerMessage {
-    fn blank() -> Self {
-        Self::empty(0)
     }
     fn fields(&mut self, v: &mut impl Visit) {
         v.u64("peer message tick", &mut self.tick, Rule::Any);
@@ -458,20 +502,49 @@ impl Fields for PeerMessage {
             &mut self.lambda_dot,
             Rule::Finite,
         );
-        for e in &mut self.echoes {
-            e.fields(v);
-        }
-        for e in &mut self.errors {
-            e.fields(v);
-        }
+        let robots = Rule::AtMost(MAX_ROBOTS as u64);
+        v.u32("peer message echoes", &mut self.echoes, robots);
+        v.u32("peer message errors", &mut self.errors, robots);
     }
 }
 
-impl Payload for PeerMessage {
+impl Payload for PeerHeader {
     const KIND: Kind = Kind::Peer;
     fn robot(&self) -> u32 {
         self.from
     }
+}
+
+impl Sliced for PeerHeader {
+    type Entry = PeerEntry;
+    fn entries(&self) -> u64 {
+        u64::from(self.echoes) + u64::from(self.errors)
+    }
+}
+
+impl Fields for PeerEntry {
+    fn blank() -> Self {
+        Self::default()
+    }
+    fn fields(&mut self, v: &mut impl Visit) {
+        let robots = Rule::Within(1, MAX_ROBOTS as u64);
+        v.u32("peer entry robot", &mut self.robot, robots);
+        v.u32("peer entry reserved", &mut self.reserved, Rule::AtMost(0));
+        v.f64("peer entry stamp", &mut self.stamp_s, Rule::Finite);
+        v.f64("peer entry value", &mut self.value, Rule::Finite);
+    }
+}
+
+/// A peer message as a frame from `sender`, stamped `sent_ns`: its header, then its
+/// entries.
+pub fn encode_peer(msg: &PeerView<'_>, sender: u32, sent_ns: u64) -> Vec<u8> {
+    encode_sliced(msg.header, msg.entries, sender, sent_ns)
+}
+
+/// Decodes and checks a frame that should carry a peer message of robot `robot`.
+pub fn decode_peer(bytes: &[u8], robot: u32) -> Result<(Header, PeerMessage), Reject> {
+    let (h, header, entries) = decode_sliced::<PeerHeader>(bytes, robot)?;
+    Ok((h, PeerMessage { header, entries }))
 }
 
 impl Fields for LinkStats {
@@ -604,17 +677,67 @@ mod tests {
     use super::*;
 
     fn peer() -> PeerMessage {
-        let mut m = PeerMessage::empty(3);
-        m.tick = 77;
-        m.xi = [1.0, -2.0, 0.5];
-        m.echoes[1] = Echo {
-            valid: 1,
-            reserved: 0,
+        let mut head = PeerMessage::empty(3).header;
+        head.tick = 77;
+        head.xi = [1.0, -2.0, 0.5];
+        let echo = crate::messages::Echo {
             sent_clock_s: 4.5,
             received_clock_s: 4.6,
         };
-        m.errors[2].error_m = 0.001;
-        m
+        let error = crate::messages::ErrorEntry {
+            stamp_s: 0.7,
+            error_m: 0.001,
+        };
+        PeerMessage::new(
+            head,
+            [PeerEntry::echo(2, echo), PeerEntry::echo(4, echo)],
+            [PeerEntry::error(3, error)],
+        )
+    }
+
+    #[test]
+    fn a_peer_message_round_trips_and_its_frame_grows_with_its_entries() {
+        let m = peer();
+        let bytes = encode_peer(&m.view(), 3, 42);
+        assert_eq!(
+            bytes.len(),
+            HEADER_LEN + std::mem::size_of::<PeerHeader>() + 3 * std::mem::size_of::<PeerEntry>()
+        );
+        let (h, back) = decode_peer(&bytes, 3).expect("decodes");
+        assert_eq!(back, m);
+        assert_eq!(h.sent_ns, 42);
+        let bare = PeerMessage::empty(3);
+        let bytes = encode_peer(&bare.view(), 3, 0);
+        assert_eq!(bytes.len(), HEADER_LEN + std::mem::size_of::<PeerHeader>());
+        assert_eq!(decode_peer(&bytes, 3).expect("decodes").1, bare);
+    }
+
+    #[test]
+    fn a_peer_frame_whose_entries_disagree_with_its_counts_is_refused() {
+        let m = peer();
+        // one entry more than counted, one fewer, a counted entry cut in half
+        let mut more = m.clone();
+        more.entries.push(m.entries[0]);
+        let mut fewer = m.clone();
+        fewer.entries.pop();
+        let whole = encode_peer(&m.view(), 3, 0);
+        let mut torn = whole[..whole.len() - 8].to_vec();
+        let len = (torn.len() - HEADER_LEN) as u32;
+        torn[8..12].copy_from_slice(&len.to_le_bytes());
+        let mut stranger = m.clone();
+        stranger.entries[0].robot = 0;
+        let mut lots = m.clone();
+        lots.header.echoes = MAX_ROBOTS as u32 + 1;
+        for (bytes, why) in [
+            (encode_peer(&more.view(), 3, 0), "wrong size"),
+            (encode_peer(&fewer.view(), 3, 0), "wrong size"),
+            (torn, "wrong size"),
+            (encode_peer(&stranger.view(), 3, 0), "peer entry robot"),
+            (encode_peer(&lots.view(), 3, 0), "peer message echoes"),
+        ] {
+            let err = decode_peer(&bytes, 3).expect_err(why);
+            assert!(err.to_string().contains(why), "{err} should say {why:?}");
+        }
     }
 
     fn round_trip<P: Payload + PartialEq + std::fmt::Debug>(p: P, robot: u32) {
@@ -647,7 +770,6 @@ mod tests {
 
     #[test]
     fn every_payload_round_trips() {
-        round_trip(peer(), 3);
         round_trip(
             PlantState {
                 tick: 5,
@@ -694,9 +816,9 @@ mod tests {
 
     #[test]
     fn damaged_frames_are_refused_with_a_reason() {
-        let good = encode(&peer(), 3, 0);
+        let good = encode_peer(&peer().view(), 3, 0);
         let mut nan = peer();
-        nan.xi[1] = f64::NAN;
+        nan.header.xi[1] = f64::NAN;
         let cases: Vec<(Vec<u8>, u32, &str)> = vec![
             (good[..10].to_vec(), 3, "wrong size"),
             (good[..good.len() - 1].to_vec(), 3, "wrong size"),
@@ -704,10 +826,10 @@ mod tests {
             ([&good[..4], &[2u8], &good[5..]].concat(), 3, "version 2"),
             ([&good[..5], &[2u8], &good[6..]].concat(), 3, "type 2"),
             (good.clone(), 2, "sender 3"),
-            (encode(&nan, 3, 0), 3, "not a valid value"),
+            (encode_peer(&nan.view(), 3, 0), 3, "not a valid value"),
         ];
         for (bytes, robot, why) in cases {
-            let err = decode::<PeerMessage>(&bytes, robot).expect_err(why);
+            let err = decode_peer(&bytes, robot).expect_err(why);
             assert!(err.to_string().contains(why), "{err} should say {why:?}");
         }
     }
@@ -757,12 +879,9 @@ mod tests {
     fn a_sender_cannot_speak_for_another_robot() {
         // header says robot 3, payload says robot 2
         let mut m = peer();
-        m.from = 2;
-        let bytes = encode(&m, 3, 0);
-        assert!(matches!(
-            decode::<PeerMessage>(&bytes, 3),
-            Err(Reject::Sender(3))
-        ));
+        m.header.from = 2;
+        let bytes = encode_peer(&m.view(), 3, 0);
+        assert!(matches!(decode_peer(&bytes, 3), Err(Reject::Sender(3))));
     }
 
     #[test]
@@ -778,11 +897,11 @@ mod tests {
         for _ in 0..2000 {
             let len = (next() % 4000) as usize;
             let bytes: Vec<u8> = (0..len).map(|_| next() as u8).collect();
-            assert!(decode::<PeerMessage>(&bytes, 3).is_err());
+            assert!(decode_peer(&bytes, 3).is_err());
             assert!(decode::<PlantState>(&bytes, 3).is_err());
         }
         // behind a valid header, random fields: whatever decodes is within its ranges
-        let good = encode(&peer(), 3, 0);
+        let good = encode_peer(&peer().view(), 3, 0);
         let mut decoded = 0;
         for _ in 0..2000 {
             let mut bytes = good.clone();
@@ -790,11 +909,11 @@ mod tests {
                 let at = HEADER_LEN + (next() as usize) % (bytes.len() - HEADER_LEN);
                 bytes[at] = next() as u8;
             }
-            if let Ok((_, m)) = decode::<PeerMessage>(&bytes, 3) {
+            if let Ok((_, m)) = decode_peer(&bytes, 3) {
                 decoded += 1;
-                assert_eq!(m.from, 3);
-                assert!(m.xi.iter().chain(&m.e).all(|v| v.is_finite()));
-                assert!(m.echoes.iter().all(|e| e.valid <= 1 && e.reserved == 0));
+                assert_eq!(m.header.from, 3);
+                assert!(m.header.xi.iter().chain(&m.header.e).all(|v| v.is_finite()));
+                assert_eq!(m.view().check_shape(), Ok(()));
             }
         }
         // most single-byte damage lands in a float's mantissa: still a valid message
@@ -836,11 +955,30 @@ mod tests {
         }
     }
 
+    /// Like [`every_float_is_checked`], over a peer message's header and entries.
+    fn every_float_of_a_peer_message_is_checked(m: PeerMessage) -> usize {
+        let mut n = 0;
+        loop {
+            let mut bad = m.clone();
+            let mut poison = Poison { n, seen: 0 };
+            bad.header.fields(&mut poison);
+            for e in &mut bad.entries {
+                e.fields(&mut poison);
+            }
+            if n >= poison.seen {
+                return n;
+            }
+            let err = decode_peer(&encode_peer(&bad.view(), 3, 0), 3).expect_err("a NaN");
+            assert!(matches!(err, Reject::Field(_)), "float {n}: {err}");
+            n += 1;
+        }
+    }
+
     #[test]
     fn every_float_of_every_payload_is_checked() {
         assert_eq!(
-            every_float_is_checked(peer(), 3),
-            5 + 3 + 3 + 2 + 4 * crate::MAX_ROBOTS
+            every_float_of_a_peer_message_is_checked(peer()),
+            5 + 3 + 3 + 2 + 3 * 2
         );
         assert_eq!(every_float_is_checked(PlantState::default(), 0), 6);
         assert_eq!(every_float_is_checked(VelocityCommand::default(), 0), 2);

@@ -28,15 +28,14 @@
 use crate::hosts::seal;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    BridgeHostStatus, BridgeStatus, ControlMessage, PeerMessage, PlantState, RobotTelemetry,
-    VelocityCommand,
+    BridgeHostStatus, BridgeStatus, ControlMessage, PlantState, RobotTelemetry, VelocityCommand,
 };
 use shared_types::placement::{try_host_prefix, Placement, MAX_HOSTS};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, ZeroCopySend, WAIT_SLICE,
-    WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, Transport, ZeroCopySend,
+    WAIT_SLICE, WAIT_TIMEOUT,
 };
 use shared_types::wire;
 use std::fmt::Debug;
@@ -363,12 +362,22 @@ fn publisher(
 trait Side {
     /// The port on a service of payload `T`.
     type Port<T: Debug + ZeroCopySend + Copy + 'static>;
+    /// The port on a peer-message service (a header and a slice).
+    type Peer;
     /// Opens that port on service `name`.
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
         qos: Qos,
     ) -> Result<Self::Port<T>, IpcError>;
+    /// Opens the peer-message port on service `name`, whose messages have at most
+    /// `max_len` entries.
+    fn open_peer(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+        max_len: usize,
+    ) -> Result<Self::Peer, IpcError>;
 }
 
 /// iceoryx2 → Zenoh: the bridge subscribes what is published here.
@@ -376,12 +385,16 @@ struct Taking;
 
 impl Side for Taking {
     type Port<T: Debug + ZeroCopySend + Copy + 'static> = Sub<T>;
+    type Peer = PeerSub;
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
         qos: Qos,
     ) -> Result<Sub<T>, IpcError> {
         t.subscriber(name, qos)
+    }
+    fn open_peer(t: &Transport, name: &str, qos: Qos, _: usize) -> Result<PeerSub, IpcError> {
+        t.sliced_subscriber(name, qos)
     }
 }
 
@@ -390,12 +403,16 @@ struct Giving;
 
 impl Side for Giving {
     type Port<T: Debug + ZeroCopySend + Copy + 'static> = Pub<T>;
+    type Peer = PeerPub;
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
         qos: Qos,
     ) -> Result<Pub<T>, IpcError> {
         t.publisher(name, qos)
+    }
+    fn open_peer(t: &Transport, name: &str, qos: Qos, max_len: usize) -> Result<PeerPub, IpcError> {
+        t.sliced_publisher(name, qos, max_len)
     }
 }
 
@@ -404,7 +421,7 @@ impl Side for Giving {
 enum RoutePort<S: Side> {
     State(S::Port<PlantState>),
     Cmd(S::Port<VelocityCommand>),
-    Peer(S::Port<PeerMessage>),
+    Peer(S::Peer),
     Telemetry(S::Port<RobotTelemetry>),
     Control(S::Port<ControlMessage>),
     /// A ready call: an event id, no port.
@@ -413,14 +430,19 @@ enum RoutePort<S: Side> {
 
 impl<S: Side> RoutePort<S> {
     /// The port of `route` on this host's service of it ([`Route::service`]).
-    fn open(route: Route, t: &Transport, prefix: &RunPrefix, peer: Qos) -> Result<Self, IpcError> {
-        let Some((name, qos)) = route.service(prefix, peer) else {
+    fn open(
+        route: Route,
+        t: &Transport,
+        prefix: &RunPrefix,
+        s: &Scenario,
+    ) -> Result<Self, IpcError> {
+        let Some((name, qos)) = route.service(prefix, Qos::peer(s.max_neighbours())) else {
             return Ok(RoutePort::Ready);
         };
         Ok(match route {
             Route::State(_) => RoutePort::State(S::open(t, &name, qos)?),
             Route::Cmd(_) => RoutePort::Cmd(S::open(t, &name, qos)?),
-            Route::Peer(_) => RoutePort::Peer(S::open(t, &name, qos)?),
+            Route::Peer(j) => RoutePort::Peer(S::open_peer(t, &name, qos, s.peer_entries(j))?),
             Route::Telemetry(_) => RoutePort::Telemetry(S::open(t, &name, qos)?),
             Route::Control => RoutePort::Control(S::open(t, &name, qos)?),
             Route::Ready(_) => RoutePort::Ready,
@@ -694,11 +716,6 @@ impl Mark {
 }
 
 impl Link<'_> {
-    /// The run's QoS of peer messages.
-    fn peer_qos(&self) -> Qos {
-        Qos::peer(self.scenario.max_neighbours())
-    }
-
     /// This host's key.
     fn own_key(&self) -> &seal::HostKey {
         &self.keys[self.plan.host]
@@ -744,7 +761,8 @@ impl OutRoute {
                 progress.saw(p.tick);
                 frame(wire::encode(&p, id, now))
             })?,
-            RoutePort::Peer(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            // read in place: the frame is the message's own length
+            RoutePort::Peer(s) => s.drain_peers(|p| frame(wire::encode_peer(&p, id, now)))?,
             RoutePort::Telemetry(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
             RoutePort::Control(s) => s.drain(|p| {
                 note_fresh_start(link, &p);
@@ -795,7 +813,7 @@ impl Outbound {
             let lossless = !ctx.realtime || matches!(route, Route::Control);
             routes.push(OutRoute {
                 route,
-                port: RoutePort::open(route, t, &ctx.prefix, link.peer_qos())?,
+                port: RoutePort::open(route, t, &ctx.prefix, link.scenario)?,
                 zenoh: publisher(link.session, route.key(link.run), lossless)?,
                 key: route.key(link.run),
             });
@@ -1143,7 +1161,7 @@ impl<'a> InboundSide<'a> {
         for &route in &link.plan.inbound {
             routes.push(InRoute {
                 route,
-                port: RoutePort::open(route, t, link.prefix, link.peer_qos())?,
+                port: RoutePort::open(route, t, link.prefix, link.scenario)?,
                 last_tick: None,
                 key: route.key(link.run),
                 owner: route.owner(link.placement),
@@ -1456,14 +1474,19 @@ impl RoutePort<Giving> {
                 d.cmd_event.notify(event_ids::cmd(id))?;
             }
             RoutePort::Peer(p) => {
-                let (h, m) = wire::decode::<PeerMessage>(bytes, id)?;
-                if !d.fresh(route, last, m.tick)? {
+                let (h, m) = wire::decode_peer(bytes, id)?;
+                // more entries than robot j can have (its neighbours, the group's
+                // errors) fit no sample of this host's service of it
+                if m.entries.len() > p.max_len() {
+                    return Err(Delivery::Rejected(wire::Reject::Size(bytes.len())));
+                }
+                if !d.fresh(route, last, m.header.tick)? {
                     return Ok(false);
                 }
                 if h.sent_ns > 0 && d.now > h.sent_ns {
                     d.oneway.record_ns(d.now - h.sent_ns);
                 }
-                p.send(m)?;
+                p.send_peer(&m.view())?;
             }
             RoutePort::Telemetry(p) => {
                 let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;

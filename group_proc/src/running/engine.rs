@@ -64,9 +64,9 @@ pub fn run(
             let Some(robot) = robot.as_mut().filter(|r| !fresh.contains(&r.id())) else {
                 continue;
             };
-            for msg in outbox.iter().filter(|m| hears.contains(&m.from)) {
+            for msg in outbox.iter().filter(|m| hears.contains(&m.header.from)) {
                 // the inbox counts what it refuses; the engine only sends valid messages
-                let _ = robot.accept(*msg, k);
+                let _ = robot.accept(msg.view(), k);
             }
         }
         outbox.clear();

@@ -7,8 +7,8 @@
 
 use crate::running::record::TelemetrySink;
 use shared_types::messages::{
-    BridgeStatus, ControlKind, ControlMessage, PeerMessage, PlantState, PlantTelemetry, RecordAck,
-    RobotTelemetry, VelocityCommand,
+    BridgeStatus, ControlKind, ControlMessage, PeerEntry, PeerHeader, PlantState, PlantTelemetry,
+    RecordAck, RobotTelemetry, VelocityCommand,
 };
 use shared_types::services::wake::SupervisorWake;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -64,7 +64,7 @@ impl SupervisorNode {
             held.push(
                 transport.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?,
             );
-            held.push(transport.hold_service::<PeerMessage>(
+            held.push(transport.hold_sliced_service::<PeerHeader, PeerEntry>(
                 &services::peer(prefix, id),
                 Qos::peer(max_neighbours),
             )?);

@@ -233,6 +233,25 @@ impl Scenario {
             .unwrap_or(0)
     }
 
+    /// Whether the robots run formation feedback (κ > 0 with the group layer, model.md
+    /// §7): only then do their peer messages carry the group's error table.
+    pub fn formation_feedback(&self) -> bool {
+        self.gains.kappa > 0.0 && self.control == ControlMode::Full
+    }
+
+    /// The most entries robot `id`'s peer messages can have: an echo per neighbour and,
+    /// with formation feedback, an error entry per robot of the group. Every process of
+    /// a run computes the same from the scenario (the sender's shared memory and the
+    /// bridge's check of a frame from elsewhere).
+    pub fn peer_entries(&self, id: u32) -> usize {
+        let errors = if self.formation_feedback() {
+            self.robots.len()
+        } else {
+            0
+        };
+        self.neighbours(id).len() + errors
+    }
+
     /// Whether every robot can reach every other over the links.
     pub fn connected(&self) -> bool {
         let ids = self.robot_ids();
