@@ -203,7 +203,7 @@ impl Summary {
 /// The control variant of a scenario: its control mode, or `full-kappa` when formation
 /// feedback is on.
 pub fn variant(scenario: &Scenario) -> &'static str {
-    if scenario.control == ControlMode::Full && scenario.gains.kappa > 0.0 {
+    if scenario.formation_feedback() {
         "full-kappa"
     } else {
         scenario.control.as_str()
