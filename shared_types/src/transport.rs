@@ -217,8 +217,17 @@ pub const WAIT_SLICE: Duration = Duration::from_millis(100);
 /// a supervisor this far behind is stuck or dead.
 pub const BACKPRESSURE_LIMIT: Duration = Duration::from_secs(10);
 
-/// The iceoryx2 configuration of a run: the default one with the run's prefix, and no
-/// search for dead nodes on every service open.
+/// How many connections to publishers that left a subscriber keeps until it has read
+/// what they sent (iceoryx2's `subscriber_expired_connection_buffer`, by default 128).
+/// Every subscriber allocates room for that many connections of ~3.6 kB each when it is
+/// made: 470 kB a subscriber, which for a complete graph of 64 (63 peer subscribers
+/// per robot, 64 command subscribers in the plant) was 30 of a robot's 42 MB. A service
+/// here has at most a few publishers, and a publisher leaves only with its process (a
+/// kill or a death, then a restart), so a handful of them is plenty.
+pub const EXPIRED_CONNECTIONS: usize = 8;
+
+/// The iceoryx2 configuration of a run: the default one with the run's prefix, no
+/// search for dead nodes on every service open, and room for [`EXPIRED_CONNECTIONS`].
 ///
 /// iceoryx2 by default looks at every node attached to a service each time the service
 /// is opened, reading each one's details file (TOML) and its lock: a complete graph of
@@ -233,6 +242,9 @@ pub fn config(prefix: &RunPrefix) -> Result<Config, IpcError> {
         detail: format!("prefix {prefix:?} is not a valid file name: {e:?}"),
     })?;
     cfg.global.service.cleanup_dead_nodes_on_open = false;
+    cfg.defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
     let root = Path::new(ICEORYX2_ROOT.as_bytes()).map_err(|e| IpcError::Node {
         node: String::new(),
         detail: format!("{ICEORYX2_ROOT} is not a valid path: {e:?}"),
