@@ -1,6 +1,7 @@
 //! Everything the processes of the formation runtime agree on.
 //!
-//! * [`messages`] — the fixed-size `#[repr(C)]` payloads exchanged over iceoryx2,
+//! * [`messages`] — the `#[repr(C)]` payloads exchanged over iceoryx2 (fixed-size, but
+//!   the peer message's slice),
 //! * [`services`] — the service names of one run, built from its prefix,
 //! * [`geometry`] — angle wrapping and the nalgebra views of the payloads,
 //! * [`scenario`] — the TOML scenario format and its resolution into run parameters,
@@ -26,5 +27,6 @@ pub mod shm_words;
 pub mod transport;
 pub mod wire;
 
-/// The largest group a run may have; per-neighbour arrays in payloads are sized to it.
+/// The largest group a run may have; the per-robot arrays of the telemetry are sized to
+/// it (the peer messages are sized to what their sender knows).
 pub const MAX_ROBOTS: usize = 64;

@@ -1,8 +1,10 @@
 //! The payloads of the formation runtime (model.md §13, §16).
 //!
-//! Every payload is a fixed-size `#[repr(C)]` struct of plain numbers, so it can live in
-//! iceoryx2 shared memory unchanged. Each has a stable `type_name`, so processes built
-//! separately still agree on it. Boolean facts travel as bits of a `flags` word.
+//! Every payload is a `#[repr(C)]` struct of plain numbers, so it can live in iceoryx2
+//! shared memory unchanged. Each has a stable `type_name`, so processes built
+//! separately still agree on it. Boolean facts travel as bits of a `flags` word. All are
+//! fixed-size but the peer message, a [`PeerHeader`] and a slice of [`PeerEntry`]s as
+//! long as what its sender knows (model.md §13).
 
 use crate::MAX_ROBOTS;
 #[cfg(feature = "ipc")]

@@ -6,13 +6,15 @@
 //! command's, peer message's or telemetry's sender; 0 for control messages and bridge
 //! counters), the sending bridge's CLOCK_MONOTONIC — and the payload, every field
 //! written little-endian in declaration order (the payload's `#[repr(C)]` layout on a
-//! little-endian machine, without padding, so a payload is as long as its struct). A
+//! little-endian machine, without padding, so a payload is as long as its struct; a
+//! peer message is its header's fields, then each of the entries it counts). A
 //! received frame is decoded field by field, never copied in as raw memory, and then
 //! checked: size, magic, version, type against the key, the robot against the key's
 //! (the bridge listens only on keys of the scenario's robots) and the payload's own,
 //! every float finite (but in the telemetry of a robot that reports its controller
-//! diverged), flags and reserved fields in range; the bridge adds the tick's
-//! range. A frame that fails any check is dropped and counted by the bridge.
+//! diverged), flags and reserved fields in range, a peer message's entries as many
+//! as its header counts; the bridge adds the tick's range and, for a peer message, no
+//! more entries than its sender's publisher takes. A frame that fails any check is dropped and counted by the bridge.
 //!
 //! Each payload is described once, as the list of its fields with the rule each must
 //! keep ([`Fields`]); writing, reading and checking all walk that list.
