@@ -492,6 +492,11 @@ fn a_lockstep_run_across_two_hosts_is_the_run_on_one_and_drops_garbage_frames() 
         "the run across hosts differs from the in-process run"
     );
     assert!(host(&s, "b")["frames_in"].as_u64().expect("count") > 9000);
+    // a clean run: every host up to its end, never down
+    for h in ["a", "b"] {
+        assert_eq!(host(&s, h)["up_at_end"], true, "{s:#}");
+        assert_eq!(host(&s, h)["downs"], 0, "{s:#}");
+    }
     assert_agent_exits(&mut agent);
     assert_clean(&run);
 }

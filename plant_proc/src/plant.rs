@@ -344,7 +344,9 @@ impl Plant {
                     flags |= LIMITED_ANGULAR;
                 }
             } else {
-                let silent = b.last_cmd_tick.map_or(u64::MAX, |last| k - last);
+                // a base never commanded is silent since the run began: a late first
+                // command (across hosts) is no watchdog event at tick 1
+                let silent = b.last_cmd_tick.map_or(k, |last| k - last);
                 if silent >= b.cmd_timeout_ticks {
                     b.applied = (0.0, 0.0);
                     flags |= WATCHDOG;
@@ -423,6 +425,22 @@ value = 0.05
         assert_ne!(s.flags & WATCHDOG, 0);
         assert!(s.v.abs() < 1e-4, "braked to a stop: {}", s.v);
         assert!(p.state_of(2).unwrap().v > 0.04);
+    }
+
+    #[test]
+    fn a_base_never_commanded_is_braked_only_after_the_timeout() {
+        let mut p = Plant::new(&scenario()).unwrap();
+        for k in 0..49 {
+            p.command(&cmd(2, k, 0.3)).unwrap();
+            p.advance();
+            assert_eq!(p.state_of(1).unwrap().flags & WATCHDOG, 0, "tick {k}");
+        }
+        for k in 49..60 {
+            p.command(&cmd(2, k, 0.3)).unwrap();
+            p.advance();
+        }
+        assert_ne!(p.state_of(1).unwrap().flags & WATCHDOG, 0);
+        assert_eq!(p.state_of(2).unwrap().flags & WATCHDOG, 0);
     }
 
     #[test]

@@ -30,7 +30,7 @@ pub fn tie_to_parent(supervisor_pid: Option<u32>) {
     }
 }
 
-/// The signals that end a child cleanly once iceoryx2's handler is installed.
+/// The signals that end a child cleanly once `Transport::join` handles them.
 fn termination_signals() -> nix::sys::signal::SigSet {
     let mut set = nix::sys::signal::SigSet::empty();
     set.add(nix::sys::signal::Signal::SIGTERM);
@@ -40,7 +40,7 @@ fn termination_signals() -> nix::sys::signal::SigSet {
 
 /// Holds SIGTERM and SIGINT back (pending, not lost) until
 /// [`release_termination_signals`]: a child told to stop in its first milliseconds —
-/// before iceoryx2 installed the handler that turns the signal into a clean exit — would
+/// before `Transport::join` installed the handler that turns the signal into a clean exit — would
 /// otherwise die at once and leave its files behind.
 pub fn hold_termination_signals() {
     let _ = termination_signals().thread_block();
@@ -203,7 +203,7 @@ impl ChildArgs {
     /// signals until the process has joined the run ([`hold_termination_signals`]),
     /// reads the scenario and builds the run context.
     pub fn load(&self) -> Result<(crate::scenario::Scenario, RunContext), ChildError> {
-        // (released by `Transport::join` once iceoryx2 handles them)
+        // (released by `Transport::join` once it handles them)
         hold_termination_signals();
         tie_to_parent(self.supervisor_pid);
         let path = self.scenario.display().to_string();

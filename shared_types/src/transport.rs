@@ -278,13 +278,45 @@ impl Debug for ServiceHandle {
 pub struct Transport {
     node: Node<Ipc>,
     config: Config,
-    terminating: std::cell::Cell<bool>,
+    handles_signals: bool,
+}
+
+/// Set by SIGTERM and SIGINT once [`Transport::join`] handles them, never cleared.
+static TERMINATION: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> =
+    std::sync::OnceLock::new();
+
+/// Makes SIGTERM and SIGINT set [`TERMINATION`] instead of ending the process.
+///
+/// Not iceoryx2's own handling (`SignalHandlingMode::HandleTerminationRequests`): it
+/// records only the last signal, and whoever reads that record clears it — a WaitSet's
+/// wait reads it, and so does iceoryx2 when it zeroes new shared memory — so the bridge,
+/// which waits on a WaitSet and then asked iceoryx2, could miss its SIGTERM
+/// (`tests/termination.rs`). iceoryx2 installs its recorder on its first use of
+/// signals, replacing whatever was there; it is made to do that first here, so ours,
+/// registered after it, stays.
+fn handle_termination_signals() -> Result<(), IpcError> {
+    if TERMINATION.get().is_some() {
+        return Ok(());
+    }
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::last_signal();
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&flag)).map_err(|e| {
+            IpcError::Node {
+                node: String::new(),
+                detail: format!("cannot handle signal {signal}: {e}"),
+            }
+        })?;
+    }
+    let _ = TERMINATION.set(flag);
+    Ok(())
 }
 
 impl Transport {
-    /// Joins the run `prefix` as node `name`. With `handle_signals` iceoryx2 installs its
-    /// SIGINT/SIGTERM handler and [`Transport::termination_requested`] reports them; the
-    /// supervisor passes `false` and handles Ctrl-C itself.
+    /// Joins the run `prefix` as node `name`. With `handle_signals` SIGINT and SIGTERM
+    /// no longer end the process but are reported by [`Transport::termination_requested`]
+    /// (those held back since start-up arrive now); the supervisor passes `false` and
+    /// handles Ctrl-C itself.
     pub fn join(prefix: &RunPrefix, name: &str, handle_signals: bool) -> Result<Self, IpcError> {
         let config = config(prefix)?;
         let err = |detail: String| IpcError::Node {
@@ -292,24 +324,20 @@ impl Transport {
             detail,
         };
         let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
-        let mode = if handle_signals {
-            SignalHandlingMode::HandleTerminationRequests
-        } else {
-            SignalHandlingMode::Disabled
-        };
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&config)
-            .signal_handling_mode(mode)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| err(format!("{e:?}")))?;
         if handle_signals {
+            handle_termination_signals()?;
             crate::child::release_termination_signals();
         }
         Ok(Self {
             node,
             config,
-            terminating: std::cell::Cell::new(false),
+            handles_signals: handle_signals,
         })
     }
 
@@ -324,15 +352,12 @@ impl Transport {
     }
 
     /// True once SIGINT or SIGTERM arrived (only with `handle_signals`). An atomic load,
-    /// cheap enough for every tick (`Node::wait(0)` would sleep for the timer slack).
+    /// cheap enough for every tick.
     pub fn termination_requested(&self) -> bool {
-        if !self.terminating.get()
-            && self.node.signal_handling_mode() == SignalHandlingMode::HandleTerminationRequests
-            && iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
-        {
-            self.terminating.set(true);
-        }
-        self.terminating.get()
+        self.handles_signals
+            && TERMINATION
+                .get()
+                .is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed))
     }
 
     fn service_name(name: &str) -> Result<ServiceName, IpcError> {

@@ -896,6 +896,7 @@ fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(),
         detail: e,
     };
     let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::Disabled)
         .create::<transport::Ipc>()
         .map_err(|e| waitset_error(format!("{e:?}")))?;
     let _cmd_guard = waitset

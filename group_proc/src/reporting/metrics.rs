@@ -595,10 +595,17 @@ impl Metrics {
                 });
             }
             *heard |= up;
+            // after the last row the hosts part: the run's end, not a host lost (a clean
+            // run showed `up_at_end: false` with `downs: 0`)
+            let up_at_end = if tick < self.ticks {
+                up
+            } else {
+                up || h.up_at_end
+            };
             *h = HostSummary {
                 name: std::mem::take(&mut h.name),
                 robots: std::mem::take(&mut h.robots),
-                up_at_end: up,
+                up_at_end,
                 downs,
                 frames_in: e.frames_in,
                 frames_out: e.frames_out,
@@ -695,6 +702,16 @@ impl Metrics {
         self.last_plant.map_or(0, |p| p.1)
     }
 
+    /// Whether robot `id` runs on a host that was up and is down at the end: nothing says
+    /// its process still lives (its agent, killed, never reported it ended), so it did
+    /// not take part in the last tick as far as the run knows.
+    fn on_a_lost_host(&self, id: u32) -> bool {
+        self.hosts
+            .iter()
+            .zip(&self.hosts_heard)
+            .any(|(h, heard)| *heard && !h.up_at_end && h.robots.contains(&id))
+    }
+
     /// Records that the plant process died at `tick` (the run ends there).
     pub fn plant_died(&mut self, tick: u64) {
         self.event(tick, EventKind::Death, 0, None);
@@ -720,7 +737,7 @@ impl Metrics {
                     start_tick: self.start_tick[i],
                     motion_start_tick: self.motion_tick[i],
                     clock_error_final_s: self.clock_error[i],
-                    alive_at_end: self.alive[i],
+                    alive_at_end: self.alive[i] && !self.on_a_lost_host(id),
                 })
                 .collect(),
             pairs: self

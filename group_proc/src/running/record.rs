@@ -186,6 +186,8 @@ pub struct Recorder {
     incomplete: u64,
     /// The newest plant record taken.
     newest_plant: Option<u64>,
+    /// Per robot: the newest tick it reported.
+    newest_robot: Vec<Option<u64>>,
     /// Per robot: rows up to this tick are not held back for its record (its process
     /// died).
     excused: Vec<Option<u64>>,
@@ -232,6 +234,7 @@ impl Recorder {
             lost: 0,
             incomplete: 0,
             newest_plant: None,
+            newest_robot: vec![None; n],
             excused: vec![None; n],
             sinks: Vec::new(),
             events_sent: 0,
@@ -313,6 +316,15 @@ impl Recorder {
                 .map(|(id, _)| *id)
                 .collect()
         })
+    }
+
+    /// Whether robot `id` has reported tick `tick` (its last, say), recorded or not.
+    pub fn robot_reported(&self, id: u32, tick: u64) -> bool {
+        self.ids
+            .iter()
+            .position(|&r| r == id)
+            .and_then(|i| self.newest_robot[i])
+            .is_some_and(|k| k >= tick)
     }
 
     /// Records an event the supervisor saw (a stall, say) at the next row's tick.
@@ -588,6 +600,7 @@ impl TelemetrySink for Recorder {
         let Some(i) = self.ids.iter().position(|&id| id == t.robot) else {
             return Ok(());
         };
+        self.newest_robot[i] = Some(self.newest_robot[i].map_or(t.tick, |k| k.max(t.tick)));
         if t.tick < self.next_tick {
             // real time: a robot that reported after the plant closed the tick without it
             return Ok(());

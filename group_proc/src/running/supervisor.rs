@@ -482,7 +482,12 @@ impl Supervision<'_> {
             }
             self.table.remove(Role::Robot(id));
             self.node.drain(recorder)?;
-            let when = if recorder.rows() >= total {
+            // its last tick done, it waited for its rows to be recorded (a signal then
+            // ends it before the recorder, still taking the plant's last record, has
+            // them all: that robot took part in every tick all the same)
+            let when = if recorder.rows() >= total
+                || recorder.robot_reported(id, total.saturating_sub(1))
+            {
                 "after the last tick".to_owned()
             } else {
                 format!("near tick {}", recorder.rows())
