@@ -28,9 +28,10 @@ fn a_minimal_bench_runs_and_reports_every_field() {
     assert!(b["wall_time_s"].as_f64().unwrap() > 0.0);
     assert!(b["cpu_time_s"].as_f64().unwrap() > 0.0);
     let results = b["results"].as_array().unwrap();
-    // 3 transports × 3 wait strategies + the in-process floor
-    assert_eq!(results.len(), 10);
-    for transport in ["iceoryx2", "udp", "uds", "in-process"] {
+    // 4 transports (iceoryx2 woken by the run's words, and by its own events) × 3 wait
+    // strategies + the in-process floor
+    assert_eq!(results.len(), 13);
+    for transport in ["iceoryx2", "iceoryx2-events", "udp", "uds", "in-process"] {
         assert!(
             results.iter().any(|r| r["transport"] == transport),
             "{transport}"

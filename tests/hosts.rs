@@ -652,7 +652,7 @@ fn a_link_cut_for_three_seconds_brakes_the_far_robot_and_the_group_recovers() {
 /// Scenario: lockstep across two hosts on loopback; host b's bridge is killed
 /// (SIGKILL) at a seeded tick, and its agent starts it again. Expected, every try: the
 /// run ends either byte-identical to the in-process run (exit 0) or with exit 1 —
-/// never "completed" with a different CSV. (FORMATION_KILL_TRIES tries; 3 by default.)
+/// never "completed" with a different CSV. (FORMATION_KILL_TRIES tries; 10 by default.)
 #[test]
 fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     let dir = temp_dir("hosts-lockstep-kill");
@@ -665,7 +665,7 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     let tries: u64 = std::env::var("FORMATION_KILL_TRIES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(3);
+        .unwrap_or(10);
     let mut outcomes = Vec::new();
     for n in 0..tries {
         // a seeded tick in 100..700 of the run's 800

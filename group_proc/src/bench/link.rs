@@ -2,8 +2,14 @@
 //! plant's role: N robots) and a peer (one robot). iceoryx2 goes through the runtime's
 //! own transport module; UDP on loopback and Unix datagram sockets are what a user would
 //! otherwise pick. Every end waits with the same three strategies.
+//!
+//! iceoryx2's data is woken two ways: `iceoryx2` as the runtime does on one host (the
+//! run's tick word and doorbell in shared memory, `shared_types::lockstep`), and
+//! `iceoryx2-events` with iceoryx2's own event service (a Unix datagram per notified
+//! listener) — the path the runtime took before, measured beside it.
 
 use super::wire::{self, CMD_BYTES, STATE_BYTES};
+use shared_types::lockstep::Words;
 use shared_types::messages::{BenchCmd, BenchState};
 use shared_types::services::{self, RunPrefix};
 use shared_types::transport::{
@@ -19,8 +25,10 @@ use std::time::{Duration, Instant};
 /// Which transport.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Kind {
-    /// iceoryx2 publish/subscribe + events.
+    /// iceoryx2 publish/subscribe, woken through words in shared memory (as a run is).
     Iceoryx2,
+    /// iceoryx2 publish/subscribe + iceoryx2's event service.
+    Iceoryx2Events,
     /// UDP on 127.0.0.1.
     Udp,
     /// Unix datagram sockets.
@@ -32,6 +40,7 @@ impl Kind {
     pub fn as_str(&self) -> &'static str {
         match self {
             Kind::Iceoryx2 => "iceoryx2",
+            Kind::Iceoryx2Events => "iceoryx2-events",
             Kind::Udp => "udp",
             Kind::Uds => "uds",
         }
@@ -102,6 +111,100 @@ impl Socket {
     }
 }
 
+/// How an iceoryx2 end wakes the other.
+pub enum Wake {
+    /// The tick word (driver → robots, one broadcast wake) and the doorbell (robots →
+    /// driver).
+    Words(Words),
+    /// iceoryx2 events: the driver notifies `event/state`, the robots `event/cmd`.
+    Events {
+        /// Tells the other side.
+        notify: Notify,
+        /// Woken by the other side.
+        listen: Listen,
+    },
+}
+
+impl Wake {
+    fn open(
+        t: &Transport,
+        prefix: &RunPrefix,
+        kind: Kind,
+        driver: bool,
+    ) -> Result<Self, LinkError> {
+        let (out, into) = if driver {
+            (
+                services::bench_state_event(prefix),
+                services::bench_cmd_event(prefix),
+            )
+        } else {
+            (
+                services::bench_cmd_event(prefix),
+                services::bench_state_event(prefix),
+            )
+        };
+        Ok(match kind {
+            Kind::Iceoryx2Events => Wake::Events {
+                notify: t.notifier(&out)?,
+                listen: t.listener(&into)?,
+            },
+            _ if driver => Wake::Words(transport::create_words(prefix)?),
+            _ => Wake::Words(
+                transport::open_words(prefix)?
+                    .ok_or_else(|| io::Error::other(format!("no wake-up words for {prefix}")))?,
+            ),
+        })
+    }
+
+    /// Driver: the states are out (`poll`: the robots look at the data, no wake).
+    fn states_out(&self, waiter: &Waiter) -> Result<(), LinkError> {
+        match self {
+            Wake::Words(w) if waiter.strategy == WaitStrategy::Poll => {
+                w.tick().fetch_add(1, std::sync::atomic::Ordering::Release);
+            }
+            Wake::Words(w) => w.publish_tick(),
+            Wake::Events { .. } if waiter.strategy == WaitStrategy::Poll => {}
+            Wake::Events { notify, .. } => notify.notify(0)?,
+        }
+        Ok(())
+    }
+
+    /// Robot: its answer is out (one wake of the driver per answer, as a socket's).
+    fn answer_out(&self, waiter: &Waiter) -> Result<(), LinkError> {
+        match self {
+            Wake::Words(w) if waiter.strategy == WaitStrategy::Poll => {
+                w.bell().fetch_add(1, std::sync::atomic::Ordering::Release);
+            }
+            Wake::Words(w) => w.ring(),
+            Wake::Events { .. } if waiter.strategy == WaitStrategy::Poll => {}
+            Wake::Events { notify, .. } => notify.notify(0)?,
+        }
+        Ok(())
+    }
+
+    /// Waits for the other side at most `timeout` (or until `ready()`); the driver
+    /// waits on the doorbell, a robot on the tick word.
+    fn wait(
+        &self,
+        waiter: &Waiter,
+        driver: bool,
+        timeout: Duration,
+        ready: impl FnMut() -> bool,
+    ) -> Result<(), LinkError> {
+        match self {
+            Wake::Words(w) => {
+                let word = if driver { w.bell() } else { w.tick() };
+                let seen = word.load(std::sync::atomic::Ordering::Acquire);
+                waiter.wait_word(word, seen, timeout, ready);
+            }
+            Wake::Events { listen, .. } => {
+                waiter.wait(listen, timeout, ready, |_| {})?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The driver's end: sends states to N robots, receives their commands. (One exists
 /// per measurement, so the iceoryx2 variant's size does not matter.)
 #[allow(clippy::large_enum_variant)]
@@ -112,10 +215,8 @@ pub enum Driver {
         _transport: Transport,
         /// Per robot: state publisher, command subscriber.
         robots: Vec<(Pub<BenchState>, Sub<BenchCmd>)>,
-        /// Tells the robots a state is out.
-        notify: Notify,
-        /// Woken by the robots' answers.
-        listen: Listen,
+        /// Wakes the robots, and is woken by their answers.
+        wake: Wake,
         /// Answers taken but not yet handed out.
         ready: Vec<BenchCmd>,
     },
@@ -139,7 +240,7 @@ impl Driver {
         dir: &Path,
     ) -> Result<(Self, String), LinkError> {
         match kind {
-            Kind::Iceoryx2 => {
+            Kind::Iceoryx2 | Kind::Iceoryx2Events => {
                 let t = Transport::join(prefix, "bench-driver", false)?;
                 let mut robots = Vec::new();
                 for id in 1..=n {
@@ -149,8 +250,7 @@ impl Driver {
                     ));
                 }
                 let d = Driver::Iceoryx2 {
-                    notify: t.notifier(&services::bench_state_event(prefix))?,
-                    listen: t.listener(&services::bench_cmd_event(prefix))?,
+                    wake: Wake::open(&t, prefix, kind, true)?,
                     _transport: t,
                     robots,
                     ready: Vec::new(),
@@ -192,8 +292,10 @@ impl Driver {
                 return Ok(false);
             }
             match self {
-                Driver::Iceoryx2 { robots, listen, .. } => {
-                    listen.wait(transport::WAIT_SLICE)?;
+                Driver::Iceoryx2 { robots, wake, .. } => {
+                    wake.wait(&Waiter::default(), true, transport::WAIT_SLICE, || {
+                        robots.iter().any(|(_, s)| s.may_have_samples())
+                    })?;
                     for (i, (_, sub)) in robots.iter().enumerate() {
                         sub.drain(|c| {
                             if c.seq == wire::CONTROL_SEQ {
@@ -256,15 +358,13 @@ impl Driver {
     ) -> Result<Vec<BenchState>, LinkError> {
         let mut sent = Vec::with_capacity(n as usize);
         match self {
-            Driver::Iceoryx2 { robots, notify, .. } => {
+            Driver::Iceoryx2 { robots, wake, .. } => {
                 for (id, (publisher, _)) in (1..=n).zip(robots.iter()) {
                     let m = make(id);
                     publisher.send(m)?;
                     sent.push(m);
                 }
-                if waiter.strategy != WaitStrategy::Poll {
-                    notify.notify(0)?;
-                }
+                wake.states_out(waiter)?;
             }
             Driver::Socket {
                 socket,
@@ -303,7 +403,7 @@ impl Driver {
         match self {
             Driver::Iceoryx2 {
                 robots,
-                listen,
+                wake,
                 ready,
                 ..
             } => {
@@ -322,12 +422,9 @@ impl Driver {
                     if left.is_zero() {
                         return Ok(None);
                     }
-                    waiter.wait(
-                        listen,
-                        left.min(transport::WAIT_SLICE),
-                        || robots.iter().any(|(_, s)| s.may_have_samples()),
-                        |_| {},
-                    )?;
+                    wake.wait(waiter, true, left.min(transport::WAIT_SLICE), || {
+                        robots.iter().any(|(_, s)| s.may_have_samples())
+                    })?;
                 }
             }
             Driver::Socket { socket, .. } => {
@@ -360,10 +457,8 @@ pub enum Peer {
         state: Sub<BenchState>,
         /// Its commands.
         cmd: Pub<BenchCmd>,
-        /// Woken when a state is out.
-        listen: Listen,
-        /// Tells the driver an answer is out.
-        notify: Notify,
+        /// Woken when a state is out; wakes the driver when an answer is.
+        wake: Wake,
     },
     /// Over a socket.
     Socket {
@@ -392,14 +487,13 @@ impl Peer {
             },
         };
         let peer = match kind {
-            Kind::Iceoryx2 => {
+            Kind::Iceoryx2 | Kind::Iceoryx2Events => {
                 let prefix =
                     RunPrefix::new(endpoint).map_err(|e| io::Error::other(e.to_string()))?;
                 let t = Transport::join(&prefix, &format!("bench-robot-{id}"), true)?;
                 Peer::Iceoryx2 {
                     state: t.subscriber(&services::bench_state(&prefix, id), Qos::STATE)?,
-                    listen: t.listener(&services::bench_state_event(&prefix))?,
-                    notify: t.notifier(&services::bench_cmd_event(&prefix))?,
+                    wake: Wake::open(&t, &prefix, kind, false)?,
                     cmd: t.publisher(&services::bench_cmd(&prefix, id), Qos::CMD)?,
                     _transport: t,
                 }
@@ -435,11 +529,9 @@ impl Peer {
     /// notification that wakes it if it blocks.
     pub fn send(&self, waiter: &Waiter, c: &BenchCmd) -> Result<(), LinkError> {
         match self {
-            Peer::Iceoryx2 { cmd, notify, .. } => {
+            Peer::Iceoryx2 { cmd, wake, .. } => {
                 cmd.send(*c)?;
-                if waiter.strategy != WaitStrategy::Poll {
-                    notify.notify(0)?;
-                }
+                wake.answer_out(waiter)?;
             }
             Peer::Socket {
                 socket,
@@ -471,7 +563,7 @@ impl Peer {
         timeout: Duration,
     ) -> Result<Option<BenchState>, LinkError> {
         match self {
-            Peer::Iceoryx2 { state, listen, .. } => {
+            Peer::Iceoryx2 { state, wake, .. } => {
                 let start = Instant::now();
                 loop {
                     let mut got = None;
@@ -483,12 +575,9 @@ impl Peer {
                     if left.is_zero() {
                         return Ok(None);
                     }
-                    waiter.wait(
-                        listen,
-                        left.min(transport::WAIT_SLICE),
-                        || state.may_have_samples(),
-                        |_| {},
-                    )?;
+                    wake.wait(waiter, false, left.min(transport::WAIT_SLICE), || {
+                        state.may_have_samples()
+                    })?;
                 }
             }
             Peer::Socket { socket, .. } => {

@@ -428,7 +428,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
                 strategy: w,
                 spin: opts.spin,
             };
-            for kind in [Kind::Iceoryx2, Kind::Udp, Kind::Uds] {
+            for kind in [Kind::Iceoryx2, Kind::Iceoryx2Events, Kind::Udp, Kind::Uds] {
                 progress(&format!("{} {} N={n}", kind.as_str(), w.as_str()));
                 let mut r = measure_processes(kind, waiter, n, opts)?;
                 if kind == Kind::Iceoryx2 && opts.lockstep_s > 0.0 {
@@ -529,12 +529,12 @@ pub fn table(r: &BenchReport) -> String {
     let _ = writeln!(out, "{}\n", r.machine);
     let _ = writeln!(
         out,
-        "{:<11} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7}",
+        "{:<15} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7}",
         "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor"
     );
     let _ = writeln!(
         out,
-        "{:<11} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7}",
+        "{:<15} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7}",
         "", "", "", "µs", "µs", "ticks/s", ""
     );
     for x in &r.results {
@@ -546,7 +546,7 @@ pub fn table(r: &BenchReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<11} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7}",
+            "{:<15} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7}",
             x.transport,
             x.wait,
             x.robots,
