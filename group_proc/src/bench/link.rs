@@ -116,12 +116,13 @@ pub enum Wake {
     /// The tick word (driver → robots, one broadcast wake) and the doorbell (robots →
     /// driver).
     Words(Words),
-    /// iceoryx2 events: the driver notifies `event/state`, the robots `event/cmd`.
+    /// iceoryx2 events: the driver notifies `event/state`, the robots `event/cmd`
+    /// (boxed: iceoryx2's ports are kilobytes, the words a pointer).
     Events {
         /// Tells the other side.
-        notify: Notify,
+        notify: Box<Notify>,
         /// Woken by the other side.
-        listen: Listen,
+        listen: Box<Listen>,
     },
 }
 
@@ -145,8 +146,8 @@ impl Wake {
         };
         Ok(match kind {
             Kind::Iceoryx2Events => Wake::Events {
-                notify: t.notifier(&out)?,
-                listen: t.listener(&into)?,
+                notify: Box::new(t.notifier(&out)?),
+                listen: Box::new(t.listener(&into)?),
             },
             _ if driver => Wake::Words(transport::create_words(prefix)?),
             _ => Wake::Words(
