@@ -1258,3 +1258,173 @@ fn stop_until_it_ends(
         std::thread::sleep(Duration::from_millis(200));
     }
 }
+
+/// `zenoh_reader` (a reader outside the run) as certificate `name` of `certs`,
+/// subscribing to `keys` over `connect`; its stdout's lines come on the receiver.
+fn reader(
+    certs: &Path,
+    name: &str,
+    keys: &[&str],
+    connect: &[String],
+) -> (Reaped, std::sync::mpsc::Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_zenoh_reader"))
+        .arg(certs)
+        .arg(name)
+        .arg(keys.join(","))
+        .args(connect)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start zenoh_reader");
+    let stdout = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (Reaped(child), rx)
+}
+
+/// How a run went in time: from its supervisor's start to the end of its stderr, and
+/// the longest wait for its next progress line once the first tick was shown.
+struct Timing {
+    wall: Duration,
+    longest_gap: Duration,
+}
+
+/// Reads `progress` to its end, timing it from `started` ([`Timing`]), then
+/// [`completed`].
+fn completed_timed(
+    sup: Child,
+    mut progress: Progress,
+    started: std::time::Instant,
+) -> (serde_json::Value, Vec<String>, Timing) {
+    let mut last_tick: Option<std::time::Instant> = None;
+    let mut longest_gap = Duration::ZERO;
+    while let Some(line) = progress.next_line_within(Duration::from_secs(120)) {
+        if line.starts_with("tick ") {
+            let now = std::time::Instant::now();
+            if let Some(t) = last_tick {
+                longest_gap = longest_gap.max(now - t);
+            }
+            last_tick = Some(now);
+        }
+    }
+    let wall = started.elapsed();
+    let (s, lines) = completed(sup, progress);
+    (s, lines, Timing { wall, longest_gap })
+}
+
+/// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS, twice: once
+/// with no reader outside the run, once with a viewer (the run's read-only
+/// certificate, Zenoh's default lease of 10 s) connected to both bridges and the agent
+/// that subscribes to everything it may ask for — `formation/**`, every route key
+/// `formation/*/*/*`, the viewers' keys `formation/*/view/**` — reads its first frame
+/// and is then stopped (SIGSTOP) to the end of the run, its socket buffers and the
+/// bridges' queues to it filling up. Expected: both runs complete and are the
+/// in-process run byte for byte, and the viewer's run is not stalled. A publisher a
+/// stopped reader blocks waits Zenoh's `wait_before_close` (5 s) before the reader's
+/// link is closed; progress lines come every 100 ms while the run moves, so no wait
+/// for one of 2.5 s or more is allowed, and the run with the viewer may take at most
+/// 1.5 times the run without, plus 2 s (generous on a shared machine: the figure of
+/// the issue's "within 10 %" is measured in BENCHMARKS.md, not asserted here).
+#[test]
+fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
+    let dir = temp_dir("hosts-viewer");
+    let certs = certs(&dir);
+    let reference = dir.join("in-process");
+    let mut timings = Vec::new();
+    for with_viewer in [false, true] {
+        let name = if with_viewer {
+            "lab-viewer"
+        } else {
+            "lab-alone"
+        };
+        let (file, [a, b, g], _ports) = on_loopback(&dir, name);
+        if !with_viewer {
+            in_process_run(&file, &[], &reference);
+        }
+        let mut agent = agent(group_proc(), &g, &with_certs(&certs));
+        let viewer = with_viewer.then(|| {
+            reader(
+                &certs,
+                "viewer.lab",
+                &["formation/**", "formation/*/*/*", "formation/*/view/**"],
+                &[a.clone(), b.clone(), g.clone()],
+            )
+        });
+        let across = dir.join(name);
+        let started = std::time::Instant::now();
+        let (sup, progress) = supervise(&[
+            "--certs".as_ref(),
+            certs.as_os_str(),
+            "--scenario".as_ref(),
+            file.as_os_str(),
+            "--out".as_ref(),
+            across.as_os_str(),
+        ]);
+        let mut first_read = None;
+        if let Some((reader, said)) = &viewer {
+            let until = std::time::Instant::now() + Duration::from_secs(60);
+            while first_read.is_none() {
+                let left = until.saturating_duration_since(std::time::Instant::now());
+                let line = said
+                    .recv_timeout(left)
+                    .expect("the viewer never read a frame of the run");
+                first_read = line.strip_prefix("read ").map(str::to_owned);
+            }
+            nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(reader.0.id() as i32),
+                nix::sys::signal::Signal::SIGSTOP,
+            )
+            .expect("stop the viewer");
+        }
+        let (s, _, timing) = completed_timed(sup, progress, started);
+        assert_eq!(s["ended"], "completed", "{s:#}");
+        let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
+        let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+        assert!(
+            ours == theirs,
+            "the run {} differs from the in-process run",
+            if with_viewer {
+                "with a stopped viewer"
+            } else {
+                "without a viewer"
+            }
+        );
+        assert_agent_exits(&mut agent);
+        drop(viewer);
+        timings.push((first_read, timing));
+    }
+    let [(_, alone), (first_read, viewed)] = &timings[..] else {
+        unreachable!("two runs");
+    };
+    eprintln!(
+        "lockstep paper-lab across two hosts: {:.2} s without a viewer (longest wait for \
+         progress {:.2} s), {:.2} s with a stopped viewer ({:.2} s); the viewer's first \
+         frame on {first_read:?}",
+        alone.wall.as_secs_f64(),
+        alone.longest_gap.as_secs_f64(),
+        viewed.wall.as_secs_f64(),
+        viewed.longest_gap.as_secs_f64(),
+    );
+    assert!(
+        viewed.longest_gap < Duration::from_millis(2500),
+        "the run stalled {:.2} s with a stopped viewer",
+        viewed.longest_gap.as_secs_f64()
+    );
+    assert!(
+        viewed.wall < alone.wall.mul_f64(1.5) + Duration::from_secs(2),
+        "{:.2} s with a stopped viewer, {:.2} s without",
+        viewed.wall.as_secs_f64(),
+        alone.wall.as_secs_f64()
+    );
+}
