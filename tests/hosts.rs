@@ -1149,11 +1149,13 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
 }
 
 /// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS. A viewer
-/// (the run's read-only certificate) subscribes to every key of the run and puts
+/// (the run's read-only certificate) subscribes to every key of the run and to the
+/// viewers' copy of its frames, and puts
 /// garbage on every key both bridges take and a stop for agent b; a peer with robot
 /// host b's certificate puts what b does not own — the plant's state for robot 3, a
 /// control message, agent b's stop — and one garbage command of robot 3's, which b
-/// owns. Expected: the viewer reads the run's frames; the access control drops every
+/// owns. Expected: the viewer reads the copy of the run's frames and none of the
+/// members' keys (its subscription to them is refused); the access control drops every
 /// frame of the viewer and every frame b does not own before the bridges see them
 /// (none is counted as rejected on host b), only b's own command reaches host a's
 /// bridge and is rejected there by its checks, the run completes and its CSV is the
@@ -1188,12 +1190,28 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
     let root = format!("formation/{}", run.trim_end_matches('_'));
     await_bridges(&viewer, &root, &["a", "b"]);
     await_bridges(&rogue, &root, &["a", "b"]);
+    // the viewer asks for every key of the run, and for the viewers' copy: the access
+    // control refuses the first, so all it reads is the copy (which both subscribers
+    // of its own session see)
     let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let count = seen.clone();
-    let _reading = group_proc::hosts::net::subscribe(&viewer, format!("{root}/**"), move |_| {
-        count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    })
-    .expect("the viewer subscribes");
+    let members_seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let (count, count_members) = (seen.clone(), members_seen.clone());
+    let _reading = viewer
+        .declare_subscriber(format!("{root}/**"))
+        // not its own puts, which its session hands its own subscribers
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |sample| {
+            let counter = if sample.key_expr().as_str().contains("/view/") {
+                &count
+            } else {
+                &count_members
+            };
+            counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .wait()
+        .expect("the viewer subscribes");
+    let _copy = group_proc::hosts::net::subscribe(&viewer, format!("{root}/view/**"), |_| {})
+        .expect("the viewer subscribes to the viewers' copy");
 
     let (to_a, to_b) = garbage();
     let stop = ("agent/b/stop".to_owned(), b"stop".to_vec());
@@ -1227,6 +1245,11 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
         seen.load(std::sync::atomic::Ordering::Relaxed) > 1000,
         "the viewer read {} frames",
         seen.load(std::sync::atomic::Ordering::Relaxed)
+    );
+    assert_eq!(
+        members_seen.load(std::sync::atomic::Ordering::Relaxed),
+        0,
+        "the viewer read frames of the members' keys"
     );
     assert_eq!(host(&s, "b")["rejected_frames"], 0, "{s:#}");
     assert_eq!(host(&s, "a")["rejected_frames"], 1, "{s:#}");
@@ -1330,7 +1353,9 @@ fn completed_timed(
 /// `formation/*/*/*`, the viewers' keys `formation/*/view/**` — reads its first frame
 /// and is then stopped (SIGSTOP) to the end of the run, its socket buffers and the
 /// bridges' queues to it filling up. Expected: both runs complete and are the
-/// in-process run byte for byte, and the viewer's run is not stalled. A publisher a
+/// in-process run byte for byte, what the viewer read is the viewers' copy (its
+/// subscriptions to the members' keys are refused), and the viewer's run is not
+/// stalled. A publisher a
 /// stopped reader blocks waits Zenoh's `wait_before_close` (5 s) before the reader's
 /// link is closed; progress lines come every 100 ms while the run moves, so no wait
 /// for one of 2.5 s or more is allowed, and the run with the viewer may take at most
@@ -1415,6 +1440,10 @@ fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
         alone.longest_gap.as_secs_f64(),
         viewed.wall.as_secs_f64(),
         viewed.longest_gap.as_secs_f64(),
+    );
+    assert!(
+        first_read.as_deref().is_some_and(|k| k.contains("/view/")),
+        "the viewer read {first_read:?}, not the viewers' copy"
     );
     assert!(
         viewed.longest_gap < Duration::from_millis(2500),

@@ -303,6 +303,11 @@ pub mod keys {
     pub fn agent_stop(run: &RunPrefix, host: &str) -> String {
         format!("{}/agent/{host}/stop", self::run(run))
     }
+    /// Where the run's readers outside it (viewers) read: `<this>/<route>` carries a
+    /// copy of the frames of `formation/<run>/<route>`, which only members may read.
+    pub fn view(run: &RunPrefix) -> String {
+        format!("{}/view", self::run(run))
+    }
     /// Where agent `host` takes launch requests (a queryable).
     pub fn agent(host: &str) -> String {
         format!("formation/agent/{host}")

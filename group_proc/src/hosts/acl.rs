@@ -10,13 +10,19 @@
 //! | --- | --- | --- |
 //! | the first host (plant, supervisor) | `state/*`, `control`, `agent/*/stop`; launch queries `formation/agent/*` | token `alive/<it>`, `supervisor` |
 //! | a robot's host | that robot's `peer/i`, `cmd/i`, `telemetry/i`, `ready/i`; `stats/<it>`, `agent/<it>/status` | token `alive/<it>`, its agent's queryable and replies |
-//! | every host and viewer | — | subscribers, liveliness subscribers and queries on `formation/**` |
+//! | every host | — | subscribers, liveliness subscribers and queries on `formation/**` |
+//! | every viewer | — | subscribers on the viewer keys `view/**`; liveliness subscribers and queries on `formation/**` |
 //!
 //! and a session sends data and declarations to the run's hosts, but to a viewer only
-//! data and liveliness tokens. An agent, which serves many runs, grants the same for
-//! every run ([`Policy::agent`]): only the run CA's supervisors (`members.toml`; the
-//! first host given to `group_proc certs`) may ask it to launch, put its stop or hold a
-//! run's `supervisor` token; the other hosts and the viewers only watch.
+//! the data of the viewer keys and liveliness tokens. A viewer reads a copy of the run's
+//! frames ([`super::view`]) that is dropped when it stops reading: the run's own frames,
+//! which a lockstep run sends with blocking congestion control, are never queued for a
+//! viewer (its subscription to them is refused, and what of them would go to it is
+//! dropped on the way out), so a viewer cannot slow the run. An agent, which serves
+//! many runs, grants the same for every run ([`Policy::agent`]): only the run CA's
+//! supervisors (`members.toml`; the first host given to `group_proc certs`) may ask it
+//! to launch, put its stop or hold a run's `supervisor` token; the other hosts and the
+//! viewers only watch.
 
 use super::certs::Members;
 use serde_json::{json, Value};
@@ -93,15 +99,23 @@ impl Message {
     }
 }
 
-/// What the readers may declare: subscribers and liveliness subscribers and queries.
+/// What the run's hosts may declare: subscribers and liveliness subscribers and
+/// queries.
 const READ: [Message; 3] = [
     Message::DeclareSubscriber,
     Message::DeclareLivelinessSubscriber,
     Message::LivelinessQuery,
 ];
 
-/// What a session sends a viewer: data and the hosts' liveliness.
-const TO_VIEWER: [Message; 2] = [Message::Put, Message::LivelinessToken];
+/// Every run's viewer keys ([`super::view`]), the only data a viewer reads.
+const VIEW_KEYS: &str = "formation/*/view/**";
+
+/// What a viewer may declare on every key: liveliness subscribers and queries (its
+/// data subscribers only on the viewer keys).
+const WATCH: [Message; 2] = [
+    Message::DeclareLivelinessSubscriber,
+    Message::LivelinessQuery,
+];
 
 /// One permission: certificates `who` may have `messages` on `keys` go `flow`.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,15 +144,30 @@ impl Policy {
         }
     }
 
-    /// What everyone reads and is sent, the same in every session: hosts `hosts` and
-    /// the CA's viewers.
+    /// What everyone reads and is sent, the same in every session: hosts `hosts` read
+    /// every key, the CA's viewers only every run's viewer keys ([`VIEW_KEYS`]) and
+    /// every liveliness token.
     fn readers(&mut self, hosts: &[String], members: &Members) {
+        let view = VIEW_KEYS.to_owned();
         let viewers = members.viewer_names();
         let all: Vec<String> = hosts.iter().chain(&viewers).cloned().collect();
         let everything = || vec!["formation/**".to_owned()];
-        self.grant(&all, Flow::Ingress, &READ, everything());
+        self.grant(hosts, Flow::Ingress, &READ, everything());
+        self.grant(
+            &viewers,
+            Flow::Ingress,
+            &[Message::DeclareSubscriber],
+            vec![view.clone()],
+        );
+        self.grant(&all, Flow::Ingress, &WATCH, everything());
         self.grant(hosts, Flow::Egress, &Message::ALL, everything());
-        self.grant(&viewers, Flow::Egress, &TO_VIEWER, everything());
+        self.grant(&viewers, Flow::Egress, &[Message::Put], vec![view]);
+        self.grant(
+            &viewers,
+            Flow::Egress,
+            &[Message::LivelinessToken],
+            everything(),
+        );
     }
 
     /// The access control of run `run`'s sessions (bridges, the supervisor's) under
@@ -353,12 +382,66 @@ mod tests {
                 "formation/**",
             )
         };
-        assert!(sub("a") && sub("b") && sub("viewer.lab"));
+        assert!(sub("a") && sub("b"));
         assert!(!sub("c") && !sub("viewer.other"));
         let sent = |who: &str, m: Message| p.allows(who, Flow::Egress, m, "formation/fm_1/state/3");
-        assert!(sent("b", Message::Put) && sent("viewer.lab", Message::Put));
-        assert!(sent("b", Message::DeclareSubscriber));
+        assert!(sent("b", Message::Put) && sent("b", Message::DeclareSubscriber));
         assert!(!sent("viewer.lab", Message::DeclareSubscriber) && !sent("c", Message::Put));
+    }
+
+    #[test]
+    fn a_viewer_reads_the_viewer_keys_only_and_is_sent_nothing_else() {
+        let run = RunPrefix::new("fm_1_").expect("run");
+        let p = Policy::run(&placement(), &members(), &run);
+        let sub =
+            |key: &str| p.allows("viewer.lab", Flow::Ingress, Message::DeclareSubscriber, key);
+        // the run's own keys, blocking in lockstep, are its members' alone
+        for key in [
+            "formation/**",
+            "formation/fm_1/**",
+            "formation/fm_1/state/3",
+            "formation/*/*/*",
+        ] {
+            assert!(!sub(key), "{key}");
+        }
+        assert!(sub("formation/fm_1/view/**") && sub("formation/fm_1/view/state/3"));
+        assert!(sub("formation/*/view/**"));
+        let sent = |key: &str| p.allows("viewer.lab", Flow::Egress, Message::Put, key);
+        assert!(sent("formation/fm_1/view/state/3") && sent("formation/fm_1/view/peer/1"));
+        assert!(!sent("formation/fm_1/state/3") && !sent("formation/fm_1/peer/1"));
+        // it still watches the hosts come and go
+        assert!(p.allows(
+            "viewer.lab",
+            Flow::Ingress,
+            Message::DeclareLivelinessSubscriber,
+            "formation/fm_1/alive/*"
+        ));
+        assert!(p.allows(
+            "viewer.lab",
+            Flow::Egress,
+            Message::LivelinessToken,
+            "formation/fm_1/alive/b"
+        ));
+        // an agent's session sends a viewer no run's frames either
+        let agent = Policy::agent("b", &members());
+        assert!(!agent.allows(
+            "viewer.lab",
+            Flow::Ingress,
+            Message::DeclareSubscriber,
+            "formation/**"
+        ));
+        assert!(!agent.allows(
+            "viewer.lab",
+            Flow::Egress,
+            Message::Put,
+            "formation/fm_1/agent/b/status"
+        ));
+        assert!(agent.allows(
+            "viewer.lab",
+            Flow::Ingress,
+            Message::DeclareSubscriber,
+            "formation/fm_1/view/**"
+        ));
     }
 
     #[test]

@@ -777,6 +777,8 @@ fn note_fresh_start(link: &Link<'_>, m: &ControlMessage) {
 /// The main thread's side: its routes, and the events it blocks on.
 struct Outbound {
     routes: Vec<OutRoute>,
+    /// The copies of the routes' frames for the run's viewers.
+    view: crate::hosts::view::ViewCopy,
     /// Robots after publishing, the supervisor after a control message.
     cmd_event: Listen,
     /// On the plant's host: the plant after publishing the states.
@@ -805,7 +807,9 @@ impl Outbound {
             .outbound
             .iter()
             .any(|r| matches!(r, Route::State(_)));
+        let member_keys: Vec<String> = routes.iter().map(|r| r.key.clone()).collect();
         Ok(Self {
+            view: crate::hosts::view::ViewCopy::open(link.session, link.run, &member_keys)?,
             routes,
             cmd_event: t.listener(&services::cmd_event(&ctx.prefix))?,
             tick_event: if states_go_out {
@@ -873,6 +877,7 @@ impl Outbound {
         }
         for (k, bytes) in frames {
             put(&self.routes[k].zenoh, bytes.clone(), counters);
+            self.view.offer(k, &bytes);
             last_sent[k] = Some(bytes);
         }
     }
@@ -928,6 +933,13 @@ fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(),
         let resend = link.resend.swap(false, Ordering::SeqCst);
         out.send(frames, resend, &mut last_sent, link.counters);
         if stopping {
+            if out.view.dropped() > 0 {
+                tracing::info!(
+                    "bridge of host {}: {} copies of frames for the viewers dropped (the viewers' thread was behind)",
+                    link.placement.hosts[link.plan.host].name,
+                    out.view.dropped()
+                );
+            }
             return Ok(());
         }
         if last_check.elapsed() >= WAIT_TIMEOUT {

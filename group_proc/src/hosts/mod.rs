@@ -7,6 +7,7 @@
 //! * [`net`] — the Zenoh sessions and the supervisor ↔ agent messages
 //! * [`remote`] — the supervisor's side of the other hosts
 //! * [`seal`] — frames sealed by the host that owns their route
+//! * [`view`] — the copy of a run's frames for the readers outside it (viewers)
 //! * [`netns`] — two hosts on one machine, for tests and benchmarks
 
 pub mod acl;
@@ -17,3 +18,4 @@ pub mod net;
 pub mod netns;
 pub mod remote;
 pub mod seal;
+pub mod view;
