@@ -112,6 +112,8 @@ impl Socket {
 }
 
 /// How an iceoryx2 end wakes the other.
+// one per bench link, held for the run: its size does not matter
+#[allow(clippy::large_enum_variant)]
 pub enum Wake {
     /// The tick word (driver → robots, one broadcast wake) and the doorbell (robots →
     /// driver).
