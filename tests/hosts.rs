@@ -1172,11 +1172,13 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
 }
 
 /// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS. A viewer
-/// (the run's read-only certificate) subscribes to every key of the run and puts
+/// (the run's read-only certificate) subscribes to every key of the run and to the
+/// viewers' copy of its frames, and puts
 /// garbage on every key both bridges take and a stop for agent b; a peer with robot
 /// host b's certificate puts what b does not own — the plant's state for robot 3, a
 /// control message, agent b's stop — and one garbage command of robot 3's, which b
-/// owns. Expected: the viewer reads the run's frames; the access control drops every
+/// owns. Expected: the viewer reads the copy of the run's frames and none of the
+/// members' keys (its subscription to them is refused); the access control drops every
 /// frame of the viewer and every frame b does not own before the bridges see them
 /// (none is counted as rejected on host b), only b's own command reaches host a's
 /// bridge and is rejected there by its checks, the run completes and its CSV is the
@@ -1211,12 +1213,28 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
     let root = format!("formation/{}", run.trim_end_matches('_'));
     await_bridges(&viewer, &root, &["a", "b"]);
     await_bridges(&rogue, &root, &["a", "b"]);
+    // the viewer asks for every key of the run, and for the viewers' copy: the access
+    // control refuses the first, so all it reads is the copy (which both subscribers
+    // of its own session see)
     let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
-    let count = seen.clone();
-    let _reading = group_proc::hosts::net::subscribe(&viewer, format!("{root}/**"), move |_| {
-        count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    })
-    .expect("the viewer subscribes");
+    let members_seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let (count, count_members) = (seen.clone(), members_seen.clone());
+    let _reading = viewer
+        .declare_subscriber(format!("{root}/**"))
+        // not its own puts, which its session hands its own subscribers
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |sample| {
+            let counter = if sample.key_expr().as_str().contains("/view/") {
+                &count
+            } else {
+                &count_members
+            };
+            counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .wait()
+        .expect("the viewer subscribes");
+    let _copy = group_proc::hosts::net::subscribe(&viewer, format!("{root}/view/**"), |_| {})
+        .expect("the viewer subscribes to the viewers' copy");
 
     let (to_a, to_b) = garbage();
     let stop = ("agent/b/stop".to_owned(), b"stop".to_vec());
@@ -1251,6 +1269,11 @@ fn over_mutual_tls_a_lockstep_run_is_the_run_on_one_and_only_owners_publish() {
         "the viewer read {} frames",
         seen.load(std::sync::atomic::Ordering::Relaxed)
     );
+    assert_eq!(
+        members_seen.load(std::sync::atomic::Ordering::Relaxed),
+        0,
+        "the viewer read frames of the members' keys"
+    );
     assert_eq!(host(&s, "b")["rejected_frames"], 0, "{s:#}");
     assert_eq!(host(&s, "a")["rejected_frames"], 1, "{s:#}");
     assert_eq!(s["rejected_messages"], 0);
@@ -1280,4 +1303,203 @@ fn stop_until_it_ends(
         stop_as_supervisor(session, run);
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// `zenoh_reader` (a reader outside the run) as certificate `name` of `certs`,
+/// subscribing to `keys` over `connect`; its stdout's lines come on the receiver.
+fn reader(
+    certs: &Path,
+    name: &str,
+    keys: &[&str],
+    connect: &[String],
+) -> (Reaped, std::sync::mpsc::Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_zenoh_reader"))
+        .arg(certs)
+        .arg(name)
+        .arg(keys.join(","))
+        .args(connect)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start zenoh_reader");
+    let stdout = child.stdout.take().expect("stdout");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (Reaped(child), rx)
+}
+
+/// How a run went in time: from its supervisor's start to the end of its stderr, the
+/// longest wait for its next progress line once the first tick was shown, and the time
+/// to its first tick line and from its last to the end.
+struct Timing {
+    wall: Duration,
+    longest_gap: Duration,
+    head: Duration,
+    tail: Duration,
+}
+
+/// Reads `progress` to its end, timing it from `started` ([`Timing`]), then
+/// [`completed`].
+fn completed_timed(
+    sup: Child,
+    mut progress: Progress,
+    started: std::time::Instant,
+) -> (serde_json::Value, Vec<String>, Timing) {
+    let mut first_tick: Option<std::time::Instant> = None;
+    let mut last_tick: Option<std::time::Instant> = None;
+    let mut longest_gap = Duration::ZERO;
+    while let Some(line) = progress.next_line_within(Duration::from_secs(120)) {
+        if line.starts_with("tick ") {
+            let now = std::time::Instant::now();
+            if let Some(t) = last_tick {
+                longest_gap = longest_gap.max(now - t);
+            }
+            last_tick = Some(now);
+            first_tick.get_or_insert(now);
+        }
+    }
+    let wall = started.elapsed();
+    let head = first_tick.map_or(wall, |t| t - started);
+    let tail = last_tick.map_or(Duration::ZERO, |t| t.elapsed());
+    let (s, lines) = completed(sup, progress);
+    (
+        s,
+        lines,
+        Timing {
+            wall,
+            longest_gap,
+            head,
+            tail,
+        },
+    )
+}
+
+/// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS, twice: once
+/// with no reader outside the run, once with a viewer (the run's read-only
+/// certificate, Zenoh's default lease of 10 s) connected to both bridges and the agent
+/// that subscribes to everything it may ask for — `formation/**`, every route key
+/// `formation/*/*/*`, the viewers' keys `formation/*/view/**` — reads its first frame
+/// and is then stopped (SIGSTOP) to the end of the run, its socket buffers and the
+/// bridges' queues to it filling up. Expected: both runs complete and are the
+/// in-process run byte for byte, what the viewer read is the viewers' copy (its
+/// subscriptions to the members' keys are refused), and the viewer's run is not
+/// stalled. A publisher a
+/// stopped reader blocks waits Zenoh's `wait_before_close` (5 s) before the reader's
+/// link is closed; progress lines come every 100 ms while the run moves, so no wait
+/// for one of 2.5 s or more is allowed; the run with the viewer may take at most twice
+/// the run without, plus 10 s (a bound against a hang only: the whole run's wall time
+/// still grows with a stopped viewer, by about 5 s outside the ticks, see BENCHMARKS.md).
+#[test]
+fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
+    let dir = temp_dir("hosts-viewer");
+    let certs = certs(&dir);
+    let reference = dir.join("in-process");
+    let mut timings = Vec::new();
+    for with_viewer in [false, true] {
+        let name = if with_viewer {
+            "lab-viewer"
+        } else {
+            "lab-alone"
+        };
+        let (file, [a, b, g], _ports) = on_loopback(&dir, name);
+        if !with_viewer {
+            in_process_run(&file, &[], &reference);
+        }
+        let mut agent = agent(group_proc(), &g, &with_certs(&certs));
+        let viewer = with_viewer.then(|| {
+            reader(
+                &certs,
+                "viewer.lab",
+                &["formation/**", "formation/*/*/*", "formation/*/view/**"],
+                &[a.clone(), b.clone(), g.clone()],
+            )
+        });
+        let across = dir.join(name);
+        let started = std::time::Instant::now();
+        let (sup, progress) = supervise(&[
+            "--certs".as_ref(),
+            certs.as_os_str(),
+            "--scenario".as_ref(),
+            file.as_os_str(),
+            "--out".as_ref(),
+            across.as_os_str(),
+        ]);
+        let mut first_read = None;
+        if let Some((reader, said)) = &viewer {
+            let until = std::time::Instant::now() + Duration::from_secs(60);
+            while first_read.is_none() {
+                let left = until.saturating_duration_since(std::time::Instant::now());
+                let line = said
+                    .recv_timeout(left)
+                    .expect("the viewer never read a frame of the run");
+                first_read = line.strip_prefix("read ").map(str::to_owned);
+            }
+            nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(reader.0.id() as i32),
+                nix::sys::signal::Signal::SIGSTOP,
+            )
+            .expect("stop the viewer");
+        }
+        let (s, _, timing) = completed_timed(sup, progress, started);
+        assert_eq!(s["ended"], "completed", "{s:#}");
+        let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
+        let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
+        assert!(
+            ours == theirs,
+            "the run {} differs from the in-process run",
+            if with_viewer {
+                "with a stopped viewer"
+            } else {
+                "without a viewer"
+            }
+        );
+        assert_agent_exits(&mut agent);
+        drop(viewer);
+        timings.push((first_read, timing));
+    }
+    let [(_, alone), (first_read, viewed)] = &timings[..] else {
+        unreachable!("two runs");
+    };
+    let show = |t: &Timing| {
+        format!(
+            "{:.2} s (to the first tick {:.2} s, longest wait for progress {:.2} s, after \
+             the last tick {:.2} s)",
+            t.wall.as_secs_f64(),
+            t.head.as_secs_f64(),
+            t.longest_gap.as_secs_f64(),
+            t.tail.as_secs_f64()
+        )
+    };
+    eprintln!(
+        "lockstep paper-lab across two hosts: {} without a viewer, {} with a stopped \
+         viewer; the viewer's first frame on {first_read:?}",
+        show(alone),
+        show(viewed),
+    );
+    assert!(
+        first_read.as_deref().is_some_and(|k| k.contains("/view/")),
+        "the viewer read {first_read:?}, not the viewers' copy"
+    );
+    assert!(
+        viewed.longest_gap < Duration::from_millis(2500),
+        "the run stalled {:.2} s with a stopped viewer",
+        viewed.longest_gap.as_secs_f64()
+    );
+    assert!(
+        viewed.wall < alone.wall.mul_f64(2.0) + Duration::from_secs(10),
+        "{:.2} s with a stopped viewer, {:.2} s without",
+        viewed.wall.as_secs_f64(),
+        alone.wall.as_secs_f64()
+    );
 }
