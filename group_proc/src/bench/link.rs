@@ -111,9 +111,7 @@ impl Socket {
     }
 }
 
-/// How an iceoryx2 end wakes the other.
-// one per bench link, held for the run: its size does not matter
-#[allow(clippy::large_enum_variant)]
+/// How an iceoryx2 end wakes the other (the event ports boxed: they are large).
 pub enum Wake {
     /// The tick word (driver → robots, one broadcast wake) and the doorbell (robots →
     /// driver).
