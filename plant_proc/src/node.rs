@@ -232,6 +232,12 @@ struct Heard {
     in_flight: std::collections::VecDeque<u64>,
     /// The doorbell's news count last looked at (the cmd event is read when it moves).
     news: u32,
+    /// Robots that said they are ready since this tick's states went out. A robot says
+    /// so only until its first state comes: one that says it while the plant waits for
+    /// its command did not get that state, which then goes again (seen once, under a
+    /// loaded test run: a restarted robot that never had its first state, and a
+    /// lockstep run that stalled for good).
+    asked: BTreeSet<u32>,
 }
 
 impl Heard {
@@ -287,8 +293,10 @@ impl Heard {
             Ok(ControlKind::Release) => self.released = Some(m.tick),
             Err(code) => tracing::warn!("ignored a control message of unknown kind {code}"),
         })?;
-        self.ready
-            .extend(ids.into_iter().filter_map(event_ids::ready_robot));
+        for id in ids.into_iter().filter_map(event_ids::ready_robot) {
+            self.ready.insert(id);
+            self.asked.insert(id);
+        }
         Ok(woke)
     }
 
@@ -452,6 +460,8 @@ impl<'a> Node<'a> {
                 self.heard.back.remove(&id);
             }
         }
+        // what was asked for so far, these states answer
+        self.heard.asked.clear();
         let live = |id: u32| !plant.is_gone(id) && plant.state_of(id).is_some();
         if let Some(w) = &self.ports.words {
             // before the states: a robot may complete the tick as soon as it has one
@@ -516,7 +526,25 @@ impl<'a> Node<'a> {
             if self.check(plant, &mut watch, &missing)? {
                 return Ok(true);
             }
+            self.answer_asked(plant, &missing)?;
         }
+    }
+
+    /// Sends its state again to every robot in `missing` that said it is ready after
+    /// this tick's states went out (it never had its state; a robot takes each tick's
+    /// state once, so a copy that crossed its own is ignored).
+    fn answer_asked(&mut self, plant: &Plant, missing: &[u32]) -> Result<(), IpcError> {
+        for id in std::mem::take(&mut self.heard.asked) {
+            let port = self.ports.robots.iter().find(|r| r.id == id);
+            if let (true, Some(r), Some(s)) = (missing.contains(&id), port, plant.state_of(id)) {
+                tracing::debug!(
+                    "robot {id} is still waiting for its state of tick {}: sent again",
+                    s.tick
+                );
+                r.state.send(s)?;
+            }
+        }
+        Ok(())
     }
 
     /// Tick k's record for the supervisor, within the record's window: the last tick's
@@ -526,6 +554,7 @@ impl<'a> Node<'a> {
         let mut record = plant.telemetry();
         record.deadline_misses = self.misses;
         record.stalls = self.clock.stalls;
+        record.published_ns = shared_types::transport::monotonic_ns();
         // percentiles walk the histogram: refreshed now and then, and on the last tick
         if k.is_multiple_of(128) || last {
             self.latency.refresh();

@@ -242,6 +242,7 @@ impl Plant {
             cycle_p50_us: 0.0,
             cycle_p99_us: 0.0,
             cycle_max_us: 0.0,
+            published_ns: 0,
             records,
         }
     }

@@ -244,6 +244,9 @@ fn run_ticks(
     // say it again on every short wait (a notification without a listener is lost).
     let mut first = true;
     let mut last_check = Instant::now();
+    // each tick's state is taken once (the plant sends it again to a robot that still
+    // says it is ready, and a copy may cross the first)
+    let mut stepped: Option<u64> = None;
     loop {
         if t.termination_requested() {
             return Ok(Outcome::Stopped);
@@ -261,6 +264,10 @@ fn run_ticks(
         first = false;
         // a state is news from the plant: the peers need a look only after a silence
         last_check = Instant::now();
+        if stepped.is_some_and(|k| state.tick <= k) {
+            continue;
+        }
+        stepped = Some(state.tick);
         node.step(robot, &state)?;
         if state.tick >= last_tick {
             return await_last_rows(&node, scenario.ticks());

@@ -501,6 +501,10 @@ pub struct PlantTelemetry {
     pub cycle_p99_us: f64,
     /// … max.
     pub cycle_max_us: f64,
+    /// When the plant took this record, ns on its host's monotonic clock
+    /// ([`crate::transport::monotonic_ns`]); 0 in process. Tells the run's tick rate once
+    /// running (the supervisor reads records in bursts); never part of the results.
+    pub published_ns: u64,
     /// Entry i − 1 is robot i.
     pub records: [PlantRobotRecord; MAX_ROBOTS],
 }

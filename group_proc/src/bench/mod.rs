@@ -134,9 +134,14 @@ pub struct BenchResult {
     pub one_way_us: Percentiles,
     /// State sent → command back.
     pub cycle_us: Percentiles,
-    /// Lockstep throughput of the runtime for this N and wait (iceoryx2 and in-process
-    /// rows only; null for the socket baselines, which the runtime does not run over).
+    /// Lockstep throughput of the runtime for this N and wait once running (first row
+    /// to last; iceoryx2 and in-process rows only; null for the socket baselines, which
+    /// the runtime does not run over).
     pub lockstep_ticks_per_s: Option<f64>,
+    /// The same over the whole run's wall time, start-up included.
+    pub lockstep_whole_run_ticks_per_s: Option<f64>,
+    /// The lockstep run's start-up: processes launched to the first row, s.
+    pub lockstep_startup_s: Option<f64>,
     /// `lockstep_ticks_per_s` over the floor row's ticks/s for the same N (null where
     /// either is missing).
     pub lockstep_of_floor: Option<f64>,
@@ -157,8 +162,8 @@ pub struct BenchReport {
     pub floor: Vec<floor::FloorResult>,
     /// Real-time runs of a large group, per wait strategy.
     pub realtime_cost: Vec<RealtimeCost>,
-    /// paper-circle lockstep ticks/s for block and spin-then-block: what chose the
-    /// default `--wait`.
+    /// paper-circle lockstep ticks/s once running, for block and spin-then-block: what
+    /// chose the default `--wait`.
     pub default_wait: Vec<(String, f64)>,
     /// The same figures over the floor of paper-circle's group size.
     pub default_wait_of_floor: Vec<(String, f64)>,
@@ -171,6 +176,14 @@ impl BenchReport {
             .iter()
             .find(|f| f.robots == n)
             .map(|f| f.ticks_per_s)
+    }
+}
+
+impl BenchResult {
+    fn set_lockstep(&mut self, l: throughput::Lockstep) {
+        self.lockstep_ticks_per_s = Some(l.running);
+        self.lockstep_whole_run_ticks_per_s = Some(l.whole_run);
+        self.lockstep_startup_s = Some(l.startup_s);
     }
 }
 
@@ -308,6 +321,8 @@ fn measure_processes(
         one_way_us: Percentiles::of(&one_way),
         cycle_us: Percentiles::of(&cycle),
         lockstep_ticks_per_s: None,
+        lockstep_whole_run_ticks_per_s: None,
+        lockstep_startup_s: None,
         lockstep_of_floor: None,
     })
 }
@@ -340,6 +355,8 @@ fn measure_in_process(n: u32, opts: &BenchOptions) -> BenchResult {
         one_way_us: Percentiles::of(&one_way),
         cycle_us: Percentiles::of(&cycle),
         lockstep_ticks_per_s: None,
+        lockstep_whole_run_ticks_per_s: None,
+        lockstep_startup_s: None,
         lockstep_of_floor: None,
     }
 }
@@ -441,10 +458,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
                     } else {
                         opts.lockstep_s
                     };
-                    r.lockstep_ticks_per_s = Some(
-                        throughput::lockstep_ticks_per_s(&file, sim_s, w, false)
-                            .map_err(Box::new)?,
-                    );
+                    r.set_lockstep(throughput::lockstep(&file, sim_s, w, false).map_err(Box::new)?);
                 }
                 results.push(r);
             }
@@ -452,8 +466,8 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         progress(&format!("in-process N={n}"));
         let mut r = measure_in_process(n, opts);
         if opts.lockstep_s > 0.0 {
-            r.lockstep_ticks_per_s = Some(
-                throughput::lockstep_ticks_per_s(&file, opts.lockstep_s, WaitStrategy::Block, true)
+            r.set_lockstep(
+                throughput::lockstep(&file, opts.lockstep_s, WaitStrategy::Block, true)
                     .map_err(Box::new)?,
             );
         }
@@ -493,8 +507,8 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         };
         for w in [WaitStrategy::Block, WaitStrategy::SpinThenBlock] {
             progress(&format!("paper-circle lockstep, {}", w.as_str()));
-            let tps = throughput::lockstep_ticks_per_s(&file, sim_s, w, false).map_err(Box::new)?;
-            default_wait.push((w.as_str().to_owned(), tps));
+            let l = throughput::lockstep(&file, sim_s, w, false).map_err(Box::new)?;
+            default_wait.push((w.as_str().to_owned(), l.running));
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -529,13 +543,13 @@ pub fn table(r: &BenchReport) -> String {
     let _ = writeln!(out, "{}\n", r.machine);
     let _ = writeln!(
         out,
-        "{:<15} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7}",
-        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor"
+        "{:<15} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7} {:>10} {:>7}",
+        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor", "whole run", "start"
     );
     let _ = writeln!(
         out,
-        "{:<15} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7}",
-        "", "", "", "µs", "µs", "ticks/s", ""
+        "{:<15} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7} {:>10} {:>7}",
+        "", "", "", "µs", "µs", "ticks/s", "", "ticks/s", "s"
     );
     for x in &r.results {
         let p = |v: &Percentiles| {
@@ -546,7 +560,7 @@ pub fn table(r: &BenchReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<15} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7}",
+            "{:<15} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7} {:>10} {:>7}",
             x.transport,
             x.wait,
             x.robots,
@@ -555,7 +569,11 @@ pub fn table(r: &BenchReport) -> String {
             x.lockstep_ticks_per_s
                 .map_or("—".to_owned(), |t| format!("{t:.0}")),
             x.lockstep_of_floor
-                .map_or("—".to_owned(), |f| format!("{f:.3}"))
+                .map_or("—".to_owned(), |f| format!("{f:.3}")),
+            x.lockstep_whole_run_ticks_per_s
+                .map_or("—".to_owned(), |t| format!("{t:.0}")),
+            x.lockstep_startup_s
+                .map_or("—".to_owned(), |t| format!("{t:.2}"))
         );
     }
     if !r.floor.is_empty() {

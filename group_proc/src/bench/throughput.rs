@@ -57,19 +57,37 @@ fn request(scenario: &Path, until_s: f64, wait: WaitStrategy) -> RunRequest {
     r
 }
 
-/// Lockstep ticks per second of `scenario` for `until_s` of simulated time.
-pub fn lockstep_ticks_per_s(
+/// A lockstep run's throughput.
+#[derive(Debug, Clone, Copy)]
+pub struct Lockstep {
+    /// Ticks per second once running: from the first row to the last (the summary's
+    /// `running_ticks_per_s`), what the floor compares with.
+    pub running: f64,
+    /// Ticks over the whole run's wall time, start-up included.
+    pub whole_run: f64,
+    /// Start-up: the run's start to its first row, s.
+    pub startup_s: f64,
+}
+
+/// Lockstep throughput of `scenario` for `until_s` of simulated time.
+pub fn lockstep(
     scenario: &Path,
     until_s: f64,
     wait: WaitStrategy,
     in_process: bool,
-) -> Result<f64, RunError> {
+) -> Result<Lockstep, RunError> {
     let a = RunRequest {
         in_process,
         ..request(scenario, until_s, wait)
     };
     let o = running::run(&a, Arc::new(AtomicBool::new(false)))?;
-    Ok(o.summary.ticks as f64 / o.summary.wall_time_s.max(1e-9))
+    let s = &o.summary;
+    let whole_run = s.ticks as f64 / s.wall_time_s.max(1e-9);
+    Ok(Lockstep {
+        running: s.running_ticks_per_s.unwrap_or(whole_run),
+        whole_run,
+        startup_s: s.startup_s.unwrap_or(s.wall_time_s),
+    })
 }
 
 /// A real-time run's cost: CPU time of every process over wall time, and its misses.
@@ -88,7 +106,7 @@ pub struct RealtimeCost {
     /// `cpu_time_s / wall_time_s` (2 cores: at most 2).
     pub cpu_over_wall: f64,
     /// The same once every process has started (sampled from /proc over the run, from
-    /// 1.5 s in to 1 s before its end): what the waiting loops cost, without the one-time
+    /// 1.5 s in to 1 s before the earliest end): what the waiting loops cost, without the one-time
     /// start-up of 33 processes. Null for runs too short to sample.
     pub steady_cpu_over_wall: Option<f64>,
     /// Deadline misses of the run.
@@ -111,7 +129,9 @@ pub fn realtime_cost(
     // they have started (about a second for 33 processes here) until just before the
     // end (a reaped child leaves /proc, and its CPU would drop out of the sum).
     const STARTED_S: f64 = 1.5;
-    let window = until_s - 1.0;
+    // the run's wall time is its start-up plus `until_s`: end the window a second
+    // before the earliest end
+    let window = until_s - STARTED_S - 1.0;
     let sampler = std::thread::spawn(move || {
         if window < 0.5 {
             return None;

@@ -104,6 +104,21 @@ pub enum Command {
     Bridge(hosts::BridgeArgs),
 }
 
+impl Command {
+    /// Whether the command only reads files and prints (no run, no socket): a closed
+    /// stdout may end it as SIGPIPE ends other command-line tools.
+    pub fn only_prints(&self) -> bool {
+        matches!(
+            self,
+            Command::Scenarios
+                | Command::Validate(_)
+                | Command::Certs(_)
+                | Command::Clean(_)
+                | Command::Completions { .. }
+        )
+    }
+}
+
 /// What ends a command with an error, and with which exit code.
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
@@ -138,14 +153,16 @@ fn print_report<T: serde::Serialize + ?Sized>(
     report: &T,
     table: impl FnOnce(&T) -> String,
 ) {
-    if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(report).unwrap_or_default()
-        );
+    use std::io::Write;
+    let text = if json {
+        serde_json::to_string_pretty(report).unwrap_or_default() + "\n"
     } else {
-        print!("{}", table(report));
-    }
+        table(report)
+    };
+    // a closed stdout (`group_proc run | head -3`) loses the report, nothing else: the
+    // run is over and cleaned up by now (print! would panic)
+    let mut out = std::io::stdout().lock();
+    let _ = out.write_all(text.as_bytes()).and_then(|()| out.flush());
 }
 
 /// A flag set by Ctrl-C (SIGINT) and SIGTERM, for commands that end cleanly on them.
@@ -196,6 +213,36 @@ mod tests {
     #[test]
     fn the_command_line_is_consistent() {
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn only_commands_without_sockets_die_of_a_closed_pipe() {
+        let parse = |args: &[&str]| {
+            Cli::try_parse_from(std::iter::once("group_proc").chain(args.iter().copied()))
+                .unwrap()
+                .command
+        };
+        for args in [&["scenarios"][..], &["validate", "x.toml"], &["clean"]] {
+            assert!(parse(args).only_prints(), "{args:?}");
+        }
+        // a bridge killed by SIGPIPE when its peer closed a socket ended a run across
+        // hosts; a run, an agent and the benchmark hold sockets too
+        for args in [
+            &["run"][..],
+            &[
+                "bridge",
+                "--scenario",
+                "s.toml",
+                "--prefix",
+                "p",
+                "--run",
+                "r",
+            ],
+            &["host", "--name", "b", "--listen", "tcp/127.0.0.1:1"],
+            &["bench"],
+        ] {
+            assert!(!parse(args).only_prints(), "{args:?}");
+        }
     }
 
     #[test]

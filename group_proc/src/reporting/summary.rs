@@ -34,6 +34,13 @@ pub struct Summary {
     pub sim_time_s: f64,
     /// Wall time of the run itself (start-up to the last tick), s.
     pub wall_time_s: f64,
+    /// Wall time from the start of the run (processes launched) to its first row, s:
+    /// the start-up. Null without rows.
+    pub startup_s: Option<f64>,
+    /// Rows after the first over the wall time from the first row to the last: the
+    /// rate once every process is up, without the start-up a short run is dominated
+    /// by. Null for fewer than two rows.
+    pub running_ticks_per_s: Option<f64>,
     /// Robot processes started (0 in process).
     pub robot_processes: u32,
     /// Seed of the link model's random streams.
@@ -135,6 +142,10 @@ pub struct RunFacts {
     pub incomplete_rows: u64,
     /// Wall time, s.
     pub wall_time_s: f64,
+    /// Start-up (to the first row), s.
+    pub startup_s: Option<f64>,
+    /// Ticks per second between the first row and the last.
+    pub running_ticks_per_s: Option<f64>,
     /// How it ended.
     pub ending: Ending,
     /// The run's iceoryx2 prefix (empty in process).
@@ -155,6 +166,8 @@ impl Summary {
             lost_rows,
             incomplete_rows,
             wall_time_s,
+            startup_s,
+            running_ticks_per_s,
             ending,
             service_prefix,
             shortened,
@@ -176,6 +189,8 @@ impl Summary {
             incomplete_rows,
             sim_time_s: ticks as f64 * scenario.dt_s,
             wall_time_s,
+            startup_s,
+            running_ticks_per_s,
             robot_processes: if in_process {
                 0
             } else {
@@ -289,9 +304,13 @@ fn heading(out: &mut String, s: &Summary) {
         "{} · control {} · {} · {how}{ended}",
         s.scenario, s.control, s.mode,
     );
+    let running = match (s.startup_s, s.running_ticks_per_s) {
+        (Some(up), Some(rate)) => format!("; {up:.2} s to the first tick, then {rate:.0} ticks/s"),
+        _ => String::new(),
+    };
     let _ = writeln!(
         out,
-        "{} ticks = {:.2} s simulated in {:.2} s wall ({:.0} ticks/s)\n",
+        "{} ticks = {:.2} s simulated in {:.2} s wall ({:.0} ticks/s{running})\n",
         s.ticks,
         s.sim_time_s,
         s.wall_time_s,

@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::Path;
+use std::time::Instant;
 
 /// Something that takes the rows of a run as they are written (`run.mcap`, the live
 /// view), besides the CSV.
@@ -86,6 +87,12 @@ pub struct Recorded {
     /// Rows written without the record of a robot that took part (real time: its record
     /// came too late or was dropped); its reference fields are empty there.
     pub incomplete_rows: u64,
+    /// When the first row was written (wall clock; none without rows).
+    pub first_row_at: Option<Instant>,
+    /// Ticks per second from the first row to the last: by the plant's own stamps
+    /// (the supervisor reads records in bursts), by the rows' writing where the plant
+    /// stamps none (in process). None for fewer than two rows.
+    pub running_ticks_per_s: Option<f64>,
 }
 
 impl Trace {
@@ -200,6 +207,10 @@ pub struct Recorder {
     k_v: f64,
     /// Whether the cycle through the bridges was already said to be too long.
     warned_delay: bool,
+    /// When the first and the newest row were written (wall clock).
+    row_times: Option<(Instant, Instant)>,
+    /// (tick, the plant's `published_ns`) of the first and the newest row.
+    plant_stamps: Option<((u64, u64), (u64, u64))>,
 }
 
 /// k·τ of a first-order loop of rate k delayed by τ below which it stays well damped
@@ -240,6 +251,8 @@ impl Recorder {
             events_sent: 0,
             k_v: scenario.gains.k_v,
             warned_delay: false,
+            row_times: None,
+            plant_stamps: None,
         })
     }
 
@@ -493,6 +506,13 @@ impl Recorder {
         let e_d = self.metrics.distance_errors(plant);
         self.metrics.push(plant, robots, &e_r, &e_d);
         self.written += 1;
+        let now = Instant::now();
+        self.row_times = Some(self.row_times.map_or((now, now), |(first, _)| (first, now)));
+        let stamp = (plant.tick, plant.published_ns);
+        self.plant_stamps = Some(
+            self.plant_stamps
+                .map_or((stamp, stamp), |(first, _)| (first, stamp)),
+        );
         if !self.sinks.is_empty() {
             let events = &self.metrics.events()[self.events_sent..];
             let row = crate::recording::channels::Row {
@@ -579,13 +599,30 @@ impl Recorder {
     }
 
     fn recorded(self) -> Recorded {
+        let running_ticks_per_s = self.running_ticks_per_s();
         Recorded {
             figures: self.metrics.figures(),
             rows: self.written,
             trace: self.trace,
             lost_rows: self.lost,
             incomplete_rows: self.incomplete,
+            first_row_at: self.row_times.map(|(first, _)| first),
+            running_ticks_per_s,
         }
+    }
+
+    fn running_ticks_per_s(&self) -> Option<f64> {
+        let ((k0, ns0), (k1, ns1)) = self.plant_stamps?;
+        if k1 <= k0 {
+            return None;
+        }
+        let seconds = if ns0 > 0 && ns1 > ns0 {
+            (ns1 - ns0) as f64 * 1e-9
+        } else {
+            let (first, last) = self.row_times?;
+            (last - first).as_secs_f64()
+        };
+        Some((k1 - k0) as f64 / seconds.max(1e-9))
     }
 }
 
@@ -683,6 +720,36 @@ mod tests {
         let mut t = Tape::default();
         crate::running::engine::run(s, None, &mut t).unwrap();
         t
+    }
+
+    #[test]
+    fn the_running_rate_comes_from_the_plants_stamps_not_from_when_rows_are_read() {
+        let s = scenario(50);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap();
+        for x in &t.robots {
+            r.robot(x).unwrap();
+        }
+        // the plant stamped its records 1 ms apart; the recorder reads them all at once
+        for p in &t.plant {
+            let stamped = PlantTelemetry {
+                published_ns: 5_000_000_000 + p.tick * 1_000_000,
+                ..*p
+            };
+            r.plant(&stamped).unwrap();
+        }
+        let done = r.finish().unwrap();
+        let rate = done.running_ticks_per_s.unwrap();
+        assert!((rate - 1000.0).abs() < 1e-6, "{rate}");
+        assert!(done.first_row_at.is_some());
+        // one row has no rate
+        let mut r = Recorder::new(&s, None).unwrap();
+        for x in t.robots.iter().filter(|x| x.tick == 0) {
+            r.robot(x).unwrap();
+        }
+        r.plant(&t.plant[0]).unwrap();
+        let one = r.finish().unwrap();
+        assert_eq!((one.rows, one.running_ticks_per_s), (1, None));
     }
 
     #[test]

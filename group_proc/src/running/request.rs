@@ -358,6 +358,10 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         lost_rows: recorded.lost_rows,
         incomplete_rows: recorded.incomplete_rows,
         wall_time_s: wall,
+        startup_s: recorded
+            .first_row_at
+            .map(|first| first.saturating_duration_since(started).as_secs_f64()),
+        running_ticks_per_s: recorded.running_ticks_per_s,
         ending,
         service_prefix: prefix,
         shortened,
