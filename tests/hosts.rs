@@ -843,6 +843,60 @@ fn a_killed_bridge_is_a_host_going_down_and_its_agent_starts_it_again() {
     assert_clean(s["service_prefix"].as_str().expect("prefix"));
 }
 
+/// Issue 16, point 6: a remote robot killed as soon as its agent starts it (before it
+/// can be ready) is a death in the run's events, and the run goes on without it at
+/// once — it used to cost the plant's start-up limit (60 s), and host a's bridge died
+/// of SIGPIPE when host b's side went.
+#[test]
+fn a_remote_robot_killed_before_it_is_ready_is_a_death_and_the_run_goes_on() {
+    let dir = temp_dir("hosts-robot-early-death");
+    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-early");
+    let certs = certs(&dir);
+    let agent = agent(group_proc(), &g, &with_certs(&certs));
+    let (sup, progress) = supervise(&[
+        "--certs".as_ref(),
+        certs.as_os_str(),
+        "--until-s".as_ref(),
+        "5".as_ref(),
+        "--scenario".as_ref(),
+        file.as_os_str(),
+    ]);
+    // the agent's robot, the moment it exists (bounded: the run gives up long before)
+    let until = std::time::Instant::now() + Duration::from_secs(60);
+    let robot = loop {
+        let found = children_of(agent.0.id())
+            .into_iter()
+            .find(|(pid, _)| arg_of(*pid, "--robot").as_deref() == Some("3"));
+        if let Some((pid, _)) = found {
+            break pid;
+        }
+        assert!(std::time::Instant::now() < until, "host b never started robot 3");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(robot as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill robot 3");
+    // well within the plant's start-up limit (60 s), which a lost death would cost
+    let output = finish(sup, Duration::from_secs(45));
+    let lines = progress.rest();
+    assert!(output.status.success(), "{:?}: {lines:?}", output.status);
+    let s = summary(&output.stdout);
+    assert_eq!(s["ticks"], 500, "{lines:?}");
+    assert_eq!(event_ticks(&s, "death").len(), 1, "{:#}", s["events"]);
+    let robot3 = s["robots"]
+        .as_array()
+        .and_then(|r| r.iter().find(|r| r["id"] == 3))
+        .expect("robot 3");
+    assert_eq!(robot3["alive_at_end"], false, "{robot3:#}");
+    assert!(
+        !lines.iter().any(|l| l.contains("bridge died")),
+        "no bridge may die: {lines:?}"
+    );
+    assert_clean(s["service_prefix"].as_str().expect("prefix"));
+}
+
 /// A port the tests hold for a bridge: a socket without SO_REUSEADDR (an outgoing
 /// connection's, another program's) cannot bind it, a listener that binds as Zenoh's do
 /// (with SO_REUSEADDR; std's listener too) can.
