@@ -1451,9 +1451,12 @@ fn completed_timed(
 /// stalled. A publisher a
 /// stopped reader blocks waits Zenoh's `wait_before_close` (5 s) before the reader's
 /// link is closed; progress lines come every 100 ms while the run moves, so no wait
-/// for one of 2.5 s or more is allowed; the run with the viewer may take at most twice
-/// the run without, plus 10 s (a bound against a hang only: the whole run's wall time
-/// still grows with a stopped viewer, by about 5 s outside the ticks, see BENCHMARKS.md).
+/// for one of 2.5 s or more is allowed. Nor may the end wait for the viewer: closing a
+/// Zenoh session with a peer that stopped reading takes Zenoh's 10 s close timeout (the
+/// bridges' stop grace cut it at 2 s, twice, one host after the other), so the sessions
+/// are closed within 300 ms (`net::CLOSE_TIMEOUT`) and the last tick to the end is
+/// under 2.5 s. The whole run may take at most twice the run without, plus 10 s (a bound
+/// against a hang only; the figures are in BENCHMARKS.md).
 #[test]
 fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
     let dir = temp_dir("hosts-viewer");
@@ -1549,6 +1552,11 @@ fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
         viewed.longest_gap < Duration::from_millis(2500),
         "the run stalled {:.2} s with a stopped viewer",
         viewed.longest_gap.as_secs_f64()
+    );
+    assert!(
+        viewed.tail < Duration::from_millis(2500),
+        "the run's end waited {:.2} s with a stopped viewer",
+        viewed.tail.as_secs_f64()
     );
     assert!(
         viewed.wall < alone.wall.mul_f64(2.0) + Duration::from_secs(10),

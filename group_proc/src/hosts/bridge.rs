@@ -555,6 +555,7 @@ pub fn run(
             r
         });
         let out = outbound_loop(&link, ctx, &t);
+        tracing::debug!("outbound forwarding ended");
         stop.store(true, Ordering::SeqCst);
         let inbound = inbound.join().unwrap_or_else(|_| {
             Err(BridgeError::Placement(
@@ -563,10 +564,12 @@ pub fn run(
         });
         out.and(inbound)
     });
+    tracing::debug!("forwarding ended; closing the Zenoh session");
     drop(token);
     drop(liveliness);
     drop(subscribers);
-    let _ = session.close().wait();
+    crate::hosts::net::close(&session);
+    tracing::debug!("done with the Zenoh session");
     transport::leave(t, &ctx.prefix, ctx.run_dir.as_deref());
     result.map(|_| shared_types::child::Outcome::Stopped)
 }
@@ -940,6 +943,9 @@ fn outbound_loop(link: &Link<'_>, ctx: &RunContext, t: &Transport) -> Result<(),
     loop {
         // one more pass after a stop, so what was published before it still goes out
         let stopping = link.stop.load(Ordering::SeqCst) || t.termination_requested();
+        if stopping {
+            tracing::debug!("outbound: stopping, one more pass");
+        }
         if !stopping {
             waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, WAIT_SLICE)

@@ -120,10 +120,16 @@ pub fn serve(opts: &AgentOptions) -> Result<u8, AgentError> {
                 }
             };
         match serve_run(&session, &queryable, query, run, opts)? {
-            Served::Interrupted => return Ok(130),
+            Served::Interrupted => {
+                net::close(&session);
+                return Ok(130);
+            }
             // a launch refused is no run: `--once` waits on for one
             Served::Refused => continue,
-            Served::Run if opts.once => return Ok(0),
+            Served::Run if opts.once => {
+                net::close(&session);
+                return Ok(0);
+            }
             Served::Run => {}
         }
         tracing::info!("waiting for a run");

@@ -226,6 +226,29 @@ pub struct LaunchRequest {
     pub key: String,
 }
 
+/// How long closing a session may take. Zenoh's default is 10 s, and a peer that stopped
+/// reading (a SIGSTOPped viewer) holds a close that long: its link's queue never drains.
+/// A session is closed only when its process's part of the run is over, so nothing
+/// that matters to the run is still queued; the peers notice the rest by the lease.
+pub const CLOSE_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(300);
+
+/// Closes `session`, waiting at most [`CLOSE_TIMEOUT`] (Zenoh's own close timeout is not
+/// public API): a close still under way then goes on in its thread until the process
+/// exits.
+pub fn close(session: &zenoh::Session) {
+    use zenoh::Wait;
+    let (done, closed) = std::sync::mpsc::channel();
+    let session = session.clone();
+    let spawned = std::thread::Builder::new()
+        .name("zenoh-close".into())
+        .spawn(move || {
+            let _ = done.send(session.close().wait());
+        });
+    if spawned.is_ok() && closed.recv_timeout(CLOSE_TIMEOUT).is_err() {
+        tracing::debug!("the Zenoh session did not close within {CLOSE_TIMEOUT:?}; leaving it");
+    }
+}
+
 /// The longest launch request an agent reads, bytes (a scenario is a few KB).
 pub const MAX_REQUEST_BYTES: usize = 256 * 1024;
 

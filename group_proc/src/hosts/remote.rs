@@ -164,7 +164,7 @@ impl Drop for Remote {
         if !self.all_done() {
             self.stop();
         }
-        let _ = self.session.close().wait();
+        crate::hosts::net::close(&self.session);
     }
 }
 
