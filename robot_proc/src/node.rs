@@ -251,10 +251,12 @@ fn run_ticks(
         if t.termination_requested() {
             return Ok(Outcome::Stopped);
         }
-        if first {
-            node.say_ready()?;
-        }
         let Some(state) = node.take_state()? else {
+            // (only while no state is there: a call after the state went out would have
+            // the plant send it again)
+            if first {
+                node.say_ready()?;
+            }
             if node.ports.stop_requested()? {
                 return Ok(Outcome::Stopped);
             }
