@@ -870,7 +870,10 @@ fn a_remote_robot_killed_before_it_is_ready_is_a_death_and_the_run_goes_on() {
         if let Some((pid, _)) = found {
             break pid;
         }
-        assert!(std::time::Instant::now() < until, "host b never started robot 3");
+        assert!(
+            std::time::Instant::now() < until,
+            "host b never started robot 3"
+        );
         std::thread::sleep(Duration::from_millis(1));
     };
     nix::sys::signal::kill(
