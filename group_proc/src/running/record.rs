@@ -446,6 +446,20 @@ impl Recorder {
         self.write_ready(false)
     }
 
+    /// Robot `id`'s process ended by itself after its last tick: what it did not report
+    /// by then will not come (real time: records a stopped or lagging recorder lost,
+    /// which its publisher dropped), so no row is held for it any more. Otherwise the
+    /// plant's last record, which waits for room in the record window, and the rows
+    /// held for the gone robot wait for each other for good (seen in CI: a real-time
+    /// recorder stopped for 2 s).
+    pub fn robot_finished(&mut self, id: u32) -> io::Result<()> {
+        let Some(i) = self.ids.iter().position(|&r| r == id) else {
+            return Ok(());
+        };
+        self.excused[i] = Some(u64::MAX);
+        self.write_ready(false)
+    }
+
     fn write_ready(&mut self, force: bool) -> io::Result<()> {
         if self.late_rows.is_some() {
             self.skip_lost();
@@ -750,6 +764,25 @@ mod tests {
         r.plant(&t.plant[0]).unwrap();
         let one = r.finish().unwrap();
         assert_eq!((one.rows, one.running_ticks_per_s), (1, None));
+    }
+
+    #[test]
+    fn rows_are_no_longer_held_for_a_robot_whose_process_finished() {
+        let s = scenario(50);
+        let t = tape(&s);
+        let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
+        // robot 2's records from tick 20 on were lost; every other record is in
+        for x in t.robots.iter().filter(|x| x.robot != 2 || x.tick < 20) {
+            r.robot(x).unwrap();
+        }
+        for p in &t.plant {
+            r.plant(p).unwrap();
+        }
+        assert_eq!(r.written(), 20, "rows from 20 on wait for robot 2");
+        r.robot_finished(2).unwrap();
+        assert_eq!(r.written(), 50);
+        let done = r.finish().unwrap();
+        assert_eq!((done.rows, done.incomplete_rows), (50, 30));
     }
 
     #[test]

@@ -33,7 +33,7 @@ use crate::running::record::Recorder;
 use shared_types::scenario::{Event, Scenario, ScenarioError};
 use shared_types::services::{wake::SupervisorWake, RunPrefix};
 use shared_types::transport::{self, IpcError};
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
@@ -268,6 +268,7 @@ pub fn run_processes(
         restarts: BTreeMap::new(),
         bridge_restarts: 0,
         deaths: Vec::new(),
+        finished: BTreeSet::new(),
         local_done: None,
         host_down_since: None,
         acked: 0,
@@ -399,6 +400,9 @@ struct Supervision<'a> {
     restarts: BTreeMap<u32, u32>,
     bridge_restarts: u32,
     deaths: Vec<(u32, String)>,
+    /// Robots whose process ended by itself after its last tick (rows are no longer
+    /// held for them).
+    finished: BTreeSet<u32>,
     /// When every local process was done while other hosts were not.
     local_done: Option<Instant>,
     host_down_since: Option<Instant>,
@@ -476,8 +480,13 @@ impl Supervision<'_> {
     ) -> Result<(), SupervisorError> {
         let total = self.scenario.ticks();
         for (id, status) in self.table.ended_robots() {
-            // a robot that ran every tick (it leaves once its rows are recorded)
+            // a robot that ran every tick (it leaves once its rows are recorded, or in
+            // real time after a bounded wait): what it did not report is not coming
             if status.success() {
+                if self.finished.insert(id) {
+                    self.node.drain(recorder)?;
+                    recorder.robot_finished(id).map_err(DrainError::Record)?;
+                }
                 continue;
             }
             self.table.remove(Role::Robot(id));
