@@ -1380,19 +1380,7 @@ fn reader(
         .stderr(Stdio::inherit())
         .spawn()
         .expect("start zenoh_reader");
-    let stdout = child.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        use std::io::BufRead;
-        for line in std::io::BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-        {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let rx = integration::lines_of(child.stdout.take().expect("stdout"));
     (Reaped(child), rx)
 }
 

@@ -312,6 +312,21 @@ pub fn wait_all_gone(pids: &[u32], deadline: std::time::Duration) -> std::time::
     }
 }
 
+/// Reads `from` (a child's stdout or stderr) line by line on a thread of its own; the
+/// lines come on the receiver until `from` ends.
+pub fn lines_of(from: impl std::io::Read + Send + 'static) -> std::sync::mpsc::Receiver<String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(from).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
 /// Reads a child's stderr on a thread; `wait_for_tick(k)` blocks until the run reports
 /// (with `--progress lines`) that it recorded tick k.
 pub struct Progress {
@@ -323,20 +338,8 @@ pub struct Progress {
 impl Progress {
     /// Starts reading `stderr`.
     pub fn new(stderr: std::process::ChildStderr) -> Self {
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            use std::io::BufRead;
-            for line in std::io::BufReader::new(stderr)
-                .lines()
-                .map_while(Result::ok)
-            {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
         Self {
-            rx,
+            rx: lines_of(stderr),
             lines: Vec::new(),
         }
     }
