@@ -317,6 +317,8 @@ enum Inbound {
     Stats(usize, Vec<u8>),
     /// Host `usize`'s bridge was seen (true) or lost (false).
     Host(usize, bool),
+    /// The bridge is stopping: the `in` thread looks at once, not at its next report.
+    Wake,
 }
 
 /// Frames waiting for the `in` thread at most; beyond, they are dropped (and counted
@@ -542,6 +544,7 @@ pub fn run(
 
     let Listening {
         frames,
+        wake,
         events,
         subscribers,
         liveliness,
@@ -557,6 +560,8 @@ pub fn run(
         let out = outbound_loop(&link, ctx, &t);
         tracing::debug!("outbound forwarding ended");
         stop.store(true, Ordering::SeqCst);
+        // (a full queue wakes it as well)
+        let _ = wake.try_send(Inbound::Wake);
         let inbound = inbound.join().unwrap_or_else(|_| {
             Err(BridgeError::Placement(
                 "the bridge's inbound thread panicked".into(),
@@ -605,6 +610,8 @@ fn this_host(
 struct Listening {
     /// The frames of the inbound routes.
     frames: mpsc::Receiver<Inbound>,
+    /// Into `frames`: [`Inbound::Wake`] on a stop.
+    wake: mpsc::SyncSender<Inbound>,
     /// Hosts coming and going, and other hosts' counters: rare, and never dropped.
     events: mpsc::Receiver<Inbound>,
     /// Held while the bridge runs.
@@ -657,6 +664,7 @@ impl Listening {
         })?;
         Ok(Self {
             frames,
+            wake: tx,
             events,
             subscribers,
             liveliness,
@@ -1078,7 +1086,7 @@ impl Report {
                         return true;
                     }
                 }
-                Inbound::Frame(..) => {}
+                Inbound::Frame(..) | Inbound::Wake => {}
             }
         }
         changed

@@ -169,7 +169,10 @@ pub fn open(
         ("scouting/multicast/enabled", "false".into()),
         ("scouting/gossip/enabled", "false".into()),
         ("transport/link/tx/lease", lease_ms.to_string()),
-        ("transport/link/tx/keep_alive", "4".into()),
+        // a keep-alive every lease / 10; the interval is also how long a closing link
+        // may take to write out what it still queues (Zenoh's drain): a peer that
+        // stopped reading costs a session's close that much
+        ("transport/link/tx/keep_alive", "10".into()),
         // keep trying to reach the other hosts, whenever a link drops
         ("connect/timeout_ms", "-1".into()),
         ("connect/exit_on_failure", "false".into()),
@@ -226,8 +229,10 @@ pub struct LaunchRequest {
     pub key: String,
 }
 
-/// How long closing a session may take. Zenoh's default is 10 s, and a peer that stopped
-/// reading (a SIGSTOPped viewer) holds a close that long: its link's queue never drains.
+/// How long closing a session may take at most. A peer that stopped reading (a
+/// SIGSTOPped viewer) costs a close a keep-alive interval (Zenoh's drain of the link's
+/// queue) and 20 ms (the TLS link's flush, `vendor/zenoh-link-tls`) — 120 ms at the
+/// default lease — where Zenoh's own bound is 10 s; this is the bound for the rest.
 /// A session is closed only when its process's part of the run is over, so nothing
 /// that matters to the run is still queued; the peers notice the rest by the lease.
 pub const CLOSE_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(300);
