@@ -676,7 +676,9 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
     let dir = temp_dir("hosts-lockstep-kill");
     let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-lockstep-kill");
     let reference = dir.join("in-process");
-    let until = ["--until-s", "8"];
+    // 3,000 ticks, about 1.5 s: a kill chosen from the progress lines (10 a second)
+    // still lands well before the end (with 800 ticks the run could be over first)
+    let until = ["--until-s", "30"];
     in_process_run(&file, &until, &reference);
     let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
     let certs = certs(&dir);
@@ -686,8 +688,8 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
         .unwrap_or(10);
     let mut outcomes = Vec::new();
     for n in 0..tries {
-        // a seeded tick in 100..700 of the run's 800
-        let at = 100 + (n * 2654435761 + 17) % 600;
+        // a seeded tick in 100..2100 of the run's 3,000
+        let at = 100 + (n * 2654435761 + 17) % 2000;
         let mut agent = agent(group_proc(), &g, &with_certs(&certs));
         let across = dir.join(format!("across-{n}"));
         let (sup, mut progress) = supervise(&[
@@ -704,7 +706,12 @@ fn killing_the_remote_bridge_in_lockstep_is_equal_or_exit_1() {
         let bridge = children_of(agent.0.id())
             .into_iter()
             .find(|(pid, _)| arg_of(*pid, "--run").is_some())
-            .expect("host b's bridge");
+            .unwrap_or_else(|| {
+                panic!(
+                    "try {n}: no bridge on host b at tick {reached} (of 3,000): {:?}",
+                    progress.lines
+                )
+            });
         let run = arg_of(bridge.0, "--run").expect("--run");
         nix::sys::signal::kill(
             nix::unistd::Pid::from_raw(bridge.0 as i32),

@@ -71,7 +71,7 @@ fn layouts() -> Vec<Layout> {
         ]),
         layout!(BridgeHostStatus, "formation::BridgeHostStatus", [
             up: "u32", downs: "u32", frames_in: "u64", frames_out: "u64", rejected: "u64",
-            stale: "u64", oneway_p50_us: "f64", oneway_p99_us: "f64", cycle_p50_us: "f64",
+            stale: "u64", lost: "u64", oneway_p50_us: "f64", oneway_p99_us: "f64", cycle_p50_us: "f64",
             cycle_p99_us: "f64",
         ]),
     ]

@@ -646,6 +646,9 @@ pub struct BridgeHostStatus {
     pub rejected: u64,
     /// Valid frames it dropped as stale (a tick it had already forwarded).
     pub stale: u64,
+    /// Lockstep: frames it knows were lost in flight (a gap in a route's ticks, or what
+    /// its predecessor held when it was started again). Any ends the run with exit 1.
+    pub lost: u64,
     /// One-way latency of the peer messages it received, bridge to bridge, µs: p50
     /// (0: none measured; only meaningful where the hosts share one clock).
     pub oneway_p50_us: f64,

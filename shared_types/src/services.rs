@@ -340,6 +340,8 @@ pub mod node_names {
     pub const PLANT: &str = "plant";
     /// The supervisor's node.
     pub const SUPERVISOR: &str = "supervisor";
+    /// The agent's node, on a host without the supervisor (it holds the run's services).
+    pub const AGENT: &str = "agent";
 
     /// Robot i's node.
     pub fn robot(robot: u32) -> String {

@@ -1015,12 +1015,75 @@ pub fn run_files(prefix: &str) -> Vec<std::path::PathBuf> {
     out
 }
 
-/// Removes every file and folder of [`run_files`]; returns how many it removed.
+/// Removes every file and folder of [`run_files`], and the node folders nobody owns
+/// ([`remove_orphan_node_folders`]); returns how many it removed.
 pub fn remove_run_files(prefix: &RunPrefix) -> usize {
-    run_files(prefix.as_str())
+    let files = run_files(prefix.as_str())
         .iter()
         .filter(|p| remove_path(p))
-        .count()
+        .count();
+    let nodes = std::path::Path::new(ICEORYX2_ROOT).join("nodes");
+    files + remove_orphan_node_folders(&nodes, ORPHAN_NODE_FOLDER_AGE).len()
+}
+
+/// How long an empty node folder without a node must have been unchanged before it is
+/// taken for an orphan: a node makes its folder and its files within microseconds.
+pub const ORPHAN_NODE_FOLDER_AGE: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The node folders in `nodes` (iceoryx2's `<root>/nodes`) that no node owns: empty,
+/// unchanged for `min_age`, and with no node's monitor file beside them. A process
+/// killed while iceoryx2 made its node leaves one — named by the node's id alone,
+/// without the run's prefix, so no run's cleanup finds it by name.
+pub fn orphan_node_folders(
+    nodes: &std::path::Path,
+    min_age: std::time::Duration,
+) -> Vec<std::path::PathBuf> {
+    let Ok(entries) = std::fs::read_dir(nodes) else {
+        return Vec::new();
+    };
+    let (mut folders, mut monitors) = (Vec::new(), Vec::new());
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if e.file_type().is_ok_and(|t| t.is_dir()) {
+            folders.push((name, e.path()));
+        } else if let Some(stem) = name.strip_suffix(".node_monitor") {
+            monitors.push(stem.to_owned());
+        }
+    }
+    // a node's monitor is `<prefix><id>.node_monitor`, and every prefix ends in '_'
+    let owned = |id: &str| {
+        monitors
+            .iter()
+            .any(|m| m == id || m.strip_suffix(id).is_some_and(|p| p.ends_with('_')))
+    };
+    let unchanged_for = |path: &std::path::Path| {
+        std::fs::symlink_metadata(path)
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+    };
+    let empty = |path: &std::path::Path| {
+        std::fs::read_dir(path).is_ok_and(|mut entries| entries.next().is_none())
+    };
+    folders
+        .into_iter()
+        .filter(|(id, path)| {
+            !owned(id) && empty(path) && unchanged_for(path).is_some_and(|age| age >= min_age)
+        })
+        .map(|(_, path)| path)
+        .collect()
+}
+
+/// Removes [`orphan_node_folders`]; returns what it removed (`rmdir` takes only an
+/// empty folder, so one that a node fills meanwhile stays).
+pub fn remove_orphan_node_folders(
+    nodes: &std::path::Path,
+    min_age: std::time::Duration,
+) -> Vec<std::path::PathBuf> {
+    orphan_node_folders(nodes, min_age)
+        .into_iter()
+        .filter(|path| std::fs::remove_dir(path).is_ok())
+        .collect()
 }
 
 /// Removes a file, or a folder with what it holds; a link is removed, never followed.
@@ -1044,4 +1107,46 @@ pub fn monotonic_ns() -> u64 {
 /// is the runtime's own.
 pub fn quiet_logs() {
     set_log_level_from_env_or(LogLevel::Error);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn only_empty_node_folders_that_no_node_owns_are_removed() {
+        let nodes =
+            std::env::temp_dir().join(format!("formation-test-nodes-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&nodes);
+        std::fs::create_dir_all(&nodes).expect("scratch folder");
+        let folder = |id: &str| {
+            let p = nodes.join(id);
+            std::fs::create_dir(&p).expect("node folder");
+            p
+        };
+        let orphan = folder("111");
+        let owned = folder("222");
+        let full = folder("333");
+        std::fs::write(nodes.join("fm_1_0_222.node_monitor"), b"").expect("monitor");
+        // a monitor whose id merely ends like another's owns nothing but its own
+        std::fs::write(nodes.join("fm_1_0_4111.node_monitor"), b"").expect("monitor");
+        std::fs::write(full.join("fm_1_0_x.service_tag"), b"").expect("tag");
+
+        assert!(
+            remove_orphan_node_folders(&nodes, Duration::from_secs(3600)).is_empty(),
+            "a folder younger than the age is nobody's orphan yet"
+        );
+        assert_eq!(
+            orphan_node_folders(&nodes, Duration::ZERO),
+            vec![orphan.clone()]
+        );
+        assert!(orphan.exists(), "listing removes nothing");
+        assert_eq!(
+            remove_orphan_node_folders(&nodes, Duration::ZERO),
+            vec![orphan.clone()]
+        );
+        assert!(!orphan.exists() && owned.exists() && full.exists());
+        std::fs::remove_dir_all(&nodes).expect("remove scratch");
+    }
 }

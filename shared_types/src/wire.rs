@@ -638,6 +638,7 @@ impl Fields for BridgeHostStatus {
         v.u64("bridge stats frames out", &mut self.frames_out, Rule::Any);
         v.u64("bridge stats rejected", &mut self.rejected, Rule::Any);
         v.u64("bridge stats stale", &mut self.stale, Rule::Any);
+        v.u64("bridge stats lost", &mut self.lost, Rule::Any);
         v.f64("bridge stats", &mut self.oneway_p50_us, Rule::Finite);
         v.f64("bridge stats", &mut self.oneway_p99_us, Rule::Finite);
         v.f64("bridge stats", &mut self.cycle_p50_us, Rule::Finite);

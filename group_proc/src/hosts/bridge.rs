@@ -1114,6 +1114,7 @@ impl Report {
             frames_out: c.frames_out.load(Ordering::Relaxed),
             rejected: c.rejected.load(Ordering::Relaxed),
             stale: c.stale.load(Ordering::Relaxed),
+            lost: c.lost.load(Ordering::Relaxed),
             oneway_p50_us: self.oneway.p(0.5),
             oneway_p99_us: self.oneway.p(0.99),
             cycle_p50_us: self.cycle.p(0.5),

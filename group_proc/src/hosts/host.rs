@@ -250,7 +250,13 @@ fn start_part(p: &Prepared, opts: &AgentOptions) -> Result<HostPart, SupervisorE
         log_dir: opts.log_dir.clone(),
     }
     .to_args();
-    let mut local = HostPart::new(p.prefix.clone(), run_dir);
+    // (made first: what fails after it is removed with it)
+    let local = HostPart::new(p.prefix.clone(), run_dir);
+    let mut local = local.holding(crate::running::node::HeldServices::open(
+        &p.prefix,
+        &p.with_neighbours,
+        p.max_neighbours,
+    )?);
     let mut bridge = vec!["bridge".to_owned()];
     bridge.extend(common.iter().cloned());
     bridge.extend(["--run".to_owned(), p.run.to_string()]);

@@ -326,6 +326,10 @@ pub struct CheckedLaunch {
     pub prefix: shared_types::services::RunPrefix,
     /// The robots this host runs (its own in the scenario's `[placement]`, no other).
     pub robots: Vec<u32>,
+    /// Those robots and their neighbours: the robots whose services this host has.
+    pub with_neighbours: Vec<u32>,
+    /// The scenario's largest neighbourhood (the peer services' size).
+    pub max_neighbours: usize,
     /// The run key.
     pub key: crate::hosts::seal::RunKey,
     /// The supervisor's host (the placement's first): its key seals the stop.
@@ -392,11 +396,19 @@ impl LaunchRequest {
         }
         let prefix = try_host_prefix(&run, index).map_err(|e| LaunchRefusal::run_name(name, e))?;
         let key = crate::hosts::seal::RunKey::from_hex(&request.key).map_err(LaunchRefusal::Key)?;
+        let mut with_neighbours = robots.clone();
+        for &id in &robots {
+            with_neighbours.extend(scenario.neighbours(id));
+        }
+        with_neighbours.sort_unstable();
+        with_neighbours.dedup();
         Ok(CheckedLaunch {
             request,
             run,
             prefix,
+            max_neighbours: scenario.max_neighbours(),
             robots,
+            with_neighbours,
             key,
             supervisor_host: placement.first().name.clone(),
         })

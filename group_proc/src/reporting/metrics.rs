@@ -141,6 +141,8 @@ pub struct HostSummary {
     pub rejected_frames: u64,
     /// Valid frames it dropped as stale (a tick already forwarded).
     pub stale_frames: u64,
+    /// Lockstep: frames its bridge knows were lost in flight (any ends the run).
+    pub lost_frames: u64,
     /// Peer messages, bridge to bridge, one way, µs (hosts sharing one clock only).
     pub oneway_p50_us: f64,
     /// … p99.
@@ -568,6 +570,15 @@ impl Metrics {
             .collect()
     }
 
+    /// Across hosts (lockstep): the hosts whose bridge knows frames were lost in flight.
+    pub fn hosts_lost(&self) -> Vec<String> {
+        self.hosts
+            .iter()
+            .filter(|h| h.lost_frames > 0)
+            .map(|h| h.name.clone())
+            .collect()
+    }
+
     /// Across hosts: the bridges' report at row `tick`; a host that went down or came
     /// back is an event.
     pub fn hosts(&mut self, tick: u64, s: &shared_types::messages::BridgeStatus) {
@@ -611,6 +622,7 @@ impl Metrics {
                 frames_out: e.frames_out,
                 rejected_frames: e.rejected,
                 stale_frames: e.stale,
+                lost_frames: e.lost,
                 oneway_p50_us: e.oneway_p50_us,
                 oneway_p99_us: e.oneway_p99_us,
                 cycle_p50_us: e.cycle_p50_us,

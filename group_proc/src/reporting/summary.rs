@@ -392,13 +392,18 @@ fn hosts(out: &mut String, s: &Summary) {
     for h in &s.figures.hosts {
         let _ = writeln!(
             out,
-            "host {} (robots {:?}): {} frames in, {} out, {} refused, {} stale · went down {} times · one-way p50 {:.0} µs{}",
+            "host {} (robots {:?}): {} frames in, {} out, {} refused, {} stale{} · went down {} times · one-way p50 {:.0} µs{}",
             h.name,
             h.robots,
             h.frames_in,
             h.frames_out,
             h.rejected_frames,
             h.stale_frames,
+            if h.lost_frames > 0 {
+                format!(", {} lost in flight", h.lost_frames)
+            } else {
+                String::new()
+            },
             h.downs,
             h.oneway_p50_us,
             if h.cycle_p50_us > 0.0 {

@@ -45,6 +45,52 @@ pub enum DrainError {
     Record(#[from] std::io::Error),
 }
 
+/// Every service the processes of a host without the supervisor open (its bridge and
+/// robots), made and held by the agent that starts them before any of them starts —
+/// what [`SupervisorNode::open`] does on the supervisor's host. A process killed while
+/// it created a service would leave it half made, and every later open of it in the
+/// run, the restarted process's included, would fail (`HangsInCreation`).
+pub struct HeldServices {
+    // (dropped before the node that holds them)
+    _services: Vec<transport::ServiceHandle>,
+    _transport: Transport,
+}
+
+impl HeldServices {
+    /// Joins run `prefix` as the agent and creates the services of robots `ids` (the
+    /// host's and their neighbours'), the control and record-ack services and the
+    /// run's events.
+    pub fn open(prefix: &RunPrefix, ids: &[u32], max_neighbours: usize) -> Result<Self, IpcError> {
+        let t = Transport::join(prefix, node_names::AGENT, false)?;
+        let mut held = Vec::new();
+        for &id in ids {
+            held.push(t.hold_service::<PlantState>(&services::state(prefix, id), Qos::STATE)?);
+            held.push(t.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?);
+            held.push(t.hold_sliced_service::<PeerHeader, PeerEntry>(
+                &services::peer(prefix, id),
+                Qos::peer(max_neighbours),
+            )?);
+            held.push(t.hold_service::<RobotTelemetry>(
+                &services::robot_telemetry(prefix, id),
+                Qos::TELEMETRY,
+            )?);
+        }
+        held.push(t.hold_service::<ControlMessage>(&services::control(prefix), Qos::CONTROL)?);
+        held.push(t.hold_service::<RecordAck>(&services::record_ack(prefix), Qos::ACK)?);
+        for event in [
+            services::tick_event(prefix),
+            services::cmd_event(prefix),
+            services::supervisor_event(prefix),
+        ] {
+            held.push(t.hold_event(&event)?);
+        }
+        Ok(Self {
+            _services: held,
+            _transport: t,
+        })
+    }
+}
+
 impl SupervisorNode {
     /// Joins run `prefix`, creates every service of the run's robots `ids` (so no
     /// child ever creates one: see [`Transport::hold_service`]) and opens the

@@ -266,6 +266,9 @@ impl Drop for ProcessTable {
 pub struct HostPart {
     /// The processes.
     pub table: ProcessTable,
+    // (fields drop in order: the processes are gone before the services they opened,
+    // and those before the run's files)
+    _services: Option<crate::running::node::HeldServices>,
     _files: RunFiles,
 }
 
@@ -274,8 +277,15 @@ impl HostPart {
     pub fn new(prefix: RunPrefix, dir: crate::running::stale::RunDir) -> Self {
         Self {
             table: ProcessTable::new(),
+            _services: None,
             _files: RunFiles { prefix, dir },
         }
+    }
+
+    /// The part holding `services` (the agent's: see [`crate::running::node::HeldServices`]).
+    pub fn holding(mut self, services: crate::running::node::HeldServices) -> Self {
+        self._services = Some(services);
+        self
     }
 }
 

@@ -351,6 +351,11 @@ impl Recorder {
         self.metrics.hosts_down()
     }
 
+    /// Across hosts (lockstep): the hosts whose bridge knows frames were lost in flight.
+    pub fn hosts_lost(&self) -> Vec<String> {
+        self.metrics.hosts_lost()
+    }
+
     /// Deadline misses so far (real time).
     pub fn deadline_misses(&self) -> u64 {
         self.metrics.deadline_misses()

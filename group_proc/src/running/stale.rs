@@ -489,6 +489,9 @@ pub struct Report {
     pub bytes: u64,
     /// Runs left alone because they are alive.
     pub live: usize,
+    /// Of `paths`, the empty node folders nobody owns
+    /// ([`transport::orphan_node_folders`]).
+    pub orphan_folders: usize,
 }
 
 impl Report {
@@ -502,18 +505,31 @@ impl Report {
         if self.paths.is_empty() {
             return format!("nothing to remove{live}");
         }
+        let verb = if self.dry_run {
+            "would remove"
+        } else {
+            "removed"
+        };
+        let orphans = match self.orphan_folders {
+            0 => String::new(),
+            1 => "1 empty iceoryx2 node folder of no run".to_owned(),
+            n => format!("{n} empty iceoryx2 node folders of no run"),
+        };
+        if self.runs.is_empty() {
+            return format!("{verb} {orphans}{live}");
+        }
         let runs = match self.runs.len() {
             1 => "1 dead run".to_owned(),
             n => format!("{n} dead runs"),
         };
+        let and = if orphans.is_empty() {
+            String::new()
+        } else {
+            format!(", and {orphans}")
+        };
         format!(
-            "{} {} files and folders of {runs} ({:.1} MB){live}",
-            if self.dry_run {
-                "would remove"
-            } else {
-                "removed"
-            },
-            self.paths.len(),
+            "{verb} {} files and folders of {runs} ({:.1} MB){and}{live}",
+            self.paths.len() - self.orphan_folders,
             self.bytes as f64 / 1e6,
         )
     }
@@ -550,6 +566,19 @@ fn clean_in(roots: &Roots, dry_run: bool) -> Report {
             report.paths.extend(gone);
             report.runs.push(s.run);
         }
+    }
+    // and the node folders that processes killed while iceoryx2 made their nodes left
+    // (named by no run)
+    for root in &roots.ipc {
+        let nodes = root.join("iceoryx2").join("nodes");
+        let age = transport::ORPHAN_NODE_FOLDER_AGE;
+        let orphans = if dry_run {
+            transport::orphan_node_folders(&nodes, age)
+        } else {
+            transport::remove_orphan_node_folders(&nodes, age)
+        };
+        report.orphan_folders += orphans.len();
+        report.paths.extend(orphans);
     }
     report
 }
@@ -663,6 +692,58 @@ impl Drop for OutLock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clean_removes_the_node_folders_killed_processes_left_and_no_others() {
+        let base = scratch("orphans");
+        let nodes = base.join("iceoryx2").join("nodes");
+        let aged = |id: &str| {
+            let p = nodes.join(id);
+            std::fs::create_dir_all(&p).unwrap();
+            let past = std::time::SystemTime::now() - std::time::Duration::from_secs(10);
+            File::open(&p).unwrap().set_modified(past).unwrap();
+            p
+        };
+        let orphan = aged("1234");
+        // a live run's node (this process's pid in its prefix) owns its folder
+        let live_monitor = nodes.join(format!(
+            "fm_{:x}_1_0_h1_5678.node_monitor",
+            std::process::id()
+        ));
+        let owned = aged("5678");
+        std::fs::write(&live_monitor, "").unwrap();
+        // a dead run's node: its monitor goes with the run, and then its folder too
+        let dead_monitor = nodes.join("fm_7fffffff_1_0_h1_4444.node_monitor");
+        let dead = aged("4444");
+        std::fs::write(&dead_monitor, "").unwrap();
+        let fresh = nodes.join("9999");
+        std::fs::create_dir(&fresh).unwrap();
+        let roots = Roots {
+            ipc: vec![base.clone()],
+            tmp: vec![],
+        };
+        let look = clean_in(&roots, true);
+        assert_eq!(look.paths, vec![dead_monitor.clone(), orphan.clone()]);
+        assert_eq!(look.orphan_folders, 1);
+        assert!(orphan.exists(), "a dry run removes nothing");
+        let mut done = clean_in(&roots, false).paths;
+        done.sort();
+        assert_eq!(done, vec![orphan.clone(), dead.clone(), dead_monitor]);
+        assert!(!orphan.exists() && !dead.exists());
+        assert!(owned.exists(), "a live node's folder is kept");
+        assert!(fresh.exists(), "a folder a node may be filling now is kept");
+        std::fs::remove_file(&live_monitor).unwrap();
+        std::fs::remove_dir(&owned).unwrap();
+        File::open(&fresh)
+            .unwrap()
+            .set_modified(std::time::SystemTime::now() - std::time::Duration::from_secs(10))
+            .unwrap();
+        assert_eq!(
+            clean_in(&roots, false).total(),
+            "removed 1 empty iceoryx2 node folder of no run"
+        );
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 
     fn scratch(name: &str) -> PathBuf {
         let dir = std::env::temp_dir().join(format!(

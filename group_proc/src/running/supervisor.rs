@@ -613,6 +613,16 @@ impl Supervision<'_> {
         if self.scenario.placement.is_none() || self.opts.realtime {
             return None;
         }
+        let lost = recorder.hosts_lost();
+        if !lost.is_empty() {
+            // the bridge said so: nothing to wait for
+            tracing::error!(
+                "frames of this lockstep run were lost in flight (host {}'s bridge); it can no longer be the run on one host, so it ends at tick {}",
+                lost.join(", "),
+                recorder.rows()
+            );
+            return Some(Ending::HostLost);
+        }
         let down = recorder.hosts_down();
         let stalled = recorder.rows() > 0 && self.stall.quiet_for() > HOST_LOST_LIMIT;
         if down.is_empty() && !stalled {
