@@ -274,6 +274,7 @@ pub fn run_processes(
         acked: 0,
         stall: StallWatch::new(opts.stall_timeout),
         progress: ProgressView::new(opts.progress, scenario.ticks()),
+        heartbeat: crate::running::heartbeat::Heartbeat::start(),
     };
     let ending = loop {
         if let Some(ending) = watch.step(recorder)? {
@@ -410,16 +411,20 @@ struct Supervision<'a> {
     acked: u64,
     stall: StallWatch,
     progress: ProgressView,
+    /// The loop's own liveness ([`crate::running::heartbeat`]).
+    heartbeat: crate::running::heartbeat::Heartbeat,
 }
 
 impl Supervision<'_> {
     /// One round: take telemetry, acknowledge it, look at every process, wait for the
     /// next notification. Returns how the run ended, once it has.
     fn step(&mut self, recorder: &mut Recorder) -> Result<Option<Ending>, SupervisorError> {
+        self.heartbeat.beat("taking telemetry");
         self.node.drain(recorder)?;
         self.node.update_connections();
         self.acknowledge(recorder, false)?;
         // the plant first: without it the run cannot go on
+        self.heartbeat.beat("looking at the processes");
         let plant = self.table.poll(Role::Plant);
         // (a plant that dies once every row is recorded only waited to leave)
         if plant.is_some_and(|s| !s.success()) && recorder.rows() < self.scenario.ticks() {
@@ -449,6 +454,7 @@ impl Supervision<'_> {
         self.watch_stall(recorder);
         self.progress
             .show(recorder, self.scenario.dt_s, self.opts.realtime);
+        self.heartbeat.beat("waiting for a notification");
         let woke = self.node.wait(DRAIN_PERIOD)?;
         if woke.contains(&SupervisorWake::Progress) {
             self.node.drain(recorder)?;
@@ -504,7 +510,11 @@ impl Supervision<'_> {
             tracing::warn!("robot_proc {id} died ({}) {when}", describe(status));
             self.deaths.push((id, describe(status)));
             recorder.robot_died(id).map_err(DrainError::Record)?;
+            self.heartbeat
+                .beat("removing a dead robot's iceoryx2 resources");
             self.node.cleanup_dead_nodes();
+            self.heartbeat
+                .beat("restarting a dead robot, or telling the plant it is gone");
             let n = self.restarts.entry(id).or_insert(0);
             if self.opts.restart_policy == RestartPolicy::OnFailure
                 && *n < self.opts.max_restarts
@@ -720,6 +730,7 @@ impl Supervision<'_> {
     /// (and every other host) to stop; every process is stopped with a grace and reaped;
     /// the last telemetry is taken.
     fn shutdown(&mut self, ending: Ending, recorder: &mut Recorder) -> Result<(), SupervisorError> {
+        self.heartbeat.beat("stopping the processes");
         self.progress.finish();
         if ending != Ending::Completed {
             let _ = self.node.stop_all();
