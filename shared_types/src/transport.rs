@@ -638,6 +638,9 @@ impl Transport {
         let mut alive = Vec::new();
         let _ = Node::<Ipc>::list(&self.config, |state| {
             if let NodeState::Alive(view) = &state {
+                if !process_of_lives(view) {
+                    return CallbackProgression::Continue;
+                }
                 if let Some(d) = view.details() {
                     alive.push(d.name().as_str().to_owned());
                 }
@@ -965,8 +968,8 @@ pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>
     drop(t);
     let mut anyone = false;
     let _ = Node::<Ipc>::list(&config, |state| {
-        if let NodeState::Alive(_) = state {
-            anyone = true;
+        if let NodeState::Alive(view) = &state {
+            anyone |= process_of_lives(view);
         }
         CallbackProgression::Continue
     });
@@ -980,6 +983,27 @@ pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>
                 let _ = std::fs::remove_dir_all(dir);
             }
         }
+    }
+}
+
+/// Whether the process that made the node of `view` still lives. iceoryx2 calls a node
+/// alive while its monitor's lock is held, and a killed process holds it until its last
+/// thread is gone: its children are told of its death (PR_SET_PDEATHSIG) when the thread
+/// that started them ends, and may look while another of its threads still tears down.
+/// A supervisor killed that way left all its run's files once: each child, leaving,
+/// saw its node "alive", and none thought itself the last. So a process whose main thread
+/// is a zombie (or that is gone) counts as dead; one whose state cannot be read, alive.
+fn process_of_lives(view: &iceoryx2::node::AliveNodeView<Ipc>) -> bool {
+    let Ok(pid) = view.id().pid::<Ipc>() else {
+        return true;
+    };
+    match std::fs::read_to_string(format!("/proc/{}/stat", pid.value())) {
+        // "pid (comm) S …": the state follows the command's closing parenthesis
+        Ok(stat) => !stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.trim_start().chars().next())
+            .is_some_and(|state| matches!(state, 'Z' | 'X' | 'x')),
+        Err(e) => e.kind() != std::io::ErrorKind::NotFound,
     }
 }
 
