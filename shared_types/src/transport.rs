@@ -314,6 +314,7 @@ pub struct Transport {
     node: Node<Ipc>,
     config: Config,
     handles_signals: bool,
+    prefix: String,
 }
 
 /// Set by SIGTERM and SIGINT once [`Transport::join`] handles them, never cleared.
@@ -373,6 +374,7 @@ impl Transport {
             node,
             config,
             handles_signals: handle_signals,
+            prefix: prefix.as_str().to_owned(),
         })
     }
 
@@ -652,6 +654,11 @@ impl Transport {
 
     /// Removes the resources of every dead node of this run; returns how many it removed.
     pub fn cleanup_dead_nodes(&self) -> usize {
+        remove_unsized_segments(
+            std::path::Path::new(SHM_ROOT),
+            &self.prefix,
+            UNSIZED_RECHECK,
+        );
         let state = self.node.try_cleanup_dead_nodes();
         state.cleanups as usize
     }
@@ -986,6 +993,49 @@ pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>
     }
 }
 
+/// How long a segment that has no size yet is watched before it is taken for a dead
+/// creator's: a live one sizes its segment microseconds after making it.
+pub const UNSIZED_RECHECK: Duration = Duration::from_millis(20);
+
+/// Removes the shared-memory segments of run `prefix` in `shm` that have no size and still
+/// have none `recheck` later; returns them. A process killed between making a segment and
+/// sizing it leaves one (zero bytes, write-only), and iceoryx2 0.10 waits for such a
+/// segment without end when it opens it (`posix_shared_memory` retries a zero-size
+/// mapping with no timeout): its cleanup of the dead node never returned. Seen: robot 3
+/// killed while it connected to its peers held the supervisor and robot 2, as it left,
+/// for good. Called before every cleanup of dead nodes.
+pub fn remove_unsized_segments(
+    shm: &std::path::Path,
+    prefix: &str,
+    recheck: Duration,
+) -> Vec<std::path::PathBuf> {
+    let unsized_now = || -> Vec<std::path::PathBuf> {
+        let Ok(entries) = std::fs::read_dir(shm) else {
+            return Vec::new();
+        };
+        entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+            .filter(|e| {
+                e.metadata()
+                    .is_ok_and(|m| m.file_type().is_file() && m.len() == 0)
+            })
+            .map(|e| e.path())
+            .collect()
+    };
+    let first = unsized_now();
+    if first.is_empty() {
+        return first;
+    }
+    std::thread::sleep(recheck);
+    let still = unsized_now();
+    first
+        .into_iter()
+        .filter(|p| still.contains(p))
+        .filter(|p| std::fs::remove_file(p).is_ok())
+        .collect()
+}
+
 /// Whether the process that made the node of `view` still lives. iceoryx2 calls a node
 /// alive while its monitor's lock is held, and a killed process holds it until its last
 /// thread is gone: its children are told of its death (PR_SET_PDEATHSIG) when the thread
@@ -1137,6 +1187,27 @@ pub fn quiet_logs() {
 mod tests {
     use super::*;
     use std::time::Duration;
+
+    #[test]
+    fn only_a_runs_segments_without_a_size_are_removed() {
+        let shm =
+            std::env::temp_dir().join(format!("formation-test-unsized-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&shm);
+        std::fs::create_dir_all(&shm).expect("scratch folder");
+        let corpse = shm.join("fm_1_0_abc.connection");
+        std::fs::write(&corpse, b"").expect("unsized");
+        let sized = shm.join("fm_1_0_def.connection");
+        std::fs::write(&sized, b"0123").expect("sized");
+        let other_run = shm.join("fm_2_0_abc.connection");
+        std::fs::write(&other_run, b"").expect("another run's");
+        assert_eq!(
+            remove_unsized_segments(&shm, "fm_1_0_", Duration::ZERO),
+            vec![corpse.clone()]
+        );
+        assert!(!corpse.exists() && sized.exists() && other_run.exists());
+        assert!(remove_unsized_segments(&shm, "fm_1_0_", Duration::ZERO).is_empty());
+        std::fs::remove_dir_all(&shm).expect("remove scratch");
+    }
 
     #[test]
     fn only_empty_node_folders_that_no_node_owns_are_removed() {

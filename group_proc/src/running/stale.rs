@@ -324,6 +324,8 @@ pub(crate) fn remove_dead_nodes(prefix: &str) {
     let Some(config) = config_of(prefix) else {
         return;
     };
+    // (iceoryx2 would wait for good on a segment a killed process never sized)
+    transport::remove_unsized_segments(Path::new(SHM_ROOT), prefix, transport::UNSIZED_RECHECK);
     let _ = Node::<Ipc>::list(&config, |state| {
         if let NodeState::Dead(view) = state {
             let _ = view.try_remove_stale_resources();
