@@ -997,13 +997,16 @@ pub fn leave(t: Transport, prefix: &RunPrefix, run_dir: Option<&std::path::Path>
 /// creator's: a live one sizes its segment microseconds after making it.
 pub const UNSIZED_RECHECK: Duration = Duration::from_millis(20);
 
-/// Removes the shared-memory segments of run `prefix` in `shm` that have no size and still
-/// have none `recheck` later; returns them. A process killed between making a segment and
-/// sizing it leaves one (zero bytes, write-only), and iceoryx2 0.10 waits for such a
-/// segment without end when it opens it (`posix_shared_memory` retries a zero-size
-/// mapping with no timeout): its cleanup of the dead node never returned. Seen: robot 3
-/// killed while it connected to its peers held the supervisor and robot 2, as it left,
-/// for good. Called before every cleanup of dead nodes.
+/// Removes the shared-memory segments of run `prefix` in `shm` that have no size, name a
+/// port of a process that is gone, and still have no size `recheck` later; returns them.
+/// A process killed between making a segment and sizing it leaves one (zero bytes,
+/// write-only), and iceoryx2 0.10 waits for such a segment without end when it opens it
+/// (`posix_shared_memory` retries a zero-size mapping with no timeout): its cleanup of the
+/// dead node never returned. Seen: robot 3 killed while it connected to its peers held
+/// the supervisor and robot 2, as it left, for good. A segment of live processes only is
+/// never touched, however long its creator takes (a first version that went by the
+/// recheck alone removed, once, a segment a live process was still making on a machine
+/// whose page cache had just been dropped). Called before every cleanup of dead nodes.
 pub fn remove_unsized_segments(
     shm: &std::path::Path,
     prefix: &str,
@@ -1015,7 +1018,10 @@ pub fn remove_unsized_segments(
         };
         entries
             .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+            .filter(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                name.starts_with(prefix) && names_a_dead_process(&name)
+            })
             .filter(|e| {
                 e.metadata()
                     .is_ok_and(|m| m.file_type().is_file() && m.len() == 0)
@@ -1044,10 +1050,15 @@ pub fn remove_unsized_segments(
 /// saw its node "alive", and none thought itself the last. So a process whose main thread
 /// is a zombie (or that is gone) counts as dead; one whose state cannot be read, alive.
 fn process_of_lives(view: &iceoryx2::node::AliveNodeView<Ipc>) -> bool {
-    let Ok(pid) = view.id().pid::<Ipc>() else {
-        return true;
-    };
-    match std::fs::read_to_string(format!("/proc/{}/stat", pid.value())) {
+    view.id()
+        .pid::<Ipc>()
+        .map_or(true, |pid| pid_lives(pid.value()))
+}
+
+/// Whether process `pid` lives: it exists and its main thread is no zombie (a state that
+/// cannot be read counts as alive).
+fn pid_lives(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
         // "pid (comm) S …": the state follows the command's closing parenthesis
         Ok(stat) => !stat
             .rsplit_once(')')
@@ -1055,6 +1066,17 @@ fn process_of_lives(view: &iceoryx2::node::AliveNodeView<Ipc>) -> bool {
             .is_some_and(|state| matches!(state, 'Z' | 'X' | 'x')),
         Err(e) => e.kind() != std::io::ErrorKind::NotFound,
     }
+}
+
+/// Whether segment `name` belongs to a port of a process that is gone: iceoryx2 names a
+/// port's segments by the ports' ids (`…_<id>_<id>.connection`, `…_<id>.data`), and an
+/// id carries the process that made it.
+fn names_a_dead_process(name: &str) -> bool {
+    use iceoryx2_bb_posix::unique_system_id::UniqueSystemId;
+    let stem = name.rsplit_once('.').map_or(name, |(stem, _)| stem);
+    stem.rsplit('_')
+        .map_while(|token| token.parse::<u128>().ok())
+        .any(|id| !pid_lives(UniqueSystemId::from(id).pid().value()))
 }
 
 /// Where a run's shared memory lives: iceoryx2's segments, our lockstep words, and
@@ -1190,21 +1212,37 @@ mod tests {
 
     #[test]
     fn only_a_runs_segments_without_a_size_are_removed() {
+        use iceoryx2_bb_posix::unique_system_id::UniqueSystemId;
         let shm =
             std::env::temp_dir().join(format!("formation-test-unsized-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&shm);
         std::fs::create_dir_all(&shm).expect("scratch folder");
-        let corpse = shm.join("fm_1_0_abc.connection");
-        std::fs::write(&corpse, b"").expect("unsized");
-        let sized = shm.join("fm_1_0_def.connection");
-        std::fs::write(&sized, b"0123").expect("sized");
-        let other_run = shm.join("fm_2_0_abc.connection");
-        std::fs::write(&other_run, b"").expect("another run's");
+        // a port id of this process, and one whose process is gone (pid 0x7fffffff)
+        let mine = UniqueSystemId::new().expect("id").value();
+        let gone = {
+            let id = UniqueSystemId::from(mine);
+            let shift = (0..4)
+                .map(|k| k * 32)
+                .find(|&k| (mine >> k) as u32 == id.pid().value() as u32)
+                .expect("the pid is one of the id's words");
+            (mine & !(0xffff_ffffu128 << shift)) | (0x7fff_ffffu128 << shift)
+        };
+        assert_eq!(UniqueSystemId::from(gone).pid().value(), 0x7fff_ffff);
+        let segment = |run: &str, ids: &[u128], bytes: &[u8]| {
+            let ids: Vec<String> = ids.iter().map(u128::to_string).collect();
+            let p = shm.join(format!("{run}b9fc73e5c1_{}.connection", ids.join("_")));
+            std::fs::write(&p, bytes).expect("segment");
+            p
+        };
+        let corpse = segment("fm_1_0_", &[mine, gone], b"");
+        let sized = segment("fm_1_0_", &[gone, gone], b"0123");
+        let live = segment("fm_1_0_", &[mine, mine], b"");
+        let other_run = segment("fm_2_0_", &[gone, mine], b"");
         assert_eq!(
             remove_unsized_segments(&shm, "fm_1_0_", Duration::ZERO),
             vec![corpse.clone()]
         );
-        assert!(!corpse.exists() && sized.exists() && other_run.exists());
+        assert!(!corpse.exists() && sized.exists() && live.exists() && other_run.exists());
         assert!(remove_unsized_segments(&shm, "fm_1_0_", Duration::ZERO).is_empty());
         std::fs::remove_dir_all(&shm).expect("remove scratch");
     }
