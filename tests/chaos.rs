@@ -411,7 +411,12 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
                 let seen = events
                     .iter()
                     .any(|(k, r)| k == "death" && *r == u64::from(id));
-                if !seen && !died_late(id) {
+                // a SIGTERM that lands as the robot leaves after its last tick is taken
+                // as the stop it was about to make: it exits 0, and the run (complete,
+                // every row: checked above) shows it alive at the end
+                let finished_first = case.fault == Fault::Term
+                    && s["robots"][(id - 1) as usize]["alive_at_end"] == true;
+                if !seen && !died_late(id) && !finished_first {
                     return Err(format!("robot {id} killed, no death event: {events:?}"));
                 }
             }
