@@ -1004,9 +1004,8 @@ pub const UNSIZED_RECHECK: Duration = Duration::from_millis(20);
 /// (`posix_shared_memory` retries a zero-size mapping with no timeout): its cleanup of the
 /// dead node never returned. Seen: robot 3 killed while it connected to its peers held
 /// the supervisor and robot 2, as it left, for good. A segment of live processes only is
-/// never touched, however long its creator takes (a first version that went by the
-/// recheck alone removed, once, a segment a live process was still making on a machine
-/// whose page cache had just been dropped). Called before every cleanup of dead nodes.
+/// never touched, however long its creator takes. Called before every cleanup of dead
+/// nodes.
 pub fn remove_unsized_segments(
     shm: &std::path::Path,
     prefix: &str,
@@ -1076,6 +1075,8 @@ fn names_a_dead_process(name: &str) -> bool {
     let stem = name.rsplit_once('.').map_or(name, |(stem, _)| stem);
     stem.rsplit('_')
         .map_while(|token| token.parse::<u128>().ok())
+        // (a port id has its pid above the low 64 bits; a small number is no id)
+        .filter(|&id| id > u128::from(u64::MAX))
         .any(|id| !pid_lives(UniqueSystemId::from(id).pid().value()))
 }
 
