@@ -85,6 +85,26 @@ impl RunContext {
     }
 }
 
+/// The state of process `pid` as /proc/PID/stat has it, in words ("gone" when there
+/// is no such process).
+pub fn process_state(pid: u32) -> &'static str {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // pid (comm) state …: comm may hold spaces and parentheses, the state follows the last ')'
+    let state = stat
+        .rfind(')')
+        .and_then(|i| stat[i + 1..].split_whitespace().next());
+    match state {
+        Some("R") => "running",
+        Some("S") => "sleeping",
+        Some("D") => "in uninterruptible sleep",
+        Some("T") | Some("t") => "stopped",
+        Some("Z") => "zombie",
+        Some("X") | Some("x") => "dead",
+        Some(_) => "in another state",
+        None => "gone",
+    }
+}
+
 /// An error and its causes for a person, each said once: our messages already name
 /// their cause ("cannot read x.toml: No such file or directory"), and printing the
 /// whole chain would say it twice.

@@ -1017,14 +1017,13 @@ pub fn remove_unsized_segments(
         };
         entries
             .flatten()
-            .filter(|e| {
-                let name = e.file_name().to_string_lossy().into_owned();
-                name.starts_with(prefix) && names_a_dead_process(&name)
-            })
+            .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
             .filter(|e| {
                 e.metadata()
                     .is_ok_and(|m| m.file_type().is_file() && m.len() == 0)
             })
+            // (last: it reads /proc, and only the few unsized segments need it)
+            .filter(|e| names_a_dead_process(&e.file_name().to_string_lossy()))
             .map(|e| e.path())
             .collect()
     };
@@ -1054,17 +1053,10 @@ fn process_of_lives(view: &iceoryx2::node::AliveNodeView<Ipc>) -> bool {
         .map_or(true, |pid| pid_lives(pid.value()))
 }
 
-/// Whether process `pid` lives: it exists and its main thread is no zombie (a state that
-/// cannot be read counts as alive).
+/// Whether process `pid` lives: it exists and its main thread is no zombie.
 fn pid_lives(pid: i32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        // "pid (comm) S …": the state follows the command's closing parenthesis
-        Ok(stat) => !stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.trim_start().chars().next())
-            .is_some_and(|state| matches!(state, 'Z' | 'X' | 'x')),
-        Err(e) => e.kind() != std::io::ErrorKind::NotFound,
-    }
+    let pid = u32::try_from(pid).unwrap_or(0);
+    !matches!(crate::child::process_state(pid), "zombie" | "dead" | "gone")
 }
 
 /// Whether segment `name` belongs to a port of a process that is gone: iceoryx2 names a

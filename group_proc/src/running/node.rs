@@ -45,6 +45,26 @@ pub enum DrainError {
     Record(#[from] std::io::Error),
 }
 
+/// Creates and holds the state, command and peer services of robots `ids` of run
+/// `prefix` (see [`Transport::hold_service`]).
+fn hold_robot_services(
+    t: &Transport,
+    prefix: &RunPrefix,
+    ids: &[u32],
+    max_neighbours: usize,
+) -> Result<Vec<transport::ServiceHandle>, IpcError> {
+    let mut held = Vec::new();
+    for &id in ids {
+        held.push(t.hold_service::<PlantState>(&services::state(prefix, id), Qos::STATE)?);
+        held.push(t.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?);
+        held.push(t.hold_sliced_service::<PeerHeader, PeerEntry>(
+            &services::peer(prefix, id),
+            Qos::peer(max_neighbours),
+        )?);
+    }
+    Ok(held)
+}
+
 /// Every service the processes of a host without the supervisor open (its bridge and
 /// robots), made and held by the agent that starts them before any of them starts —
 /// what [`SupervisorNode::open`] does on the supervisor's host. A process killed while
@@ -62,14 +82,8 @@ impl HeldServices {
     /// run's events.
     pub fn open(prefix: &RunPrefix, ids: &[u32], max_neighbours: usize) -> Result<Self, IpcError> {
         let t = Transport::join(prefix, node_names::AGENT, false)?;
-        let mut held = Vec::new();
+        let mut held = hold_robot_services(&t, prefix, ids, max_neighbours)?;
         for &id in ids {
-            held.push(t.hold_service::<PlantState>(&services::state(prefix, id), Qos::STATE)?);
-            held.push(t.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?);
-            held.push(t.hold_sliced_service::<PeerHeader, PeerEntry>(
-                &services::peer(prefix, id),
-                Qos::peer(max_neighbours),
-            )?);
             held.push(t.hold_service::<RobotTelemetry>(
                 &services::robot_telemetry(prefix, id),
                 Qos::TELEMETRY,
@@ -102,19 +116,7 @@ impl SupervisorNode {
         bridge: bool,
     ) -> Result<Self, IpcError> {
         let transport = Transport::join(prefix, node_names::SUPERVISOR, false)?;
-        let mut held = Vec::new();
-        for &id in ids {
-            held.push(
-                transport.hold_service::<PlantState>(&services::state(prefix, id), Qos::STATE)?,
-            );
-            held.push(
-                transport.hold_service::<VelocityCommand>(&services::cmd(prefix, id), Qos::CMD)?,
-            );
-            held.push(transport.hold_sliced_service::<PeerHeader, PeerEntry>(
-                &services::peer(prefix, id),
-                Qos::peer(max_neighbours),
-            )?);
-        }
+        let held = hold_robot_services(&transport, prefix, ids, max_neighbours)?;
         let robots = ids
             .iter()
             .map(|&id| transport.subscriber(&services::robot_telemetry(prefix, id), Qos::TELEMETRY))

@@ -120,23 +120,7 @@ impl Proc {
     }
 }
 
-/// The state of process `pid` as /proc/PID/stat has it, in words.
-pub fn process_state(pid: u32) -> &'static str {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // pid (comm) state …: comm may hold spaces and parentheses, the state follows the last ')'
-    let state = stat
-        .rfind(')')
-        .and_then(|i| stat[i + 1..].split_whitespace().next());
-    match state {
-        Some("R") => "running",
-        Some("S") => "sleeping",
-        Some("D") => "in uninterruptible sleep",
-        Some("T") | Some("t") => "stopped",
-        Some("Z") => "zombie",
-        Some(_) => "in another state",
-        None => "gone",
-    }
-}
+pub use shared_types::child::process_state;
 
 /// The children of one host's part of a run, by role, and how to start each again.
 pub struct ProcessTable {
