@@ -1437,38 +1437,40 @@ fn completed_timed(
     )
 }
 
-/// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS, twice: once
-/// with no reader outside the run, once with a viewer (the run's read-only
-/// certificate, Zenoh's default lease of 10 s) connected to both bridges and the agent
-/// that subscribes to everything it may ask for — `formation/**`, every route key
-/// `formation/*/*/*`, the viewers' keys `formation/*/view/**` — reads its first frame
-/// and is then stopped (SIGSTOP) to the end of the run, its socket buffers and the
-/// bridges' queues to it filling up. Expected: both runs complete and are the
-/// in-process run byte for byte, what the viewer read is the viewers' copy (its
-/// subscriptions to the members' keys are refused), and the viewer's run is not
-/// stalled. A publisher a
-/// stopped reader blocks waits Zenoh's `wait_before_close` (5 s) before the reader's
-/// link is closed; progress lines come every 100 ms while the run moves, so no wait
-/// for one of 2.5 s or more is allowed. Nor may the end wait for the viewer: closing a
-/// Zenoh session with a peer that stopped reading takes Zenoh's 10 s close timeout (the
-/// bridges' stop grace cut it at 2 s, twice, one host after the other), so the sessions
-/// are closed within 300 ms (`net::CLOSE_TIMEOUT`) and the last tick to the end is
-/// under 2.5 s. The whole run may take at most twice the run without, plus 10 s (a bound
-/// against a hang only; the figures are in BENCHMARKS.md).
+/// Scenario: paper-lab in lockstep across hosts a and b over mutual TLS, four times in
+/// the order alone, viewed, viewed, alone (an ABBA block, so that a drift of the
+/// machine's speed across the block, or a cost of going first or second, falls on both
+/// sides alike): alone is with no reader outside the run, viewed with a viewer (the
+/// run's read-only certificate, Zenoh's default lease of 10 s) connected to both
+/// bridges and the agent that subscribes to everything it may ask for —
+/// `formation/**`, every route key `formation/*/*/*`, the viewers' keys
+/// `formation/*/view/**` — reads its first frame and is then stopped (SIGSTOP) to the
+/// end of the run, its socket buffers and the bridges' queues to it filling up.
+///
+/// Expected: every run completes and is the in-process run byte for byte, what the
+/// viewer read is the viewers' copy (its subscriptions to the members' keys are
+/// refused), and no viewed run is stalled. A publisher a stopped reader blocks waits
+/// Zenoh's `wait_before_close` (5 s) before the reader's link is closed; progress lines
+/// come every 100 ms while the run moves, so no wait for one of 2.5 s or more is
+/// allowed. Nor may the end wait for the viewer: closing a Zenoh session with a peer
+/// that stopped reading takes Zenoh's 10 s close timeout (the bridges' stop grace cut
+/// it at 2 s, twice, one host after the other), so the sessions are closed within
+/// 300 ms (`net::CLOSE_TIMEOUT`) and the last tick to the end is under 2.5 s.
+///
+/// The wall times are measured, not judged: the test prints the viewed ÷ alone ratio
+/// of the block's sums, and fails only on a hang (a viewed run over twice its alone
+/// neighbour plus 10 s). Issue 16 asks for a ratio within 10 %; the figures are in
+/// BENCHMARKS.md, from this test's output.
 #[test]
 fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
     let dir = temp_dir("hosts-viewer");
     let certs = certs(&dir);
     let reference = dir.join("in-process");
-    let mut timings = Vec::new();
-    for with_viewer in [false, true] {
-        let name = if with_viewer {
-            "lab-viewer"
-        } else {
-            "lab-alone"
-        };
-        let (file, [a, b, g], _ports) = on_loopback(&dir, name);
-        if !with_viewer {
+    let mut runs = Vec::new();
+    for (k, with_viewer) in [false, true, true, false].into_iter().enumerate() {
+        let name = format!("lab-{k}-{}", if with_viewer { "viewed" } else { "alone" });
+        let (file, [a, b, g], _ports) = on_loopback(&dir, &name);
+        if k == 0 {
             in_process_run(&file, &[], &reference);
         }
         let mut agent = agent(group_proc(), &g, &with_certs(&certs));
@@ -1480,7 +1482,7 @@ fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
                 &[a.clone(), b.clone(), g.clone()],
             )
         });
-        let across = dir.join(name);
+        let across = dir.join(&name);
         let started = std::time::Instant::now();
         let (sup, progress) = supervise(&[
             "--certs".as_ref(),
@@ -1507,59 +1509,59 @@ fn a_viewer_that_stops_reading_neither_changes_nor_stalls_a_lockstep_run() {
             .expect("stop the viewer");
         }
         let (s, _, timing) = completed_timed(sup, progress, started);
-        assert_eq!(s["ended"], "completed", "{s:#}");
+        assert_eq!(s["ended"], "completed", "{name}: {s:#}");
         let ours = std::fs::read(across.join("timeseries.csv")).expect("csv");
         let theirs = std::fs::read(reference.join("timeseries.csv")).expect("csv");
         assert!(
             ours == theirs,
-            "the run {} differs from the in-process run",
-            if with_viewer {
-                "with a stopped viewer"
-            } else {
-                "without a viewer"
-            }
+            "the run {name} differs from the in-process run"
         );
         assert_agent_exits(&mut agent);
         drop(viewer);
-        timings.push((first_read, timing));
-    }
-    let [(_, alone), (first_read, viewed)] = &timings[..] else {
-        unreachable!("two runs");
-    };
-    let show = |t: &Timing| {
-        format!(
+        let show = format!(
             "{:.2} s (to the first tick {:.2} s, longest wait for progress {:.2} s, after \
              the last tick {:.2} s)",
-            t.wall.as_secs_f64(),
-            t.head.as_secs_f64(),
-            t.longest_gap.as_secs_f64(),
-            t.tail.as_secs_f64()
-        )
+            timing.wall.as_secs_f64(),
+            timing.head.as_secs_f64(),
+            timing.longest_gap.as_secs_f64(),
+            timing.tail.as_secs_f64()
+        );
+        eprintln!("lockstep paper-lab across two hosts, {name}: {show}");
+        if with_viewer {
+            assert!(
+                first_read.as_deref().is_some_and(|k| k.contains("/view/")),
+                "{name}: the viewer read {first_read:?}, not the viewers' copy"
+            );
+            assert!(
+                timing.longest_gap < Duration::from_millis(2500),
+                "{name}: the run stalled {:.2} s with a stopped viewer",
+                timing.longest_gap.as_secs_f64()
+            );
+            assert!(
+                timing.tail < Duration::from_millis(2500),
+                "{name}: the run's end waited {:.2} s with a stopped viewer",
+                timing.tail.as_secs_f64()
+            );
+        }
+        runs.push((with_viewer, timing.wall));
+    }
+    let [(_, a1), (_, v1), (_, v2), (_, a2)] = runs[..] else {
+        unreachable!("four runs");
     };
+    for (viewed, alone) in [(v1, a1), (v2, a2)] {
+        assert!(
+            viewed < alone.mul_f64(2.0) + Duration::from_secs(10),
+            "{:.2} s with a stopped viewer, {:.2} s without: a hang",
+            viewed.as_secs_f64(),
+            alone.as_secs_f64()
+        );
+    }
     eprintln!(
-        "lockstep paper-lab across two hosts: {} without a viewer, {} with a stopped \
-         viewer; the viewer's first frame on {first_read:?}",
-        show(alone),
-        show(viewed),
-    );
-    assert!(
-        first_read.as_deref().is_some_and(|k| k.contains("/view/")),
-        "the viewer read {first_read:?}, not the viewers' copy"
-    );
-    assert!(
-        viewed.longest_gap < Duration::from_millis(2500),
-        "the run stalled {:.2} s with a stopped viewer",
-        viewed.longest_gap.as_secs_f64()
-    );
-    assert!(
-        viewed.tail < Duration::from_millis(2500),
-        "the run's end waited {:.2} s with a stopped viewer",
-        viewed.tail.as_secs_f64()
-    );
-    assert!(
-        viewed.wall < alone.wall.mul_f64(2.0) + Duration::from_secs(10),
-        "{:.2} s with a stopped viewer, {:.2} s without",
-        viewed.wall.as_secs_f64(),
-        alone.wall.as_secs_f64()
+        "viewed / alone over the block: {:.3} ({:.2} + {:.2} s against {:.2} + {:.2} s)",
+        (v1 + v2).as_secs_f64() / (a1 + a2).as_secs_f64(),
+        v1.as_secs_f64(),
+        v2.as_secs_f64(),
+        a1.as_secs_f64(),
+        a2.as_secs_f64()
     );
 }
