@@ -74,6 +74,8 @@ fn run_args(realtime: bool) -> Vec<String> {
 fn baseline(realtime: bool) -> Baseline {
     let dir = temp_dir("chaos-base");
     let out = dir.join("out");
+    // built before the clock starts (the once-per-run build is no part of a run)
+    integration::bin_dir();
     let started = Instant::now();
     let o = group_proc()
         .args(run_args(realtime))
@@ -204,7 +206,12 @@ fn perform(case: &Case, deadline: Duration) -> Outcome {
     let mut fault_done = None;
     let mut paused: Option<(Vec<u32>, Instant)> = None;
     let status = loop {
-        for (p, _) in children_of(sup) {
+        // the run's guard too: it must be gone as well once the run is over
+        for p in children_of(sup)
+            .into_iter()
+            .map(|c| c.0)
+            .chain(integration::guard_of(sup))
+        {
             if !pids.contains(&p) {
                 pids.push(p);
             }

@@ -188,6 +188,9 @@ fn a_robot_that_dies_before_it_is_ready_is_a_death_and_the_policy_applies() {
             if realtime {
                 args.push("--realtime");
             }
+            // the binaries are built (once per test run) before the clock starts: after
+            // a cold start that no-op build alone took over 20 s
+            integration::bin_dir();
             let started = Instant::now();
             let child = start(&out, &args);
             let victim = robot_pid(child.id(), 2);

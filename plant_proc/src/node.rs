@@ -57,6 +57,9 @@ pub enum NodeError {
     /// A robot never said it was ready.
     #[error("robot {0} did not start within {STARTUP_LIMIT:?}")]
     NeverReady(u32),
+    /// The supervisor never answered the plant's `Joined`.
+    #[error("the supervisor did not answer within {STARTUP_LIMIT:?}")]
+    NoHello,
     /// The supervisor that started this process is gone.
     #[error("the supervisor is gone")]
     SupervisorGone,
@@ -222,6 +225,9 @@ struct Heard {
     dead: BTreeSet<u32>,
     /// The last barrier the supervisor released.
     released: Option<u64>,
+    /// The supervisor answered our `Joined`: every control message it sent before is
+    /// here (see [`ControlKind::Hello`]).
+    hello: bool,
     /// The supervisor asked everyone to stop.
     stop: bool,
     /// Rows the supervisor has recorded.
@@ -277,6 +283,7 @@ impl Heard {
         ports.control.drain(|m| match m.kind() {
             Ok(ControlKind::Stop) => self.stop = true,
             Ok(ControlKind::RobotGone) => {
+                tracing::debug!("robot {}'s process died: not waited for", m.robot);
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.back.remove(&m.robot);
@@ -285,16 +292,23 @@ impl Heard {
             // the old process died and a fresh one is starting (one message, so a
             // death before the first tick never lets the plant start without it)
             Ok(ControlKind::RobotBack) => {
+                tracing::debug!(
+                    "robot {}'s process died and a fresh one starts: taken back once ready",
+                    m.robot
+                );
                 plant.set_gone(m.robot, true);
                 self.ready.remove(&m.robot);
                 self.dead.remove(&m.robot);
                 self.back.insert(m.robot);
             }
             Ok(ControlKind::Release) => self.released = Some(m.tick),
+            Ok(ControlKind::Hello) => self.hello = true,
             Err(code) => tracing::warn!("ignored a control message of unknown kind {code}"),
         })?;
         for id in ids.into_iter().filter_map(event_ids::ready_robot) {
-            self.ready.insert(id);
+            if self.ready.insert(id) {
+                tracing::debug!("robot {id} is ready");
+            }
             self.asked.insert(id);
         }
         Ok(woke)
@@ -377,10 +391,13 @@ impl<'a> Node<'a> {
     }
 
     /// Checked after every wait slice: whether to stop (a stop or a signal); once a wait
-    /// timeout: the supervisor, and whether the robots in `missing` still exist (a dead
-    /// one is dropped from the barrier).
+    /// timeout: the supervisor, and whether the robots in `missing` still exist. One
+    /// whose process is not there is dropped from the barrier and taken back once a
+    /// process of it says it is ready: the supervisor's word on its fate (gone, or
+    /// restarted) may come later, and a fresh process may be one that has not yet made
+    /// its node.
     fn check(
-        &self,
+        &mut self,
         plant: &mut Plant,
         watch: &mut Watch,
         missing: &[u32],
@@ -403,7 +420,12 @@ impl<'a> Node<'a> {
             let alive = self.t.alive_nodes();
             for id in local {
                 if !alive.contains(&node_names::robot(id)) {
+                    tracing::debug!(
+                        "robot {id}'s process is gone: not waited for, taken back once ready"
+                    );
                     plant.set_gone(id, true);
+                    self.heard.ready.remove(&id);
+                    self.heard.back.insert(id);
                 }
             }
         }
@@ -411,21 +433,41 @@ impl<'a> Node<'a> {
     }
 
     /// Start-up, and every restart: a robot says it is ready once all its ports exist.
-    /// A robot whose process died before (the supervisor says so) is not waited for.
-    /// Returns whether a stop came meanwhile.
-    fn await_ready(&mut self, plant: &mut Plant, ids: &[u32]) -> Result<bool, NodeError> {
+    /// A robot whose process died before (the supervisor says so) is not waited for. At
+    /// start-up the supervisor's hello is waited for too, asked for again every
+    /// [`WAIT_SLICE`]: only then is every death it reported known, so that a ready call
+    /// is not taken for a process that is gone. Returns whether a stop came meanwhile.
+    fn await_ready(
+        &mut self,
+        plant: &mut Plant,
+        ids: &[u32],
+        startup: bool,
+    ) -> Result<bool, NodeError> {
         let started = Instant::now();
         let mut watch = Watch(Instant::now());
-        while let Some(&missing) = ids
-            .iter()
-            .find(|id| !self.heard.ready.contains(id) && !self.heard.dead.contains(id))
-        {
+        let mut asked: Option<Instant> = None;
+        loop {
+            let missing = ids
+                .iter()
+                .copied()
+                .find(|id| !self.heard.ready.contains(id) && !self.heard.dead.contains(id));
+            let hello = self.heard.hello || !startup;
+            if missing.is_none() && hello {
+                break;
+            }
+            if !hello && asked.is_none_or(|t| t.elapsed() >= WAIT_SLICE) {
+                self.ports.supervisor.notify(event_ids::JOINED)?;
+                asked = Some(Instant::now());
+            }
             self.wake(plant, WAIT_SLICE)?;
             if self.check(plant, &mut watch, &[])? {
                 return Ok(true);
             }
             if started.elapsed() > STARTUP_LIMIT {
-                return Err(NodeError::NeverReady(missing));
+                return Err(match missing {
+                    Some(id) => NodeError::NeverReady(id),
+                    None => NodeError::NoHello,
+                });
             }
         }
         Ok(false)
@@ -456,6 +498,7 @@ impl<'a> Node<'a> {
         }
         for id in self.heard.back.clone() {
             if self.heard.ready.contains(&id) {
+                tracing::debug!("robot {id}'s fresh process takes part from tick {k}");
                 plant.admit(id);
                 self.heard.back.remove(&id);
             }
@@ -593,7 +636,7 @@ impl<'a> Node<'a> {
                 Lifecycle::Kill(_) => None,
             })
             .collect();
-        self.await_ready(plant, &restarts)
+        self.await_ready(plant, &restarts, false)
     }
 
     /// Room in the record's window for the next record: records sent and not yet
@@ -649,7 +692,7 @@ fn run_ticks(
 ) -> Result<Outcome, NodeError> {
     let mut node = Node::open(scenario, t, ctx, plant)?;
     let all: Vec<u32> = plant.robot_ids().collect();
-    if node.await_ready(plant, &all)? {
+    if node.await_ready(plant, &all, true)? {
         return Ok(Outcome::Stopped);
     }
     node.ports.supervisor.notify(event_ids::STARTED)?;

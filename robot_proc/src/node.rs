@@ -188,6 +188,15 @@ impl Node<'_> {
             if self.plant_here && !self.t.node_alive(node_names::PLANT) {
                 return Err(NodeError::PlantGone(self.id));
             }
+            // A silence this long with the plant alive: the run is stalled, or the plant
+            // has taken this process for gone — a restarted one whose first state went
+            // out before the plant heard of the restart, or one whose node it looked
+            // for too early. Saying ready again lets the plant take it back; to a plant
+            // that waits for it, it is a question the plant answers with the state
+            // again, which a robot takes once.
+            if !first {
+                self.say_ready()?;
+            }
         }
         Ok(())
     }

@@ -522,15 +522,23 @@ pub enum ControlKind {
     RobotBack = 3,
     /// The supervisor releases the barrier of tick `tick`.
     Release = 4,
+    /// The supervisor's answer to the plant's `Joined`: every control message sent
+    /// before this one is delivered to the plant. A subscriber gets what was sent before
+    /// it existed (the service's history) only at the publisher's next send, so without
+    /// this a death reported before the plant's subscriber existed could reach it after
+    /// the restarted process's ready call, which the plant would then take for the dead
+    /// process's: the plant starts no tick before it has this.
+    Hello = 5,
 }
 
 impl ControlKind {
     /// Every kind, in code order.
-    pub const ALL: [ControlKind; 4] = [
+    pub const ALL: [ControlKind; 5] = [
         ControlKind::Stop,
         ControlKind::RobotGone,
         ControlKind::RobotBack,
         ControlKind::Release,
+        ControlKind::Hello,
     ];
 
     /// The kind a wire code names, if any.

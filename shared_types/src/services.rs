@@ -182,15 +182,18 @@ pub mod wake {
         Progress,
         /// Every robot is ready and the plant starts ticking (id 4).
         Started,
+        /// The plant's ports exist: it waits for the supervisor's hello (id 5).
+        Joined,
     }
 
     impl SupervisorWake {
         /// Every variant.
-        pub const ALL: [SupervisorWake; 4] = [
+        pub const ALL: [SupervisorWake; 5] = [
             SupervisorWake::Done,
             SupervisorWake::Barrier,
             SupervisorWake::Progress,
             SupervisorWake::Started,
+            SupervisorWake::Joined,
         ];
 
         /// The id on the wire.
@@ -200,6 +203,7 @@ pub mod wake {
                 SupervisorWake::Barrier => 2,
                 SupervisorWake::Progress => 3,
                 SupervisorWake::Started => 4,
+                SupervisorWake::Joined => 5,
             }
         }
 
@@ -239,6 +243,8 @@ pub mod event_ids {
     pub const PROGRESS: usize = SupervisorWake::Progress.id();
     /// Supervisor event: the plant starts ticking.
     pub const STARTED: usize = SupervisorWake::Started.id();
+    /// Supervisor event: the plant's ports exist; answer with a hello.
+    pub const JOINED: usize = SupervisorWake::Joined.id();
     /// Cmd event: a control message for the plant.
     pub const CONTROL: usize = PlantWake::Control.id();
     /// Cmd and tick events: the supervisor acknowledged recorded rows.

@@ -611,7 +611,7 @@ impl Fields for ControlMessage {
     }
     fn fields(&mut self, v: &mut impl Visit) {
         // the codes of ControlKind (a test keeps the two in step)
-        v.u32("control kind", &mut self.kind, Rule::Within(1, 4));
+        v.u32("control kind", &mut self.kind, Rule::Within(1, 5));
         // 0: every robot
         let robots = Rule::AtMost(MAX_ROBOTS as u64);
         v.u32("control robot", &mut self.robot, robots);
@@ -758,7 +758,8 @@ mod tests {
             let m = ControlMessage::new(k, 1, 5);
             assert_eq!(decode::<ControlMessage>(&encode(&m, 0, 0), 0).unwrap().1, m);
         }
-        for code in [0, 5, 77] {
+        let past = crate::messages::ControlKind::ALL.len() as u32 + 1;
+        for code in [0, past, 77] {
             let m = ControlMessage {
                 kind: code,
                 robot: 0,

@@ -159,6 +159,20 @@ impl Port {
 
 /// The live children of process `pid`: (pid, command name), from /proc.
 pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    children_named(pid, |comm| comm != GUARD_NAME)
+}
+
+/// The process name of a run's guard.
+pub const GUARD_NAME: &str = group_proc::running::guard::PROCESS_NAME;
+
+/// The guard the supervisor `pid` started for its run, if it is running.
+pub fn guard_of(pid: u32) -> Option<u32> {
+    children_named(pid, |comm| comm == GUARD_NAME)
+        .first()
+        .map(|c| c.0)
+}
+
+fn children_named(pid: u32, keep: impl Fn(&str) -> bool) -> Vec<(u32, String)> {
     let mut out = Vec::new();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return out;
@@ -178,7 +192,7 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
         let mut rest = stat[close + 1..].split_whitespace();
         let state = rest.next().unwrap_or("");
         let ppid: u32 = rest.next().and_then(|p| p.parse().ok()).unwrap_or(0);
-        if ppid == pid && state != "Z" {
+        if ppid == pid && state != "Z" && keep(&comm) {
             out.push((child, comm));
         }
     }

@@ -102,6 +102,10 @@ pub enum Command {
     /// supervisor and by `group_proc host`, not by hand).
     #[command(hide = true)]
     Bridge(hosts::BridgeArgs),
+    /// A run's guard: removes the run's files if its supervisor dies before it could
+    /// (started by the supervisor, not by hand).
+    #[command(hide = true)]
+    Guard,
 }
 
 impl Command {
@@ -189,6 +193,7 @@ pub fn main(cli: Cli) -> u8 {
         Command::Host(args) => hosts::agent(args),
         Command::Certs(args) => hosts::make_certs(&args),
         Command::Bridge(args) => hosts::bridge(&args),
+        Command::Guard => Ok(crate::running::guard::serve()),
         Command::Completions { shell } => {
             let mut cmd = Cli::command();
             clap_complete::generate(shell, &mut cmd, "group_proc", &mut std::io::stdout());

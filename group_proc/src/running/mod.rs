@@ -12,6 +12,7 @@
 //! * [`prefix`] — a `--prefix` chosen by the user, checked and claimed
 
 pub mod engine;
+pub mod guard;
 pub mod heartbeat;
 pub mod limits;
 pub mod node;

@@ -224,6 +224,11 @@ impl SupervisorNode {
         self.control(ControlKind::Stop, 0, 0)
     }
 
+    /// Answers the plant's `Joined`: what was sent before, its subscriber now has.
+    pub fn hello(&self) -> Result<(), IpcError> {
+        self.control(ControlKind::Hello, 0, 0)
+    }
+
     /// Releases the plant from the barrier after tick `tick`.
     pub fn release(&self, tick: u64) -> Result<(), IpcError> {
         self.control(ControlKind::Release, 0, tick)

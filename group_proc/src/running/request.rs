@@ -430,6 +430,8 @@ fn run_processes(
             cleaned.runs.len()
         );
     }
+    // before anything of the run exists; dismissed when the supervisor is done with it
+    let _guard = super::guard::Guard::start();
     let done = supervisor::run_processes(s, recorder, &opts).map_err(|e| match e {
         SupervisorError::Drain(super::node::DrainError::Record(source)) => {
             output_error(csv_path)(source)

@@ -50,6 +50,10 @@ pub const HOST_LOST_LIMIT: Duration = Duration::from_secs(10);
 /// How often the supervisor wakes when nobody notifies it: to drain telemetry, and to
 /// notice a child's death (`waitpid`) within it.
 const DRAIN_PERIOD: Duration = Duration::from_millis(50);
+/// Once every row is recorded the processes leave within milliseconds, and no one
+/// notifies their exit: the supervisor looks this often instead (a run ended some 50 ms
+/// after its processes had, before: half the wall time of a short run).
+const LEAVING_PERIOD: Duration = Duration::from_millis(2);
 /// Rows between two acknowledgements (the plant asks for one sooner when it is half its
 /// record window ahead).
 const ACK_EVERY: u64 = 128;
@@ -455,7 +459,15 @@ impl Supervision<'_> {
         self.progress
             .show(recorder, self.scenario.dt_s, self.opts.realtime);
         self.heartbeat.beat("waiting for a notification");
-        let woke = self.node.wait(DRAIN_PERIOD)?;
+        let period = if recorder.rows() >= self.scenario.ticks() {
+            LEAVING_PERIOD
+        } else {
+            DRAIN_PERIOD
+        };
+        let woke = self.node.wait(period)?;
+        if woke.contains(&SupervisorWake::Joined) {
+            self.node.hello()?;
+        }
         if woke.contains(&SupervisorWake::Progress) {
             self.node.drain(recorder)?;
             self.acknowledge(recorder, true)?;
@@ -522,8 +534,14 @@ impl Supervision<'_> {
                 && recorder.rows() < total
             {
                 *n += 1;
-                self.table.restart(Role::Robot(id))?;
+                // said before the fresh process exists, so that no ready call of it can
+                // reach the plant before the plant has heard that the old one died (it
+                // would take the fresh process for the old, then drop it on the news)
                 self.node.robot_back(id)?;
+                if let Err(e) = self.table.restart(Role::Robot(id)) {
+                    let _ = self.node.robot_gone(id);
+                    return Err(e.into());
+                }
             } else {
                 self.node.robot_gone(id)?;
             }
