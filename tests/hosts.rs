@@ -1186,7 +1186,10 @@ fn peer_without_certificate(certs: &Path, connect: &str) -> zenoh::Session {
 /// the supervisor's host a. Expected: the first two never connect, the viewer's and
 /// b's requests are refused by the agent's access control (no answer at all), and only
 /// a's request is answered (here with its refusal of a bad run name, so that no run
-/// starts); the agent serves on throughout.
+/// starts); the agent serves on throughout. The same again from a foreign
+/// implementation, Python's eclipse-zenoh 1.10.2 (`tests/python/foreign_peer.py`, in a
+/// virtual environment the test makes from PyPI): without a certificate, with robot
+/// host b's, and with host a's.
 #[test]
 fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
     let dir = temp_dir("hosts-tls-agent");
@@ -1225,6 +1228,48 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
     assert_eq!(answer_within(&viewer, &request, wait), None);
     let robot_host = peer(&tls(&certs, "b"), at);
     assert_eq!(answer_within(&robot_host, &request, wait), None);
+
+    // the same from a foreign implementation, Python's eclipse-zenoh: without a
+    // certificate it never connects, with robot host b's it connects and is not
+    // answered, and with host a's it is (so the peer itself works)
+    let request_file = dir.join("launch.json");
+    std::fs::write(&request_file, &request).expect("write the request");
+    let endpoint = tls(&certs, "a").endpoint(&g);
+    let python = |seconds: u64, cert: Option<&str>| -> String {
+        let mut cmd = Command::new(integration::python_with_zenoh());
+        cmd.arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("python/foreign_peer.py"))
+            .arg(&endpoint)
+            .arg(certs.join("ca.crt"))
+            .arg(&request_file)
+            .arg(seconds.to_string());
+        if let Some(name) = cert {
+            cmd.arg(certs.join(format!("{name}.crt")))
+                .arg(certs.join(format!("{name}.key")));
+        }
+        let out = cmd.output().expect("run foreign_peer.py");
+        let said = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "foreign_peer.py: {said}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        said
+    };
+    let said = python(5, None);
+    assert!(
+        said.contains("peers 0\n") && said.contains("answers 0\n"),
+        "Python, no certificate: {said}"
+    );
+    let said = python(5, Some("b"));
+    assert!(
+        said.contains("answers 0\n") && !said.contains("peers 0\n"),
+        "Python, robot host b: {said}"
+    );
+    let said = python(30, Some("a"));
+    assert!(
+        said.contains("answer err") && said.contains("run name"),
+        "Python, host a: {said}"
+    );
 
     // the agent still serves its supervisor
     let again = answer_within(&supervisor, &request, Duration::from_secs(30));

@@ -393,40 +393,48 @@ impl Progress {
 }
 
 /// A Python interpreter that has the `mcap` package (PyPI), the independent reader the
-/// recording tests check `run.mcap` with. Made once, as a virtual environment in the
-/// target folder (`target/py-mcap`), and reused while it has the package: the first
-/// test run needs PyPI, later ones nothing.
+/// recording tests check `run.mcap` with ([`python_venv`]: `target/py-mcap`).
 pub fn python_with_mcap() -> &'static Path {
     static PYTHON: OnceLock<PathBuf> = OnceLock::new();
-    PYTHON.get_or_init(|| {
-        let venv = bin_dir()
-            .parent()
-            .expect("the target folder")
-            .join("py-mcap");
-        let python = venv.join("bin").join("python");
-        let has_mcap = || {
-            Command::new(&python)
-                .args(["-c", "import mcap.reader"])
-                .output()
-                .is_ok_and(|o| o.status.success())
-        };
-        if !has_mcap() {
-            let made = Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(&venv)
-                .status()
-                .expect("python3 (CPython with venv) is needed by the recording tests");
-            assert!(made.success(), "python3 -m venv {} failed", venv.display());
-            let installed = Command::new(venv.join("bin").join("pip"))
-                .args(["install", "--quiet", "--disable-pip-version-check", "mcap"])
-                .status()
-                .expect("run pip");
-            assert!(installed.success(), "pip install mcap failed");
-            assert!(
-                has_mcap(),
-                "the mcap package does not import after pip install"
-            );
-        }
-        python
-    })
+    PYTHON.get_or_init(|| python_venv("py-mcap", "mcap.reader", "mcap"))
+}
+
+/// A Python interpreter that has Python's Zenoh (`eclipse-zenoh` of the Zenoh version
+/// the runtime uses), the foreign peer of the cross-host tests ([`python_venv`]:
+/// `target/py-zenoh`).
+pub fn python_with_zenoh() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| python_venv("py-zenoh", "zenoh", "eclipse-zenoh==1.10.2"))
+}
+
+/// The Python of virtual environment `name` in the target folder, made with `package`
+/// (a pip requirement) once, and reused while `module` imports: the first test run
+/// needs PyPI, later ones nothing.
+fn python_venv(name: &str, module: &str, package: &str) -> PathBuf {
+    let venv = bin_dir().parent().expect("the target folder").join(name);
+    let python = venv.join("bin").join("python");
+    let has_it = || {
+        Command::new(&python)
+            .args(["-c", &format!("import {module}")])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !has_it() {
+        let made = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .expect("python3 (CPython with venv) is needed by the tests that use Python");
+        assert!(made.success(), "python3 -m venv {} failed", venv.display());
+        let installed = Command::new(venv.join("bin").join("pip"))
+            .args(["install", "--quiet", "--disable-pip-version-check", package])
+            .status()
+            .expect("run pip");
+        assert!(installed.success(), "pip install {package} failed");
+        assert!(
+            has_it(),
+            "{module} does not import after pip install {package}"
+        );
+    }
+    python
 }
