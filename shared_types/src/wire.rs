@@ -610,8 +610,9 @@ impl Fields for ControlMessage {
         Self::default()
     }
     fn fields(&mut self, v: &mut impl Visit) {
-        // the codes of ControlKind (a test keeps the two in step)
-        v.u32("control kind", &mut self.kind, Rule::Within(1, 5));
+        // the codes of ControlKind, 1 to the last
+        let kinds = crate::messages::ControlKind::ALL.len() as u64;
+        v.u32("control kind", &mut self.kind, Rule::Within(1, kinds));
         // 0: every robot
         let robots = Rule::AtMost(MAX_ROBOTS as u64);
         v.u32("control robot", &mut self.robot, robots);

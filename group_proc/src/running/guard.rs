@@ -22,7 +22,6 @@
 use super::stale;
 use std::io::{Read, Write};
 use std::os::unix::process::CommandExt;
-use std::path::Path;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -115,13 +114,11 @@ pub fn serve() -> u8 {
     if said.ends_with(DONE) {
         return 0;
     }
-    // every prefix the supervisor made starts so (`RunPrefix::unique`)
-    let ours = format!("fm_{supervisor:x}_");
     let started = Instant::now();
     let mut removed = 0;
     loop {
         removed += stale::clean(false).paths.len();
-        let left = left_of(&ours);
+        let left = stale::left_by(supervisor);
         if left == 0 {
             if removed > 0 {
                 tracing::info!(
@@ -141,29 +138,4 @@ pub fn serve() -> u8 {
         }
         std::thread::sleep(LOOK_EVERY);
     }
-}
-
-/// How many files and folders named with `prefix` are in the shared-memory folder (two
-/// levels deep: iceoryx2's own folder keeps its nodes' files under `nodes/<id>/`) and
-/// the temp folder (run folders `formation-<prefix>…`).
-fn left_of(prefix: &str) -> usize {
-    let run_dir = format!("{}{prefix}", stale::RUN_DIR_PREFIX);
-    let named = |dir: &Path, start: &str| -> Vec<std::fs::DirEntry> {
-        std::fs::read_dir(dir)
-            .map(|d| {
-                d.flatten()
-                    .filter(|e| e.file_name().to_string_lossy().starts_with(start))
-                    .collect()
-            })
-            .unwrap_or_default()
-    };
-    let shm = Path::new(shared_types::transport::SHM_ROOT);
-    let mut n = named(shm, prefix).len() + named(&std::env::temp_dir(), &run_dir).len();
-    let nodes = shm.join("iceoryx2").join("nodes");
-    if let Ok(folders) = std::fs::read_dir(&nodes) {
-        for f in folders.flatten() {
-            n += named(&f.path(), prefix).len();
-        }
-    }
-    n
 }

@@ -405,6 +405,16 @@ fn collect(roots: &Roots) -> BTreeMap<String, Found> {
     runs
 }
 
+/// How many files and folders of the runs that process `pid` named (their prefix
+/// carries it) are here now, wherever [`clean`] looks.
+pub(crate) fn left_by(pid: u32) -> usize {
+    collect(&Roots::system())
+        .iter()
+        .filter(|(run, _)| creator(run) == Some(pid))
+        .map(|(_, found)| found.files.len() + found.folders.len())
+        .sum()
+}
+
 /// Whether run `run` is alive (see the module's doc).
 fn live(run: &str, found: &Found, in_use: &BTreeSet<String>) -> bool {
     creator(run).is_some_and(|pid| pid == std::process::id() || process_alive(pid))
