@@ -105,6 +105,13 @@ pub fn process_state(pid: u32) -> &'static str {
     }
 }
 
+/// Whether process `pid` lives: it exists and its main thread is neither a zombie nor
+/// dead (being reaped). A process in either state has let go of everything it held
+/// but its pid, so nothing of a run is kept alive by it.
+pub fn process_lives(pid: u32) -> bool {
+    !matches!(process_state(pid), "zombie" | "dead" | "gone")
+}
+
 /// An error and its causes for a person, each said once: our messages already name
 /// their cause ("cannot read x.toml: No such file or directory"), and printing the
 /// whole chain would say it twice.
@@ -288,6 +295,23 @@ impl Outcome {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_process_lives_until_it_exits_not_until_it_is_reaped() {
+        assert!(process_lives(std::process::id()));
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        // exited and not yet reaped: a zombie, which holds nothing of a run
+        let until = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while process_state(pid) != "zombie" {
+            assert!(std::time::Instant::now() < until, "{pid} never exited");
+            std::thread::yield_now();
+        }
+        assert!(!process_lives(pid));
+        child.wait().unwrap();
+        assert_eq!(process_state(pid), "gone");
+        assert!(!process_lives(pid));
+    }
 
     #[test]
     fn a_cause_already_in_the_message_is_not_repeated() {

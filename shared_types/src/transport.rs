@@ -1053,10 +1053,9 @@ fn process_of_lives(view: &iceoryx2::node::AliveNodeView<Ipc>) -> bool {
         .map_or(true, |pid| pid_lives(pid.value()))
 }
 
-/// Whether process `pid` lives: it exists and its main thread is no zombie.
+/// [`crate::child::process_lives`] for a pid as iceoryx2 gives it.
 fn pid_lives(pid: i32) -> bool {
-    let pid = u32::try_from(pid).unwrap_or(0);
-    !matches!(crate::child::process_state(pid), "zombie" | "dead" | "gone")
+    crate::child::process_lives(u32::try_from(pid).unwrap_or(0))
 }
 
 /// Whether segment `name` belongs to a port of a process that is gone: iceoryx2 names a

@@ -258,11 +258,6 @@ fn creator(run: &str) -> Option<u32> {
     u32::from_str_radix(hex, 16).ok()
 }
 
-/// Whether process `pid` exists and has not exited (a zombie has).
-fn process_alive(pid: u32) -> bool {
-    !matches!(crate::running::procs::process_state(pid), "zombie" | "gone")
-}
-
 /// The values of `--prefix` and `--run` on the command lines of every live process.
 pub(crate) fn prefixes_in_use() -> BTreeSet<String> {
     processes_with_prefixes()
@@ -291,7 +286,7 @@ pub(crate) fn processes_with_prefixes() -> Vec<(u32, String)> {
                 found.push(String::from_utf8_lossy(w[1]).into_owned());
             }
         }
-        if !found.is_empty() && process_alive(pid) {
+        if !found.is_empty() && shared_types::child::process_lives(pid) {
             out.extend(found.into_iter().map(|p| (pid, p)));
         }
     }
@@ -417,7 +412,8 @@ pub(crate) fn left_by(pid: u32) -> usize {
 
 /// Whether run `run` is alive (see the module's doc).
 fn live(run: &str, found: &Found, in_use: &BTreeSet<String>) -> bool {
-    creator(run).is_some_and(|pid| pid == std::process::id() || process_alive(pid))
+    creator(run)
+        .is_some_and(|pid| pid == std::process::id() || shared_types::child::process_lives(pid))
         || found.folders.iter().any(|d| held(d))
         || in_use.iter().any(|p| p.starts_with(run))
         || found.prefixes.iter().any(|p| nodes_alive(p))
