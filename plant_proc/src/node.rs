@@ -205,7 +205,7 @@ fn take_commands(
     for r in &ports.robots {
         r.cmd.drain(|c| {
             let fresh = !plant.has_command(c.robot);
-            if plant.command(&c).is_ok() && fresh {
+            if plant.command_on(r.id, &c).is_ok() && fresh {
                 latency.command(c.tick, if realtime { c.sent_ns } else { 0 });
             }
         })?;

@@ -44,6 +44,14 @@ pub enum CommandRejection {
         /// The plant's tick.
         now: u64,
     },
+    /// The command names another robot than the one whose service it came on.
+    #[error("command for robot {robot} on robot {service}'s command service")]
+    WrongService {
+        /// The robot the command names.
+        robot: u32,
+        /// The robot whose service carried it.
+        service: u32,
+    },
 }
 
 #[derive(Debug, Clone)]
@@ -247,6 +255,24 @@ impl Plant {
         }
     }
 
+    /// Takes a command that came on robot `service`'s command service: only robot
+    /// `service`'s own command is taken from it. (Every process of the host can publish
+    /// there; a command naming another robot would steer that robot's base.)
+    pub fn command_on(
+        &mut self,
+        service: u32,
+        cmd: &VelocityCommand,
+    ) -> Result<(), CommandRejection> {
+        if cmd.robot != service {
+            self.rejected += 1;
+            return Err(CommandRejection::WrongService {
+                robot: cmd.robot,
+                service,
+            });
+        }
+        self.command(cmd)
+    }
+
     /// Takes robot `cmd.robot`'s command for the current tick.
     pub fn command(&mut self, cmd: &VelocityCommand) -> Result<(), CommandRejection> {
         let now = self.tick;
@@ -399,6 +425,24 @@ value = 0.05
             u_w: 0.0,
             sent_ns: 0,
         }
+    }
+
+    #[test]
+    fn a_command_is_taken_only_from_its_own_robots_service() {
+        let mut p = Plant::new(&scenario()).unwrap();
+        // robot 2's command on robot 1's service: refused, counted, and not held
+        assert_eq!(
+            p.command_on(1, &cmd(2, 0, 0.3)),
+            Err(CommandRejection::WrongService {
+                robot: 2,
+                service: 1
+            })
+        );
+        assert_eq!(p.rejected_commands(), 1);
+        assert!(!p.has_command(2));
+        p.command_on(2, &cmd(2, 0, 0.3)).unwrap();
+        assert!(p.has_command(2));
+        assert_eq!(p.rejected_commands(), 1);
     }
 
     #[test]
