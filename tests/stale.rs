@@ -292,3 +292,52 @@ fn one_run_at_a_time_per_out_folder_and_finished_results_need_force() {
     let text = String::from_utf8(csv(&out)).unwrap();
     assert_eq!(text.lines().count(), 101, "the new run's rows only");
 }
+
+/// `group_proc guard` as a host agent starts it: told `part <prefix>`, then its stdin
+/// ends without `done` (the agent died); returns once it has exited.
+fn guard_of_a_dead_agent(tell: &str) -> std::process::ExitStatus {
+    use std::io::Write;
+    let mut guard = group_proc()
+        .arg("guard")
+        .stdin(Stdio::piped())
+        .spawn()
+        .expect("start the guard");
+    let mut stdin = guard.stdin.take().expect("the guard's stdin");
+    stdin.write_all(tell.as_bytes()).expect("tell the guard");
+    drop(stdin);
+    let until = std::time::Instant::now() + DEADLINE;
+    loop {
+        if let Some(status) = guard.try_wait().expect("look at the guard") {
+            return status;
+        }
+        assert!(std::time::Instant::now() < until, "the guard did not exit");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A host agent killed after its processes left has its part of the run removed by its
+/// guard, although the run's prefix names a live process (it names the supervisor, on
+/// another host; here pid 1): what holds a part here decides, and another host's part
+/// of the same run is left alone. A guard told of no part leaves the files, as the
+/// machine-wide clean-up does while the run's creator lives.
+#[test]
+fn a_dead_agents_guard_removes_its_part_of_the_run_and_nothing_else() {
+    let _turn = machine();
+    let run = format!("fm_1_{:x}_0_", std::process::id());
+    let part = format!("{run}h1_");
+    let shm = Path::new("/dev/shm");
+    let ours = shm.join(format!("{part}iox2_guard_test.data"));
+    let theirs = shm.join(format!("{run}h0_iox2_guard_test.data"));
+    for f in [&ours, &theirs] {
+        std::fs::write(f, "x").expect("a file of the run");
+    }
+    assert!(guard_of_a_dead_agent("").success());
+    assert!(
+        ours.exists(),
+        "a guard told of no part removed a live-named run's file"
+    );
+    assert!(guard_of_a_dead_agent(&format!("part {part}\n")).success());
+    assert!(!ours.exists(), "the dead agent's part is still there");
+    assert!(theirs.exists(), "another host's part was removed");
+    std::fs::remove_file(&theirs).expect("remove the other part's file");
+}

@@ -157,6 +157,12 @@ fn serve_run(
     p: Prepared,
     opts: &AgentOptions,
 ) -> Result<Served, AgentError> {
+    // before anything of the part exists; dismissed when the agent is done with it (it
+    // outlives `local`, whose drop removes the part's files)
+    let mut guard = crate::running::guard::Guard::start();
+    if let Some(g) = guard.as_mut() {
+        g.watch_part(&p.prefix);
+    }
     // everything that can fail before the processes run is told to the supervisor
     let mut local = match start_part(&p, opts) {
         Ok(s) => s,

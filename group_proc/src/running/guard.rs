@@ -13,6 +13,11 @@
 //! run left ([`stale::clean`], which leaves every run alone while any of its processes
 //! lives), for at most [`GIVE_UP`].
 //!
+//! A host agent starts one for each run it serves, and tells it the prefix of its host's
+//! part of the run (`part <prefix>`): the agent's part is its alone to remove in the
+//! same window, and the run's prefix names a supervisor on another host, so the guard
+//! removes that part by what holds it here instead ([`stale::clean_part`]).
+//!
 //! The guard's wait is a read on a pipe, which ends when the supervisor ends however it
 //! ends, so it needs no timeout of its own. It runs in a process group of its own, so a
 //! Ctrl-C at the terminal, which the supervisor answers by ending the run cleanly, does
@@ -31,6 +36,11 @@ pub const PROCESS_NAME: &str = "fm_guard";
 
 /// What the supervisor writes when the run's files are gone.
 const DONE: &[u8] = b"done\n";
+
+/// What a host agent writes before it starts a host's part of a run across hosts, with
+/// the part's prefix and a newline: a part the guard removes too if the agent dies
+/// ([`stale::clean_part`]).
+const PART: &str = "part ";
 
 /// How long the guard tries to remove a dead supervisor's run before it gives up
 /// (children still leaving are waited for; `group_proc clean` and the next run remove
@@ -81,6 +91,22 @@ impl Guard {
     }
 }
 
+impl Guard {
+    /// A host agent's guard: also remove host part `prefix` if the agent dies. The
+    /// run's prefix names the supervisor on another host, whose life says nothing of
+    /// this one's part (see [`stale::clean_part`]).
+    pub fn watch_part(&mut self, prefix: &shared_types::services::RunPrefix) {
+        let line = format!("{PART}{prefix}\n");
+        let told = self
+            .stdin
+            .as_mut()
+            .is_some_and(|stdin| stdin.write_all(line.as_bytes()).is_ok());
+        if !told {
+            tracing::warn!("the guard cannot be told of run part {prefix}");
+        }
+    }
+}
+
 impl Drop for Guard {
     /// Tells the guard that the run's files are gone, then reaps it.
     fn drop(&mut self) {
@@ -114,15 +140,27 @@ pub fn serve() -> u8 {
     if said.ends_with(DONE) {
         return 0;
     }
+    let said = String::from_utf8_lossy(&said);
+    let parts: Vec<&str> = said.lines().filter_map(|l| l.strip_prefix(PART)).collect();
+    let who = if parts.is_empty() {
+        "the supervisor"
+    } else {
+        "the host agent"
+    };
     let started = Instant::now();
     let mut removed = 0;
     loop {
         removed += stale::clean(false).paths.len();
-        let left = stale::left_by(supervisor);
+        let mut left = stale::left_by(supervisor);
+        for part in &parts {
+            let (gone, there) = stale::clean_part(part);
+            removed += gone;
+            left += there;
+        }
         if left == 0 {
             if removed > 0 {
                 tracing::info!(
-                    "guard: the supervisor (pid {supervisor}) died before its run \
+                    "guard: {who} (pid {supervisor}) died before its run \
                      was cleaned up; removed {removed} files and folders it left"
                 );
             }
@@ -130,7 +168,7 @@ pub fn serve() -> u8 {
         }
         if started.elapsed() > GIVE_UP {
             tracing::warn!(
-                "guard: the supervisor (pid {supervisor}) died; {left} files of \
+                "guard: {who} (pid {supervisor}) died; {left} files of \
                  its run are still there after {GIVE_UP:?} (`group_proc clean` removes them \
                  once its processes are gone)"
             );

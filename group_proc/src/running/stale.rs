@@ -410,6 +410,56 @@ pub(crate) fn left_by(pid: u32) -> usize {
         .sum()
 }
 
+/// The files, then the run folders, here of host part `prefix` (`<run>h<k>_`, a host's
+/// part of a run across hosts) only, not of the run's other hosts' parts on this machine.
+fn part_paths(roots: &Roots, prefix: &str) -> (Vec<PathBuf>, Vec<PathBuf>) {
+    let part = parse_prefix(prefix).filter(|(run, full)| full == &prefix && run != full);
+    let Some(found) = part.and_then(|(run, _)| collect(roots).remove(run)) else {
+        return (Vec::new(), Vec::new());
+    };
+    let of_part = |p: &PathBuf| {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy())
+            .unwrap_or_default();
+        let name = name.strip_prefix(RUN_DIR_PREFIX).unwrap_or(&name);
+        parse_prefix(name).is_some_and(|(_, full)| full == prefix)
+    };
+    let only = |set: BTreeSet<PathBuf>| set.into_iter().filter(of_part).collect();
+    (only(found.files), only(found.folders))
+}
+
+/// For the guard of a host agent that died (see [`super::guard`]): removes what host
+/// part `prefix` left here once nothing holds it — its run folder's lock is free, no
+/// process has the prefix on its command line, none of its iceoryx2 nodes lives. The
+/// run's creator is not asked, as [`clean`] asks it: the pid in the prefix is the
+/// supervisor's, on another host (or, in tests on one machine, alive until the run
+/// ends). Returns how many paths it removed and how many are still there.
+pub(crate) fn clean_part(prefix: &str) -> (usize, usize) {
+    clean_part_in(&Roots::system(), prefix)
+}
+
+fn clean_part_in(roots: &Roots, prefix: &str) -> (usize, usize) {
+    let (files, folders) = part_paths(roots, prefix);
+    let there = files.len() + folders.len();
+    if there == 0 {
+        return (0, 0);
+    }
+    let holds = folders.iter().any(|d| held(d))
+        || prefixes_in_use().iter().any(|p| p.starts_with(prefix))
+        || nodes_alive(prefix);
+    if holds {
+        return (0, there);
+    }
+    remove_dead_nodes(prefix);
+    for p in files.iter().chain(&folders) {
+        transport::remove_path(p);
+    }
+    let (files, folders) = part_paths(roots, prefix);
+    let left = files.len() + folders.len();
+    (there.saturating_sub(left), left)
+}
+
 /// Whether run `run` is alive (see the module's doc).
 fn live(run: &str, found: &Found, in_use: &BTreeSet<String>) -> bool {
     creator(run)
@@ -750,6 +800,49 @@ mod tests {
             clean_in(&roots, false).total(),
             "removed 1 empty iceoryx2 node folder of no run"
         );
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
+    fn a_dead_agents_part_is_removed_by_what_holds_it_whoever_named_the_run() {
+        let base = scratch("part");
+        let (shm, tmp) = (base.join("shm"), base.join("tmp"));
+        for d in [&shm, &tmp] {
+            std::fs::create_dir(d).unwrap();
+        }
+        // the run is named by a live process (this one, as a supervisor on one machine
+        // with its agents in tests), its part h1 is the dead agent's, h0 another host's
+        let run = format!("fm_{:x}_1_0_", std::process::id());
+        let part = format!("{run}h1_");
+        let ours = shm.join(format!("{part}iox2_x.data"));
+        let theirs = shm.join(format!("{run}h0_iox2_x.data"));
+        let folder = tmp.join(format!("{RUN_DIR_PREFIX}{part}"));
+        std::fs::create_dir(&folder).unwrap();
+        for f in [&ours, &theirs] {
+            std::fs::write(f, "x").unwrap();
+        }
+        let lock = Flock::lock(
+            File::create(folder.join(LOCK_FILE)).unwrap(),
+            FlockArg::LockExclusiveNonblock,
+        )
+        .unwrap();
+        let roots = Roots {
+            ipc: vec![shm.clone()],
+            tmp: vec![tmp.clone()],
+        };
+        // while the agent's lock is held, nothing goes
+        assert_eq!(clean_part_in(&roots, &part), (0, 2));
+        drop(lock);
+        // the run's creator lives: the ordinary clean-up keeps all of it …
+        assert!(clean_in(&roots, false).paths.is_empty());
+        assert!(ours.exists() && folder.exists());
+        // … the part's guard removes the part, and only the part
+        assert_eq!(clean_part_in(&roots, &part), (2, 0));
+        assert!(!ours.exists() && !folder.exists());
+        assert!(theirs.exists(), "another host's part is not this agent's");
+        // a prefix that is not a host's part names nothing to remove
+        assert_eq!(clean_part_in(&roots, &run), (0, 0));
+        assert!(theirs.exists());
         std::fs::remove_dir_all(&base).unwrap();
     }
 
