@@ -57,11 +57,14 @@ struct DeadRun {
 
 impl DeadRun {
     /// Starts a run and, once it has reported a tick, `kill -9`s the supervisor and
-    /// every child of it at once.
+    /// every child of it at once, its guard too (which would otherwise remove what the
+    /// run left as soon as the run looks dead: what `clean` is for is every process
+    /// gone at once).
     fn leave() -> DeadRun {
         let (mut sup, _progress) = start(&["--until-s", "600"]);
         let kids: Vec<u32> = children_of(sup.id()).into_iter().map(|(p, _)| p).collect();
         assert_eq!(kids.len(), 4, "plant and three robots: {kids:?}");
+        let guard_of_run = integration::guard_of(sup.id()).expect("the run's guard");
         let prefix = arg_of(kids[0], "--prefix").expect("children know the run's prefix");
         // before the kill, so that no other test's run start takes the leftovers first
         let guard = Command::new("sh")
@@ -69,11 +72,12 @@ impl DeadRun {
             .stdin(Stdio::piped())
             .spawn()
             .expect("start the guard");
-        for &pid in std::iter::once(&sup.id()).chain(&kids) {
+        for &pid in [sup.id(), guard_of_run].iter().chain(&kids) {
             signal(pid, Signal::SIGKILL);
         }
         sup.wait().unwrap();
         wait_all_gone(&kids, DEADLINE);
+        wait_all_gone(&[guard_of_run], DEADLINE);
         let files = leftover_files(&prefix);
         let folder = run_folder(&prefix);
         assert!(!files.is_empty(), "kill -9 of the whole run left no files");
