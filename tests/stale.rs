@@ -130,6 +130,19 @@ fn csv(dir: &Path) -> Vec<u8> {
     std::fs::read(dir.join("timeseries.csv")).expect("timeseries.csv")
 }
 
+/// A supervisor the test stopped: if the test fails while it is stopped, it is resumed
+/// and asked to end its run (its children would otherwise wait for it for good).
+struct ResumeOnPanic(u32);
+
+impl Drop for ResumeOnPanic {
+    fn drop(&mut self) {
+        if std::thread::panicking() && alive(self.0) {
+            let _ = kill(Pid::from_raw(self.0 as i32), Signal::SIGCONT);
+            let _ = kill(Pid::from_raw(self.0 as i32), Signal::SIGINT);
+        }
+    }
+}
+
 /// Two runs are killed whole, files and run folder left behind: `clean --dry-run` lists
 /// them and removes nothing, `clean` removes them, a new run removes the second set as
 /// it starts — while a live run (its supervisor stopped meanwhile, so it surely runs) is
@@ -154,6 +167,7 @@ fn dead_runs_leftovers_are_removed_and_a_live_run_is_untouched() {
     // the supervisor stopped: the run is surely live (and not over) while the rest of
     // the test runs; its plant waits on the telemetry it does not take (up to 10 s)
     signal(live.id(), Signal::SIGSTOP);
+    let _resume = ResumeOnPanic(live.id());
     let live_prefix = arg_of(plant, "--prefix").expect("the live run's prefix");
     let live_files = leftover_files(&live_prefix);
     assert!(!live_files.is_empty());
