@@ -89,9 +89,7 @@ impl Guard {
             }
         }
     }
-}
 
-impl Guard {
     /// A host agent's guard: also remove host part `prefix` if the agent dies. The
     /// run's prefix names the supervisor on another host, whose life says nothing of
     /// this one's part (see [`stale::clean_part`]).
@@ -127,8 +125,8 @@ impl Drop for Guard {
     }
 }
 
-/// The guard's side (`group_proc guard`): waits for the supervisor, its parent, to
-/// dismiss it or die; after a death removes the dead run's files. Returns the exit code
+/// The guard's side (`group_proc guard`): waits for its parent (the supervisor, or a
+/// host agent) to dismiss it or die; after a death removes the dead run's files. Returns the exit code
 /// (0: dismissed, or what was left is gone; 1: something was still left at the end).
 pub fn serve() -> u8 {
     let supervisor = nix::unistd::getppid().as_raw() as u32;
