@@ -296,10 +296,8 @@ impl Heard {
                     "robot {}'s process died and a fresh one starts: taken back once ready",
                     m.robot
                 );
-                plant.set_gone(m.robot, true);
-                self.ready.remove(&m.robot);
                 self.dead.remove(&m.robot);
-                self.back.insert(m.robot);
+                self.take_back_once_ready(plant, m.robot);
             }
             Ok(ControlKind::Release) => self.released = Some(m.tick),
             Ok(ControlKind::Hello) => self.hello = true,
@@ -312,6 +310,14 @@ impl Heard {
             self.asked.insert(id);
         }
         Ok(woke)
+    }
+
+    /// Robot `id`'s current process is gone: not waited for, and the first process of
+    /// it that says it is ready takes part from the next tick.
+    fn take_back_once_ready(&mut self, plant: &mut Plant, id: u32) {
+        plant.set_gone(id, true);
+        self.ready.remove(&id);
+        self.back.insert(id);
     }
 
     /// Takes the supervisor's newest acknowledgement of recorded rows (no waiting).
@@ -423,9 +429,7 @@ impl<'a> Node<'a> {
                     tracing::debug!(
                         "robot {id}'s process is gone: not waited for, taken back once ready"
                     );
-                    plant.set_gone(id, true);
-                    self.heard.ready.remove(&id);
-                    self.heard.back.insert(id);
+                    self.heard.take_back_once_ready(plant, id);
                 }
             }
         }

@@ -126,10 +126,11 @@ impl Drop for Guard {
 }
 
 /// The guard's side (`group_proc guard`): waits for its parent (the supervisor, or a
-/// host agent) to dismiss it or die; after a death removes the dead run's files. Returns the exit code
-/// (0: dismissed, or what was left is gone; 1: something was still left at the end).
+/// host agent) to dismiss it or die; after a death removes the dead run's files.
+/// Returns the exit code (0: dismissed, or what was left is gone; 1: something was
+/// still left at the end).
 pub fn serve() -> u8 {
-    let supervisor = nix::unistd::getppid().as_raw() as u32;
+    let parent = nix::unistd::getppid().as_raw() as u32;
     if let Ok(name) = std::ffi::CString::new(PROCESS_NAME) {
         let _ = nix::sys::prctl::set_name(&name);
     }
@@ -149,7 +150,7 @@ pub fn serve() -> u8 {
     let mut removed = 0;
     loop {
         removed += stale::clean(false).paths.len();
-        let mut left = stale::left_by(supervisor);
+        let mut left = stale::left_by(parent);
         for part in &parts {
             let (gone, there) = stale::clean_part(part);
             removed += gone;
@@ -158,7 +159,7 @@ pub fn serve() -> u8 {
         if left == 0 {
             if removed > 0 {
                 tracing::info!(
-                    "guard: {who} (pid {supervisor}) died before its run \
+                    "guard: {who} (pid {parent}) died before its run \
                      was cleaned up; removed {removed} files and folders it left"
                 );
             }
@@ -166,7 +167,7 @@ pub fn serve() -> u8 {
         }
         if started.elapsed() > GIVE_UP {
             tracing::warn!(
-                "guard: {who} (pid {supervisor}) died; {left} files of \
+                "guard: {who} (pid {parent}) died; {left} files of \
                  its run are still there after {GIVE_UP:?} (`group_proc clean` removes them \
                  once its processes are gone)"
             );

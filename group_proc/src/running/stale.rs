@@ -445,28 +445,51 @@ fn clean_part_in(roots: &Roots, prefix: &str) -> (usize, usize) {
     if there == 0 {
         return (0, 0);
     }
-    let holds = folders.iter().any(|d| held(d))
-        || prefixes_in_use().iter().any(|p| p.starts_with(prefix))
-        || nodes_alive(prefix);
-    if holds {
+    if held_here(&folders, prefix, &[prefix], &prefixes_in_use()) {
         return (0, there);
     }
-    remove_dead_nodes(prefix);
-    for p in files.iter().chain(&folders) {
-        transport::remove_path(p);
-    }
-    let (files, folders) = part_paths(roots, prefix);
-    let left = files.len() + folders.len();
-    (there.saturating_sub(left), left)
+    let paths: Vec<PathBuf> = files.into_iter().chain(folders).collect();
+    let gone = remove(&[prefix], paths).len();
+    (gone, there - gone)
 }
 
-/// Whether run `run` is alive (see the module's doc).
+/// Whether run `run` is alive (see the module's doc): its creator lives, or something
+/// here holds it.
 fn live(run: &str, found: &Found, in_use: &BTreeSet<String>) -> bool {
+    let prefixes: Vec<&str> = found.prefixes.iter().map(String::as_str).collect();
     creator(run)
         .is_some_and(|pid| pid == std::process::id() || shared_types::child::process_lives(pid))
-        || found.folders.iter().any(|d| held(d))
-        || in_use.iter().any(|p| p.starts_with(run))
-        || found.prefixes.iter().any(|p| nodes_alive(p))
+        || held_here(&found.folders, run, &prefixes, in_use)
+}
+
+/// Whether something on this machine holds what was named with `stem`: one of its run
+/// `folders`' lock is held, a process has a prefix starting with `stem` on its command
+/// line (`in_use`), or an iceoryx2 node of one of its `prefixes` lives.
+fn held_here<'a>(
+    folders: impl IntoIterator<Item = &'a PathBuf>,
+    stem: &str,
+    prefixes: &[&str],
+    in_use: &BTreeSet<String>,
+) -> bool {
+    folders.into_iter().any(|d| held(d))
+        || in_use.iter().any(|p| p.starts_with(stem))
+        || prefixes.iter().any(|p| nodes_alive(p))
+}
+
+/// Removes a dead run's `paths` (of `prefixes`): iceoryx2's own clean-up of its dead
+/// nodes first (it knows its resources), then whatever is left. Returns the paths that
+/// are gone.
+fn remove<S: AsRef<str>>(prefixes: &[S], paths: Vec<PathBuf>) -> Vec<PathBuf> {
+    for p in prefixes {
+        remove_dead_nodes(p.as_ref());
+    }
+    for p in &paths {
+        transport::remove_path(p);
+    }
+    paths
+        .into_iter()
+        .filter(|p| std::fs::symlink_metadata(p).is_err())
+        .collect()
 }
 
 /// The leftovers of one dead run.
@@ -607,18 +630,7 @@ fn clean_in(roots: &Roots, dry_run: bool) -> Report {
             report.runs.push(s.run);
             continue;
         }
-        // iceoryx2's cleanup first (it knows its resources), then whatever is left
-        for p in &s.prefixes {
-            remove_dead_nodes(p);
-        }
-        for p in &s.paths {
-            transport::remove_path(p);
-        }
-        let gone: Vec<PathBuf> = s
-            .paths
-            .into_iter()
-            .filter(|p| std::fs::symlink_metadata(p).is_err())
-            .collect();
+        let gone = remove(&s.prefixes, s.paths);
         if !gone.is_empty() {
             report.bytes += s.bytes;
             report.paths.extend(gone);
