@@ -107,8 +107,14 @@ pub struct Inbox {
     /// Whether the error tables are kept for delivery (formation feedback).
     keep_errors: bool,
     links: Vec<Link>,
+    /// The index in `links` of the link from robot j at j − 1 ([`NO_LINK`]: j is not a
+    /// neighbour), so that a message finds its link in one look however many there are.
+    index: [u8; MAX_ROBOTS],
     rejected: u64,
 }
+
+/// [`Inbox::index`] of a robot that is not a neighbour.
+const NO_LINK: u8 = u8::MAX;
 
 impl Inbox {
     /// Links from each neighbour (id and link model) to robot `me`, seeded from the
@@ -131,14 +137,32 @@ impl Inbox {
                 newest: None,
                 stats: LinkStats::default(),
             })
-            .collect();
+            .collect::<Vec<_>>();
+        let mut index = [NO_LINK; MAX_ROBOTS];
+        for (n, link) in links.iter().enumerate() {
+            // (a scenario's ids are 1..=MAX_ROBOTS, each once; MAX_ROBOTS links fit
+            // under NO_LINK)
+            let slot = (link.from as usize)
+                .checked_sub(1)
+                .and_then(|j| index.get_mut(j));
+            if let Some(slot) = slot.filter(|s| **s == NO_LINK) {
+                *slot = n as u8;
+            }
+        }
         Self {
             me,
             timeout_s,
             keep_errors,
             links,
+            index,
             rejected: 0,
         }
+    }
+
+    /// The index of the link from robot `from`, if it is a neighbour.
+    fn link_of(&self, from: u32) -> Option<usize> {
+        let at = *self.index.get((from as usize).checked_sub(1)?)?;
+        (at != NO_LINK).then_some(at as usize)
     }
 
     /// Whether the robot has any incoming link at all.
@@ -154,15 +178,14 @@ impl Inbox {
     /// Takes a message from the transport (any time up to the tick it is due), read
     /// where it lies: what the robot uses of it is copied into the link's hold queue.
     pub fn accept(&mut self, msg: PeerView<'_>, now_tick: u64) -> Result<(), Rejection> {
-        let verdict = self.check(&msg, now_tick);
-        if verdict.is_err() {
-            self.rejected += 1;
-            return verdict;
-        }
-        let from = msg.header.from;
-        let Some(link) = self.links.iter_mut().find(|l| l.from == from) else {
-            return Err(Rejection::UnknownSender(from));
+        let at = match self.check(&msg, now_tick) {
+            Ok(at) => at,
+            Err(e) => {
+                self.rejected += 1;
+                return Err(e);
+            }
         };
+        let link = &mut self.links[at];
         let m = link.model;
         let lost = link.rng.gen::<f64>() < m.loss;
         let j = m.jitter_ticks as i64;
@@ -182,11 +205,10 @@ impl Inbox {
         Ok(())
     }
 
-    fn check(&self, msg: &PeerView<'_>, now_tick: u64) -> Result<(), Rejection> {
+    /// Whether `msg` may enter a queue; if so, the index of its link.
+    fn check(&self, msg: &PeerView<'_>, now_tick: u64) -> Result<usize, Rejection> {
         let from = msg.header.from;
-        if !self.links.iter().any(|l| l.from == from) {
-            return Err(Rejection::UnknownSender(from));
-        }
+        let at = self.link_of(from).ok_or(Rejection::UnknownSender(from))?;
         msg.check_shape()
             .map_err(|e| Rejection::Malformed(from, e))?;
         // every float of the message: the wire's own description of it
@@ -202,7 +224,7 @@ impl Inbox {
                 now: now_tick,
             });
         }
-        Ok(())
+        Ok(at)
     }
 
     /// Releases everything due at `tick`, stamped with the receiver's clocks; calls
@@ -257,10 +279,8 @@ impl Inbox {
 
     /// The newest message from `from` (highest send stamp), if any arrived.
     pub fn newest(&self, from: u32) -> Option<&Delivered> {
-        self.links
-            .iter()
-            .find(|l| l.from == from)
-            .and_then(|l| l.newest.as_ref())
+        self.link_of(from)
+            .and_then(|at| self.links[at].newest.as_ref())
     }
 
     /// g_ij: the newest message from `from` arrived less than `timeout_s` ago (c_i).
@@ -281,8 +301,8 @@ impl Inbox {
 
     /// Drops everything known about `from` (it restarted as a fresh process).
     pub fn forget(&mut self, from: u32) {
-        if let Some(l) = self.links.iter_mut().find(|l| l.from == from) {
-            l.newest = None;
+        if let Some(at) = self.link_of(from) {
+            self.links[at].newest = None;
         }
     }
 

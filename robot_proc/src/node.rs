@@ -135,7 +135,13 @@ struct Node<'a> {
     /// it; across hosts the bridge forwards what this robot publishes when woken by it,
     /// in real time too.
     notify_cmd: bool,
+    /// The scenario's last tick.
+    last_tick: u64,
 }
+
+/// Lockstep: every this many ticks, and at the last, a robot reads each neighbour's
+/// samples to the end, whatever it found first (see [`Node::step`]).
+const FULL_LOOK_EVERY: u64 = 16;
 
 impl Node<'_> {
     /// Tells the plant that this process's ports exist.
@@ -206,11 +212,27 @@ impl Node<'_> {
     /// in place before the plant can start k + 1).
     fn step(&self, robot: &mut Robot, state: &PlantState) -> Result<(), IpcError> {
         let k = state.tick;
+        // Lockstep: each neighbour's message of k − 1 is in before the plant starts k,
+        // so a look that reaches it (an accepted message of k − 1 or later) has what
+        // this tick needs, and one of k that came early waits for the next look. A
+        // refused message never ends a look. But a subscriber reads its publishers in a
+        // fixed order, each time from the first: samples of a second publisher on the
+        // service (someone else's, sent as the neighbour) would wait behind a neighbour
+        // that is always a tick ahead, so every FULL_LOOK_EVERY ticks, and at the last
+        // one, the look reads to the end. Real time takes whatever is there.
+        let full = self.ctx.realtime || k.is_multiple_of(FULL_LOOK_EVERY) || k >= self.last_tick;
+        let wanted = k.checked_sub(1).filter(|_| !full);
         for sub in &self.ports.neighbours {
-            sub.drain_peers(|m| {
-                // read in place; refused messages are counted by the robot's inbox
-                let _ = robot.accept(m, k);
-            })?;
+            // read in place; refused messages are counted by the robot's inbox
+            match wanted {
+                Some(w) => sub.take_peers_until(|m| {
+                    let tick = m.header.tick;
+                    robot.accept(m, k).is_ok() && tick >= w
+                })?,
+                None => sub.drain_peers(|m| {
+                    let _ = robot.accept(m, k);
+                })?,
+            };
         }
         let out = robot.step(state);
         if let Some(peer) = &out.peer {
@@ -247,8 +269,9 @@ fn run_ticks(
         id,
         plant_here: ctx.plant_here(scenario),
         notify_cmd: !ctx.realtime || scenario.placement.is_some(),
+        last_tick: scenario.ticks().saturating_sub(1),
     };
-    let last_tick = scenario.ticks().saturating_sub(1);
+    let last_tick = node.last_tick;
     // Until the plant sends our first state it may not have heard that we are ready:
     // say it again on every short wait (a notification without a listener is lost).
     let mut first = true;

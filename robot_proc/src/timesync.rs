@@ -55,8 +55,53 @@ pub struct ClockSync {
     kappa_s: f64,
     /// a_i, s.
     correction_s: f64,
-    /// Per neighbour (by robot id − 1): the last samples, newest at the back.
-    samples: Vec<VecDeque<OffsetSample>>,
+    /// Per neighbour (by robot id − 1): its clock filter.
+    samples: Vec<Filter>,
+}
+
+/// The NTP clock filter of one neighbour: of its last [`FILTER_SAMPLES`] samples, the one
+/// with the least round trip (the newest among equals). Kept as a sliding-window minimum,
+/// so a look is one read however many samples the window holds: the candidates — samples
+/// that no newer sample beats or equals — oldest first, so their round trips strictly
+/// increase and the first is the answer.
+#[derive(Debug, Clone, Default)]
+struct Filter {
+    /// Samples taken so far (the next one's number).
+    taken: u64,
+    /// The candidates with their numbers, oldest first.
+    candidates: VecDeque<(u64, OffsetSample)>,
+}
+
+impl Filter {
+    fn push(&mut self, sample: OffsetSample) {
+        // a sample whose stamps overflow to a non-finite offset or round trip says
+        // nothing about the clocks (and would never leave the filter's choice)
+        if !(sample.offset_s.is_finite() && sample.round_trip_s.is_finite()) {
+            return;
+        }
+        let n = self.taken;
+        self.taken += 1;
+        while self
+            .candidates
+            .back()
+            .is_some_and(|(_, c)| c.round_trip_s >= sample.round_trip_s)
+        {
+            self.candidates.pop_back();
+        }
+        self.candidates.push_back((n, sample));
+        // the window: samples n − FILTER_SAMPLES + 1 ..= n
+        while self
+            .candidates
+            .front()
+            .is_some_and(|&(m, _)| m + FILTER_SAMPLES as u64 <= n)
+        {
+            self.candidates.pop_front();
+        }
+    }
+
+    fn best(&self) -> Option<&OffsetSample> {
+        self.candidates.front().map(|(_, s)| s)
+    }
 }
 
 impl ClockSync {
@@ -67,7 +112,7 @@ impl ClockSync {
             reference,
             kappa_s,
             correction_s: 0.0,
-            samples: vec![VecDeque::new(); max_robots],
+            samples: vec![Filter::default(); max_robots],
         }
     }
 
@@ -91,28 +136,17 @@ impl ClockSync {
             sent_clock_s,
             arrival_clock_s,
         );
-        let Some(ring) = (from as usize)
+        if let Some(filter) = (from as usize)
             .checked_sub(1)
             .and_then(|j| self.samples.get_mut(j))
-        else {
-            return;
-        };
-        if ring.len() == FILTER_SAMPLES {
-            ring.pop_front();
+        {
+            filter.push(sample);
         }
-        ring.push_back(sample);
     }
 
     /// The filtered θ_ij: the sample with the least round trip (the newest among equals).
     pub fn offset_to(&self, j: u32) -> Option<f64> {
-        let ring = &self.samples[j as usize - 1];
-        let mut best: Option<&OffsetSample> = None;
-        for s in ring {
-            if best.is_none_or(|b| s.round_trip_s <= b.round_trip_s) {
-                best = Some(s);
-            }
-        }
-        best.map(|s| s.offset_s)
+        self.samples[j as usize - 1].best().map(|s| s.offset_s)
     }
 
     /// The consensus step for live neighbours given as (j, a_j); takes effect next tick.
@@ -131,7 +165,7 @@ impl ClockSync {
 
     /// Forgets a neighbour's samples (it restarted: its clock data start afresh).
     pub fn forget(&mut self, j: u32) {
-        self.samples[j as usize - 1].clear();
+        self.samples[j as usize - 1] = Filter::default();
     }
 }
 
@@ -185,15 +219,59 @@ mod tests {
     }
 
     #[test]
+    fn the_filter_picks_what_a_scan_of_the_last_samples_picks() {
+        use rand::{Rng, SeedableRng};
+        // few distinct round trips, so that ties (the newest wins) are common
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut filter = Filter::default();
+        let mut all = Vec::new();
+        for n in 0..2_000 {
+            let sample = OffsetSample {
+                offset_s: n as f64,
+                round_trip_s: f64::from(rng.gen_range(0..6u32)) * 0.01,
+            };
+            filter.push(sample);
+            all.push(sample);
+            let window = &all[all.len().saturating_sub(FILTER_SAMPLES)..];
+            let mut scan: Option<&OffsetSample> = None;
+            for s in window {
+                if scan.is_none_or(|b| s.round_trip_s <= b.round_trip_s) {
+                    scan = Some(s);
+                }
+            }
+            assert_eq!(filter.best(), scan, "after sample {n}");
+        }
+    }
+
+    #[test]
+    fn a_sample_that_overflowed_is_not_kept() {
+        let mut filter = Filter::default();
+        let good = OffsetSample {
+            offset_s: 0.1,
+            round_trip_s: 0.2,
+        };
+        filter.push(good);
+        filter.push(OffsetSample {
+            offset_s: f64::NAN,
+            round_trip_s: 0.0,
+        });
+        filter.push(OffsetSample {
+            offset_s: 0.0,
+            round_trip_s: f64::NEG_INFINITY,
+        });
+        assert_eq!(filter.best(), Some(&good));
+    }
+
+    #[test]
     fn consensus_converges_to_the_reference_clock() {
         // two robots, exact offsets: robot 2 is the reference, robot 1 is 0.3 s behind
         let mut one = ClockSync::new(true, false, 2.0, 2);
         let mut two = ClockSync::new(true, true, 2.0, 2);
-        one.samples[1].push_back(OffsetSample {
+        one.samples[1].push(OffsetSample {
             offset_s: 0.3,
             round_trip_s: 0.0,
         });
-        two.samples[0].push_back(OffsetSample {
+        two.samples[0].push(OffsetSample {
             offset_s: -0.3,
             round_trip_s: 0.0,
         });
@@ -209,7 +287,7 @@ mod tests {
     #[test]
     fn disabled_sync_keeps_the_hardware_clock() {
         let mut s = ClockSync::new(false, false, 2.0, 2);
-        s.samples[1].push_back(OffsetSample {
+        s.samples[1].push(OffsetSample {
             offset_s: 0.3,
             round_trip_s: 0.0,
         });

@@ -756,6 +756,35 @@ impl PeerSub {
     pub fn drain_peers(&self, mut f: impl FnMut(PeerView<'_>)) -> Result<usize, IpcError> {
         self.drain_in_place(|header, entries| f(PeerView { header, entries }))
     }
+
+    /// Takes samples in order, each read in place, until `f` says the one it was handed
+    /// is what the caller waited for (or none is left); returns how many it took. What
+    /// comes after that sample stays for the next look. (A subscriber reads its
+    /// publishers in a fixed order, each time from the first: a look that stops at
+    /// every sample of one publisher would never reach the next. `f` should stop only
+    /// at the one sample a look is for.)
+    pub fn take_peers_until(
+        &self,
+        mut f: impl FnMut(PeerView<'_>) -> bool,
+    ) -> Result<usize, IpcError> {
+        let mut n = 0;
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => {
+                    n += 1;
+                    let view = PeerView {
+                        header: sample.user_header(),
+                        entries: sample.payload(),
+                    };
+                    if f(view) {
+                        return Ok(n);
+                    }
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => return Err(self.error("receive", e)),
+            }
+        }
+    }
 }
 
 impl Notify {
@@ -1201,6 +1230,55 @@ pub fn quiet_logs() {
 mod tests {
     use super::*;
     use std::time::Duration;
+
+    #[test]
+    fn a_look_that_stops_leaves_the_rest_for_the_next_and_a_drain_reads_every_publisher() {
+        use crate::messages::PeerMessage;
+        quiet_logs();
+        let prefix = RunPrefix::unique();
+        let t = Transport::join(&prefix, "look", false).unwrap();
+        let service = crate::services::peer(&prefix, 2);
+        let sub = t
+            .sliced_subscriber::<PeerHeader, PeerEntry>(&service, Qos::peer(1))
+            .unwrap();
+        let (first, second) = (
+            t.sliced_publisher(&service, Qos::peer(1), 1).unwrap(),
+            t.sliced_publisher(&service, Qos::peer(1), 1).unwrap(),
+        );
+        let send = |p: &PeerPub, tick: u64| {
+            let mut m = PeerMessage::empty(2);
+            m.header.tick = tick;
+            p.send_peer(&m.view()).unwrap();
+        };
+        for tick in [4, 5, 6] {
+            send(&first, tick);
+        }
+        send(&second, 9);
+        let mut seen = Vec::new();
+        let took = sub
+            .take_peers_until(|m| {
+                seen.push(m.header.tick);
+                m.header.tick >= 5
+            })
+            .unwrap();
+        assert_eq!((took, seen.as_slice()), (2, &[4, 5][..]));
+        // the next look starts where this one stopped; a drain reaches the other
+        // publisher, whose sample a look stopping at each sample would never reach
+        seen.clear();
+        sub.take_peers_until(|m| {
+            seen.push(m.header.tick);
+            true
+        })
+        .unwrap();
+        assert_eq!(seen, [6]);
+        seen.clear();
+        assert_eq!(sub.drain_peers(|m| seen.push(m.header.tick)).unwrap(), 1);
+        assert_eq!(seen, [9]);
+        assert_eq!(sub.take_peers_until(|_| true).unwrap(), 0);
+        drop((sub, first, second));
+        leave(t, &prefix, None);
+        remove_run_files(&prefix);
+    }
 
     #[test]
     fn only_a_runs_segments_without_a_size_are_removed() {
