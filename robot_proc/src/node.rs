@@ -140,8 +140,9 @@ struct Node<'a> {
 }
 
 /// Lockstep: every this many ticks, and at the last, a robot reads each neighbour's
-/// samples to the end, whatever it found first (see [`Node::step`]).
-const FULL_LOOK_EVERY: u64 = 16;
+/// samples to the end, whatever it found first (see [`Node::step`]): often enough that
+/// a second publisher's samples are read before its buffer overwrites them.
+const FULL_LOOK_EVERY: u64 = (transport::PEER_BUFFER / 4) as u64;
 
 impl Node<'_> {
     /// Tells the plant that this process's ports exist.

@@ -75,7 +75,7 @@ struct Filter {
 impl Filter {
     fn push(&mut self, sample: OffsetSample) {
         // a sample whose stamps overflow to a non-finite offset or round trip says
-        // nothing about the clocks (and would never leave the filter's choice)
+        // nothing about the clocks (and a NaN would break the candidates' order)
         if !(sample.offset_s.is_finite() && sample.round_trip_s.is_finite()) {
             return;
         }

@@ -34,6 +34,12 @@ pub type Sub<T> = Port<Subscriber<Ipc, T, ()>>;
 pub type SlicePub<H, E> = Port<Publisher<Ipc, [E], H>>;
 /// A subscriber of header `H` and a slice of `E`, named.
 pub type SliceSub<H, E> = Port<Subscriber<Ipc, [E], H>>;
+/// How many peer messages a subscriber holds per publisher ([`Qos::peer`]); past that the
+/// oldest goes. A lockstep robot reads a neighbour's service to the end at least every
+/// `PEER_BUFFER / 4` ticks, so a second publisher on it may send up to four samples a
+/// tick and every one is still read (and, if malformed, refused and counted).
+pub const PEER_BUFFER: usize = 16;
+
 /// Robot j's peer messages, sent: a [`PeerHeader`] and its [`PeerEntry`]s.
 pub type PeerPub = SlicePub<PeerHeader, PeerEntry>;
 /// A neighbour's peer messages, received.
@@ -153,13 +159,14 @@ impl Qos {
         subscribers: 2,
         history: 0,
     };
-    /// Robot → its neighbours; the receiver drains it every tick. Per-publisher buffers,
-    /// so a foreign publisher cannot push the real sender's samples out. Sized to the
-    /// group's largest number of neighbours (every process of a run computes the same
-    /// from the scenario): a publisher visits every subscriber slot on each send.
+    /// Robot → its neighbours; the receiver reads it every tick, to the end at least
+    /// every few ([`PEER_BUFFER`]). Per-publisher buffers, so a foreign publisher cannot
+    /// push the real sender's samples out. Sized to the group's largest number of
+    /// neighbours (every process of a run computes the same from the scenario): a
+    /// publisher visits every subscriber slot on each send.
     pub const fn peer(max_neighbours: usize) -> Qos {
         Qos {
-            buffer: 16,
+            buffer: PEER_BUFFER,
             overflow: true,
             publishers: 4,
             subscribers: max_neighbours + SPARE,
