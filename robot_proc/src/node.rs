@@ -225,15 +225,10 @@ impl Node<'_> {
         let wanted = k.checked_sub(1).filter(|_| !full);
         for sub in &self.ports.neighbours {
             // read in place; refused messages are counted by the robot's inbox
-            match wanted {
-                Some(w) => sub.take_peers_until(|m| {
-                    let tick = m.header.tick;
-                    robot.accept(m, k).is_ok() && tick >= w
-                })?,
-                None => sub.drain_peers(|m| {
-                    let _ = robot.accept(m, k);
-                })?,
-            };
+            sub.take_peers_until(|m| {
+                let tick = m.header.tick;
+                robot.accept(m, k).is_ok() && wanted.is_some_and(|w| tick >= w)
+            })?;
         }
         let out = robot.step(state);
         if let Some(peer) = &out.peer {

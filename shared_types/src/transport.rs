@@ -744,12 +744,29 @@ impl<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> Slice
     /// shared memory (header and entries borrowed: nothing is copied out unless `f`
     /// copies it); returns how many there were.
     pub fn drain_in_place(&self, mut f: impl FnMut(&H, &[E])) -> Result<usize, IpcError> {
+        self.take_in_place_until(|header, entries| {
+            f(header, entries);
+            false
+        })
+    }
+
+    /// Like [`SliceSub::drain_in_place`], but stops after the sample for which `f` says
+    /// it is what the caller waited for; what comes after it stays for the next look.
+    /// (A subscriber reads its publishers in a fixed order, each time from the first: a
+    /// look that stops at every sample of one publisher would never reach the next. `f`
+    /// should stop only at the one sample a look is for.)
+    pub fn take_in_place_until(
+        &self,
+        mut f: impl FnMut(&H, &[E]) -> bool,
+    ) -> Result<usize, IpcError> {
         let mut n = 0;
         loop {
             match self.port.receive() {
                 Ok(Some(sample)) => {
-                    f(sample.user_header(), sample.payload());
                     n += 1;
+                    if f(sample.user_header(), sample.payload()) {
+                        return Ok(n);
+                    }
                 }
                 Ok(None) => return Ok(n),
                 Err(e) => return Err(self.error("receive", e)),
@@ -764,33 +781,12 @@ impl PeerSub {
         self.drain_in_place(|header, entries| f(PeerView { header, entries }))
     }
 
-    /// Takes samples in order, each read in place, until `f` says the one it was handed
-    /// is what the caller waited for (or none is left); returns how many it took. What
-    /// comes after that sample stays for the next look. (A subscriber reads its
-    /// publishers in a fixed order, each time from the first: a look that stops at
-    /// every sample of one publisher would never reach the next. `f` should stop only
-    /// at the one sample a look is for.)
+    /// Like [`SliceSub::take_in_place_until`], each sample as a peer message.
     pub fn take_peers_until(
         &self,
         mut f: impl FnMut(PeerView<'_>) -> bool,
     ) -> Result<usize, IpcError> {
-        let mut n = 0;
-        loop {
-            match self.port.receive() {
-                Ok(Some(sample)) => {
-                    n += 1;
-                    let view = PeerView {
-                        header: sample.user_header(),
-                        entries: sample.payload(),
-                    };
-                    if f(view) {
-                        return Ok(n);
-                    }
-                }
-                Ok(None) => return Ok(n),
-                Err(e) => return Err(self.error("receive", e)),
-            }
-        }
+        self.take_in_place_until(|header, entries| f(PeerView { header, entries }))
     }
 }
 
