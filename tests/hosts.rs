@@ -1217,17 +1217,23 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
         "{answer:?}"
     );
 
+    // no certificate, one of a foreign CA, the viewer's, robot host b's: none is
+    // answered within 5 s (the four ask at once, so the test waits 5 s, not 20)
     let wait = Duration::from_secs(5);
     let nobody = peer_without_certificate(&certs, &g);
-    assert_eq!(answer_within(&nobody, &request, wait), None);
-    assert!(nobody.info().peers_zid().wait().next().is_none());
     let stranger = peer(&tls(&foreign, "a"), at);
-    assert_eq!(answer_within(&stranger, &request, wait), None);
-    assert!(stranger.info().peers_zid().wait().next().is_none());
     let viewer = peer(&tls(&certs, "viewer.lab"), at);
-    assert_eq!(answer_within(&viewer, &request, wait), None);
     let robot_host = peer(&tls(&certs, "b"), at);
-    assert_eq!(answer_within(&robot_host, &request, wait), None);
+    let answers: Vec<_> = std::thread::scope(|s| {
+        let asks: Vec<_> = [&nobody, &stranger, &viewer, &robot_host]
+            .into_iter()
+            .map(|p| s.spawn(|| answer_within(p, &request, wait)))
+            .collect();
+        asks.into_iter().map(|a| a.join().expect("ask")).collect()
+    });
+    assert_eq!(answers, [None, None, None, None]);
+    assert!(nobody.info().peers_zid().wait().next().is_none());
+    assert!(stranger.info().peers_zid().wait().next().is_none());
 
     // the same from a foreign implementation, Python's eclipse-zenoh: without a
     // certificate it never connects, with robot host b's it connects and is not
@@ -1235,7 +1241,8 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
     let request_file = dir.join("launch.json");
     std::fs::write(&request_file, &request).expect("write the request");
     let endpoint = tls(&certs, "a").endpoint(&g);
-    let python = |seconds: u64, cert: Option<&str>| -> String {
+    // started, then awaited: the two that are refused run at once
+    let python = |seconds: u64, cert: Option<&str>| -> Child {
         let mut cmd = Command::new(integration::python_with_zenoh());
         cmd.arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("python/foreign_peer.py"))
             .arg(&endpoint)
@@ -1246,7 +1253,13 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
             cmd.arg(certs.join(format!("{name}.crt")))
                 .arg(certs.join(format!("{name}.key")));
         }
-        let out = cmd.output().expect("run foreign_peer.py");
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("run foreign_peer.py")
+    };
+    let said = |child: Child| -> String {
+        let out = child.wait_with_output().expect("foreign_peer.py");
         let said = String::from_utf8_lossy(&out.stdout).into_owned();
         assert!(
             out.status.success(),
@@ -1255,17 +1268,18 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
         );
         said
     };
-    let said = python(5, None);
+    let (without, as_b) = (python(5, None), python(5, Some("b")));
+    let said_without = said(without);
     assert!(
-        said.contains("peers 0\n") && said.contains("answers 0\n"),
-        "Python, no certificate: {said}"
+        said_without.contains("peers 0\n") && said_without.contains("answers 0\n"),
+        "Python, no certificate: {said_without}"
     );
-    let said = python(5, Some("b"));
+    let said_as_b = said(as_b);
     assert!(
-        said.contains("answers 0\n") && !said.contains("peers 0\n"),
-        "Python, robot host b: {said}"
+        said_as_b.contains("answers 0\n") && !said_as_b.contains("peers 0\n"),
+        "Python, robot host b: {said_as_b}"
     );
-    let said = python(30, Some("a"));
+    let said = said(python(30, Some("a")));
     assert!(
         said.contains("answer err") && said.contains("run name"),
         "Python, host a: {said}"

@@ -7,8 +7,12 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::OnceLock;
 
 /// The folder holding the workspace's binaries of the profile these tests were built
-/// with. The binaries are built once per test run (a no-op when the README's test
-/// command already built them): `cargo test` builds only this package's targets.
+/// with. The binaries are built once per test run: `cargo test` builds only this
+/// package's targets. The build selects what the README's test command selects (every
+/// member's binaries and tests), so its features resolve the same (dev-dependencies
+/// add features to shared crates, zenoh's among them) and it reuses what that command
+/// compiled: after `cargo test --workspace --release` it links three binaries, where
+/// `-p group_proc -p robot_proc -p plant_proc` alone rebuilt zenoh (3.7 min in CI).
 pub fn bin_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
@@ -26,20 +30,10 @@ pub fn bin_dir() -> &'static Path {
             .unwrap_or("debug");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
         let mut cmd = Command::new(cargo);
-        cmd.args([
-            "build",
-            "--quiet",
-            "--bins",
-            "-p",
-            "group_proc",
-            "-p",
-            "robot_proc",
-            "-p",
-            "plant_proc",
-        ])
-        .arg("--target-dir")
-        .arg(&target_dir)
-        .current_dir(env!("CARGO_MANIFEST_DIR"));
+        cmd.args(["build", "--quiet", "--workspace", "--bins", "--tests"])
+            .arg("--target-dir")
+            .arg(&target_dir)
+            .current_dir(env!("CARGO_MANIFEST_DIR"));
         if profile == "release" {
             cmd.arg("--release");
         }
