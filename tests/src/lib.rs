@@ -13,6 +13,10 @@ use std::sync::OnceLock;
 /// add features to shared crates, zenoh's among them) and it reuses what that command
 /// compiled: after `cargo test --workspace --release` it links three binaries, where
 /// `-p group_proc -p robot_proc -p plant_proc` alone rebuilt zenoh (3.7 min in CI).
+/// It also runs without the variables cargo set for this test process (see
+/// [`set_by_cargo_for_a_test`]): build scripts that watch them (ring's watches
+/// `CARGO_PKG_NAME`, `CARGO_MANIFEST_DIR`, `OUT_DIR`) would rerun, and ring's rebuild
+/// takes rustls, zenoh and group_proc with it.
 pub fn bin_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
@@ -34,6 +38,11 @@ pub fn bin_dir() -> &'static Path {
             .arg("--target-dir")
             .arg(&target_dir)
             .current_dir(env!("CARGO_MANIFEST_DIR"));
+        for (name, _) in std::env::vars_os() {
+            if name.to_str().is_some_and(set_by_cargo_for_a_test) {
+                cmd.env_remove(name);
+            }
+        }
         if profile == "release" {
             cmd.arg("--release");
         }
@@ -41,6 +50,23 @@ pub fn bin_dir() -> &'static Path {
         assert!(status.success(), "building the binaries failed");
         profile_dir
     })
+}
+
+/// Whether `name` is one of the variables cargo sets for the crate it runs (its
+/// package's name, version and folders; `CARGO` itself, the cargo to call, stays).
+fn set_by_cargo_for_a_test(name: &str) -> bool {
+    [
+        "CARGO_PKG_",
+        "CARGO_MANIFEST_",
+        "CARGO_BIN_",
+        "CARGO_CRATE_NAME",
+        "CARGO_PRIMARY_PACKAGE",
+        "CARGO_TARGET_TMPDIR",
+        "CARGO_RUSTC_CURRENT_DIR",
+        "OUT_DIR",
+    ]
+    .iter()
+    .any(|p| name.starts_with(p))
 }
 
 /// A `group_proc` command.
