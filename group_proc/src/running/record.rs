@@ -666,7 +666,15 @@ impl TelemetrySink for Recorder {
     }
 
     fn bridge(&mut self, s: &BridgeStatus) -> io::Result<()> {
-        let tick = self.next_tick;
+        // The report says how the hosts are now: it belongs to the run's tick now,
+        // the one after the newest plant record, not to the next row to write. Rows
+        // can lag behind in real time (a recorder that was not scheduled, a row that
+        // waits for a robot's record), and the hosts part when the run is over: at the
+        // row the recorder was on, that read as a host lost before the end (seen once,
+        // under a loaded CI run: host-down at 29.30 s of a 30 s run).
+        let tick = self
+            .newest_plant
+            .map_or(self.next_tick, |k| self.next_tick.max(k + 1));
         self.metrics.hosts(tick, s);
         // real time: a remote robot's command loop is delayed by the cycle through the
         // bridges (plant's host: state out, command back) and up to a tick
@@ -926,6 +934,67 @@ mod tests {
         assert_eq!(r.rows(), 6);
         let done = r.finish().unwrap();
         assert_eq!(done.incomplete_rows, 7);
+    }
+
+    /// paper-lab with robot 3 on host b, and the first bridge's report of b.
+    fn across_hosts(ticks: u64) -> (Scenario, impl Fn(bool) -> BridgeStatus) {
+        let mut s = scenario(ticks);
+        let host = |name: &str, robots: Vec<u32>| shared_types::placement::Host {
+            name: name.into(),
+            bridge: "tcp/127.0.0.1:7447".into(),
+            agent: (name != "a").then(|| "tcp/127.0.0.1:7446".into()),
+            robots,
+        };
+        s.placement = Some(shared_types::placement::Placement {
+            hosts: vec![host("a", vec![1, 2]), host("b", vec![3])],
+            lease_ms: 1000,
+        });
+        let report = |b_up: bool| {
+            let mut r = BridgeStatus {
+                hosts: 2,
+                reserved: 0,
+                entries: Default::default(),
+            };
+            r.entries[0].up = 1;
+            r.entries[1].up = u32::from(b_up);
+            r
+        };
+        (s, report)
+    }
+
+    #[test]
+    fn a_host_report_belongs_to_the_newest_plant_tick_not_to_a_row_that_lags() {
+        let (s, report) = across_hosts(50);
+        let t = tape(&s);
+        let run = |plant_through: u64, b_up_at_end: bool| {
+            let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
+            r.bridge(&report(true)).unwrap();
+            // robot 2's records from tick 20 on come late: rows wait at 20
+            for x in t.robots.iter().filter(|x| x.robot != 2 || x.tick < 20) {
+                r.robot(x).unwrap();
+            }
+            for p in t.plant.iter().filter(|p| p.tick <= plant_through) {
+                r.plant(p).unwrap();
+            }
+            assert_eq!(r.written(), 20);
+            r.bridge(&report(b_up_at_end)).unwrap();
+            for x in t.robots.iter().filter(|x| x.robot == 2 && x.tick >= 20) {
+                r.robot(x).unwrap();
+            }
+            for p in t.plant.iter().filter(|p| p.tick > plant_through) {
+                r.plant(p).unwrap();
+            }
+            r.finish().unwrap().figures
+        };
+        // b went down at the plant's tick 31 while rows were at 20
+        let lost = run(30, false);
+        let downs: Vec<u64> = lost.events.iter().map(|e| e.tick).collect();
+        assert_eq!(downs, [31], "{:?}", lost.events);
+        assert_eq!(lost.hosts[1].downs, 1);
+        // b parted after the plant's last tick: the run's end, not a host lost
+        let parted = run(49, false);
+        assert!(parted.events.is_empty(), "{:?}", parted.events);
+        assert_eq!(parted.hosts[1].downs, 0);
     }
 
     #[test]
