@@ -1253,7 +1253,8 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
             cmd.arg(certs.join(format!("{name}.crt")))
                 .arg(certs.join(format!("{name}.key")));
         }
-        cmd.stdout(Stdio::piped())
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .expect("run foreign_peer.py")

@@ -14,9 +14,11 @@ use std::sync::OnceLock;
 /// compiled: after `cargo test --workspace --release` it links three binaries, where
 /// `-p group_proc -p robot_proc -p plant_proc` alone rebuilt zenoh (3.7 min in CI).
 /// It also runs without the variables cargo set for this test process (see
-/// [`set_by_cargo_for_a_test`]): build scripts that watch them (ring's watches
+/// `set_by_cargo_for_a_test`): build scripts that watch them (ring's watches
 /// `CARGO_PKG_NAME`, `CARGO_MANIFEST_DIR`, `OUT_DIR`) would rerun, and ring's rebuild
-/// takes rustls, zenoh and group_proc with it.
+/// takes rustls, zenoh and group_proc with it. The price falls on other selections:
+/// after `cargo test -p integration` alone, the first test also builds every member's
+/// tests, with the workspace's features (zenoh's stack once more, a few minutes).
 pub fn bin_dir() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {

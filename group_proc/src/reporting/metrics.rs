@@ -579,17 +579,20 @@ impl Metrics {
             .collect()
     }
 
-    /// Across hosts: the bridges' report at row `tick`; a host that went down or came
-    /// back is an event.
+    /// Across hosts: the bridges' report as of the run's tick `tick` (the one after
+    /// the newest plant record); a host that went down or came back is an event.
     pub fn hosts(&mut self, tick: u64, s: &shared_types::messages::BridgeStatus) {
+        // A host counts from when it was first heard until the run's last tick begins:
+        // a host whose robots have sent their last commands is done and parts (its
+        // robots leave at once, its agent then ends its bridge), maybe before the
+        // plant's record of that tick is here.
+        let running = tick + 1 < self.ticks;
         for (k, h) in self.hosts.iter_mut().enumerate() {
             let Some(e) = s.entries.get(k) else { break };
             let up = e.up == 1;
-            // a host counts from when it was first heard, and until the run's last row
-            // (the hosts part when the run is over)
             let heard = &mut self.hosts_heard[k];
             let mut downs = h.downs;
-            if up != h.up_at_end && *heard && tick < self.ticks {
+            if up != h.up_at_end && *heard && running {
                 downs += u32::from(!up);
                 self.events.push(RunEvent {
                     tick,
@@ -606,13 +609,9 @@ impl Metrics {
                 });
             }
             *heard |= up;
-            // after the last row the hosts part: the run's end, not a host lost (a clean
-            // run showed `up_at_end: false` with `downs: 0`)
-            let up_at_end = if tick < self.ticks {
-                up
-            } else {
-                up || h.up_at_end
-            };
+            // from the last tick on the hosts part: the run's end, not a host lost (a
+            // clean run showed `up_at_end: false` with `downs: 0`)
+            let up_at_end = if running { up } else { up || h.up_at_end };
             *h = HostSummary {
                 name: std::mem::take(&mut h.name),
                 robots: std::mem::take(&mut h.robots),

@@ -671,7 +671,8 @@ impl TelemetrySink for Recorder {
         // can lag behind in real time (a recorder that was not scheduled, a row that
         // waits for a robot's record), and the hosts part when the run is over: at the
         // row the recorder was on, that read as a host lost before the end (seen once,
-        // under a loaded CI run: host-down at 29.30 s of a 30 s run).
+        // under a loaded CI run: host-down at 29.30 s of a 30 s run). Host events can
+        // so be ahead of the rows written; the summary sorts its events by tick.
         let tick = self
             .newest_plant
             .map_or(self.next_tick, |k| self.next_tick.max(k + 1));
@@ -986,15 +987,21 @@ mod tests {
             }
             r.finish().unwrap().figures
         };
-        // b went down at the plant's tick 31 while rows were at 20
-        let lost = run(30, false);
-        let downs: Vec<u64> = lost.events.iter().map(|e| e.tick).collect();
-        assert_eq!(downs, [31], "{:?}", lost.events);
-        assert_eq!(lost.hosts[1].downs, 1);
-        // b parted after the plant's last tick: the run's end, not a host lost
-        let parted = run(49, false);
-        assert!(parted.events.is_empty(), "{:?}", parted.events);
-        assert_eq!(parted.hosts[1].downs, 0);
+        // b went down at the plant's tick 31 while rows were at 20; and at 48, the
+        // last tick but one, still a host lost
+        for (through, at) in [(30, 31), (47, 48)] {
+            let lost = run(through, false);
+            let downs: Vec<u64> = lost.events.iter().map(|e| e.tick).collect();
+            assert_eq!(downs, [at], "{:?}", lost.events);
+            assert_eq!(lost.hosts[1].downs, 1);
+        }
+        // b parted once the plant's last tick began (its robot sent its last command
+        // and left), or after the plant's last record: the run's end, not a host lost
+        for through in [48, 49] {
+            let parted = run(through, false);
+            assert!(parted.events.is_empty(), "{through}: {:?}", parted.events);
+            assert_eq!(parted.hosts[1].downs, 0, "{through}");
+        }
     }
 
     #[test]
