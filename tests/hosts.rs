@@ -1259,7 +1259,7 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
             .spawn()
             .expect("run foreign_peer.py")
     };
-    let said = |child: Child| -> String {
+    let said_by = |child: Child| -> String {
         let out = child.wait_with_output().expect("foreign_peer.py");
         let said = String::from_utf8_lossy(&out.stdout).into_owned();
         assert!(
@@ -1270,17 +1270,17 @@ fn an_agent_over_mutual_tls_answers_only_the_run_cas_supervisor() {
         said
     };
     let (without, as_b) = (python(5, None), python(5, Some("b")));
-    let said_without = said(without);
+    let said_without = said_by(without);
     assert!(
         said_without.contains("peers 0\n") && said_without.contains("answers 0\n"),
         "Python, no certificate: {said_without}"
     );
-    let said_as_b = said(as_b);
+    let said_as_b = said_by(as_b);
     assert!(
         said_as_b.contains("answers 0\n") && !said_as_b.contains("peers 0\n"),
         "Python, robot host b: {said_as_b}"
     );
-    let said = said(python(30, Some("a")));
+    let said = said_by(python(30, Some("a")));
     assert!(
         said.contains("answer err") && said.contains("run name"),
         "Python, host a: {said}"

@@ -1543,28 +1543,7 @@ impl RoutePort<Giving> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn lab_across_two_hosts() -> Scenario {
-        let mut s = crate::running::scenarios::load("paper-lab").expect("paper-lab");
-        s.placement = Some(Placement {
-            hosts: vec![
-                shared_types::placement::Host {
-                    name: "a".into(),
-                    bridge: "tcp/127.0.0.1:17447".into(),
-                    agent: None,
-                    robots: vec![1, 2],
-                },
-                shared_types::placement::Host {
-                    name: "b".into(),
-                    bridge: "tcp/127.0.0.1:17448".into(),
-                    agent: Some("tcp/127.0.0.1:17446".into()),
-                    robots: vec![3],
-                },
-            ],
-            lease_ms: 1000,
-        });
-        s
-    }
+    use crate::hosts::lab_across_two_hosts;
 
     #[test]
     fn each_service_crosses_once_each_way() {

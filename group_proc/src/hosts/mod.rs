@@ -19,3 +19,29 @@ pub mod netns;
 pub mod remote;
 pub mod seal;
 pub mod view;
+
+/// Tests: paper-lab with robots 1 and 2 on host a and robot 3 on host b (endpoints on
+/// loopback, never bound).
+#[cfg(test)]
+pub(crate) fn lab_across_two_hosts() -> shared_types::scenario::Scenario {
+    use shared_types::placement::{Host, Placement};
+    let mut s = crate::running::scenarios::load("paper-lab").expect("paper-lab");
+    s.placement = Some(Placement {
+        hosts: vec![
+            Host {
+                name: "a".into(),
+                bridge: "tcp/127.0.0.1:17447".into(),
+                agent: None,
+                robots: vec![1, 2],
+            },
+            Host {
+                name: "b".into(),
+                bridge: "tcp/127.0.0.1:17448".into(),
+                agent: Some("tcp/127.0.0.1:17446".into()),
+                robots: vec![3],
+            },
+        ],
+        lease_ms: 1000,
+    });
+    s
+}

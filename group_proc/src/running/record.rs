@@ -937,35 +937,22 @@ mod tests {
         assert_eq!(done.incomplete_rows, 7);
     }
 
-    /// paper-lab with robot 3 on host b, and the first bridge's report of b.
-    fn across_hosts(ticks: u64) -> (Scenario, impl Fn(bool) -> BridgeStatus) {
-        let mut s = scenario(ticks);
-        let host = |name: &str, robots: Vec<u32>| shared_types::placement::Host {
-            name: name.into(),
-            bridge: "tcp/127.0.0.1:7447".into(),
-            agent: (name != "a").then(|| "tcp/127.0.0.1:7446".into()),
-            robots,
+    /// The first bridge's report of a run with host b: b up or not.
+    fn report(b_up: bool) -> BridgeStatus {
+        let mut r = BridgeStatus {
+            hosts: 2,
+            reserved: 0,
+            entries: Default::default(),
         };
-        s.placement = Some(shared_types::placement::Placement {
-            hosts: vec![host("a", vec![1, 2]), host("b", vec![3])],
-            lease_ms: 1000,
-        });
-        let report = |b_up: bool| {
-            let mut r = BridgeStatus {
-                hosts: 2,
-                reserved: 0,
-                entries: Default::default(),
-            };
-            r.entries[0].up = 1;
-            r.entries[1].up = u32::from(b_up);
-            r
-        };
-        (s, report)
+        r.entries[0].up = 1;
+        r.entries[1].up = u32::from(b_up);
+        r
     }
 
     #[test]
     fn a_host_report_belongs_to_the_newest_plant_tick_not_to_a_row_that_lags() {
-        let (s, report) = across_hosts(50);
+        let mut s = crate::hosts::lab_across_two_hosts();
+        s.duration_s = Some(50.0 * s.dt_s);
         let t = tape(&s);
         let run = |plant_through: u64, b_up_at_end: bool| {
             let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
