@@ -160,16 +160,16 @@ impl TelemetrySink for Laps {
     }
     fn robot(&mut self, t: &RobotTelemetry) -> std::io::Result<()> {
         self.robots += 1;
-        let nominal = self.nominal[t.robot as usize - 1];
+        let nominal = self.nominal[t.head.robot as usize - 1];
         for (k, n) in nominal.iter().enumerate() {
             let (lo, hi) = (PROJECTION.0 * n, PROJECTION.1 * n);
-            if !(lo..=hi).contains(&t.sigma_hat[k]) {
+            if !(lo..=hi).contains(&t.head.sigma_hat[k]) {
                 self.outside.push(format!(
                     "tick {}: robot {} σ̂{} = {}",
-                    t.tick,
-                    t.robot,
+                    t.head.tick,
+                    t.head.robot,
                     k + 1,
-                    t.sigma_hat[k]
+                    t.head.sigma_hat[k]
                 ));
             }
         }

@@ -261,8 +261,8 @@ fn anti_windup_keeps_the_saturated_robots_point_near_its_slot() {
     let worst = cap
         .robots
         .values()
-        .filter(|t| t.robot == 2)
-        .map(|t| (t.x_ref - t.slot[0]).hypot(t.y_ref - t.slot[1]))
+        .filter(|t| t.head.robot == 2)
+        .map(|t| (t.head.x_ref - t.head.slot[0]).hypot(t.head.y_ref - t.head.slot[1]))
         .fold(0.0, f64::max);
     assert!(worst <= 0.1, "p_2 ran {worst} m from its slot");
     let limited = cap
@@ -319,10 +319,10 @@ fn delay_compensation_keeps_the_estimate_on_the_reference() {
         capture(&s)
             .robots
             .values()
-            .filter(|t| t.tau_s >= 1.0)
+            .filter(|t| t.head.tau_s >= 1.0)
             .map(|t| {
-                let xi = Xi::from_array(t.xi);
-                let truth = reference.sample(t.tau_s - s.t_start_s).xi;
+                let xi = Xi::from_array(t.head.xi);
+                let truth = reference.sample(t.head.tau_s - s.t_start_s).xi;
                 (xi.x - truth.x).hypot(xi.y - truth.y)
             })
             .fold(0.0, f64::max)

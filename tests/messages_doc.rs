@@ -43,14 +43,15 @@ fn layouts() -> Vec<Layout> {
         layout!(PeerEntry, "formation::PeerEntry", [
             robot: "u32", reserved: "u32", stamp_s: "f64", value: "f64",
         ]),
-        layout!(RobotTelemetry, "formation::RobotTelemetry", [
+        layout!(TelemetryHeader, "formation::TelemetryHeader", [
             tick: "u64", robot: "u32", flags: "u32", clock_s: "f64", tau_s: "f64",
             lambda_s: "f64", x_ref: "f64", y_ref: "f64", theta_ref: "f64", u_kv: "f64",
             u_kw: "f64", u_v: "f64", u_w: "f64", xi: "[f64; 3]", slot: "[f64; 2]",
-            sigma_hat: "[f64; 4]", rejected_messages: "u64", links_alive: "u64", links: "[LinkStats; 64]",
+            sigma_hat: "[f64; 4]", rejected_messages: "u64", links_alive: "u64",
+            link_entries: "u32", reserved: "u32",
         ]),
         layout!(LinkStats, "formation::LinkStats", [
-            sent: "u32", dropped: "u32", age_max_s: "f64",
+            from: "u32", sent: "u32", dropped: "u32", reserved: "u32", age_max_s: "f64",
         ]),
         layout!(PlantTelemetry, "formation::PlantTelemetry", [
             tick: "u64", t_s: "f64", robots: "u32", stalls: "u32",

@@ -135,7 +135,10 @@ impl Inbox {
                 rng: ChaCha8Rng::seed_from_u64(link_seed(seed, from, me)),
                 queue: VecDeque::new(),
                 newest: None,
-                stats: LinkStats::default(),
+                stats: LinkStats {
+                    from,
+                    ..LinkStats::default()
+                },
             })
             .collect::<Vec<_>>();
         let mut index = [NO_LINK; MAX_ROBOTS];
@@ -306,13 +309,9 @@ impl Inbox {
         }
     }
 
-    /// Counters per link, indexed by sender id − 1.
-    pub fn stats(&self) -> [LinkStats; MAX_ROBOTS] {
-        let mut out = [LinkStats::default(); MAX_ROBOTS];
-        for l in &self.links {
-            out[l.from as usize - 1] = l.stats;
-        }
-        out
+    /// Counters per link, in the order of the links.
+    pub fn stats(&self) -> Vec<LinkStats> {
+        self.links.iter().map(|l| l.stats).collect()
     }
 
     /// Messages refused so far.
@@ -354,7 +353,7 @@ mod tests {
             });
             inbox.accept(msg(2, k).view(), k).unwrap();
         }
-        (got, inbox.stats()[1])
+        (got, inbox.stats()[0])
     }
 
     #[test]

@@ -15,14 +15,13 @@ pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::lockstep::Words;
 use shared_types::messages::{
-    ControlKind, ControlMessage, PeerEntry, PeerHeader, PlantState, RecordAck, RobotTelemetry,
-    VelocityCommand,
+    ControlKind, ControlMessage, PeerEntry, PeerHeader, PlantState, RecordAck, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, Transport, WAIT_SLICE,
-    WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, TelemetryPub, Transport,
+    WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::time::{Duration, Instant};
 
@@ -51,7 +50,8 @@ struct Ports {
     peer: PeerPub,
     /// Each neighbour's peer messages.
     neighbours: Vec<PeerSub>,
-    telemetry: Pub<RobotTelemetry>,
+    /// The robot's telemetry, in shared memory sized to the links it hears.
+    telemetry: TelemetryPub,
     control: Sub<ControlMessage>,
     tick: Listen,
     cmd_event: Notify,
@@ -76,6 +76,7 @@ impl Ports {
             .map(|j| t.sliced_subscriber::<PeerHeader, PeerEntry>(&services::peer(prefix, j), qos))
             .collect::<Result<_, _>>()?;
         let telemetry = services::robot_telemetry(prefix, id);
+        let links = scenario.neighbours(id).len();
         Ok(Self {
             state: t.subscriber(&services::state(prefix, id), Qos::STATE)?,
             peer: t.sliced_publisher(
@@ -87,9 +88,9 @@ impl Ports {
             // counts what it missed); lockstep never fills the buffer (the plant's
             // record window)
             telemetry: if realtime {
-                t.publisher_dropping(&telemetry, Qos::TELEMETRY)?
+                t.sliced_publisher_dropping(&telemetry, Qos::TELEMETRY, links)?
             } else {
-                t.publisher(&telemetry, Qos::TELEMETRY)?
+                t.sliced_publisher(&telemetry, Qos::TELEMETRY, links)?
             },
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
@@ -234,7 +235,7 @@ impl Node<'_> {
         if let Some(peer) = &out.peer {
             self.ports.peer.send_peer(&peer.view())?;
         }
-        self.ports.telemetry.send(out.telemetry)?;
+        self.ports.telemetry.send_telemetry(&out.telemetry)?;
         self.ports.cmd.send(VelocityCommand {
             sent_ns: transport::monotonic_ns(),
             ..out.cmd

@@ -17,8 +17,8 @@ use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
     Echo, PeerEntry, PeerHeader, PeerMessage, PeerView, PlantState, RobotTelemetry,
-    VelocityCommand, COMMAND_INVALID, LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING, STARTED,
-    TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
+    TelemetryHeader, VelocityCommand, COMMAND_INVALID, LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING,
+    STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
 use shared_types::scenario::{ControlMode, Scenario};
 use shared_types::MAX_ROBOTS;
@@ -577,7 +577,7 @@ impl Robot {
         d: &Decision,
         cmd: &VelocityCommand,
     ) -> RobotTelemetry {
-        RobotTelemetry {
+        let head = TelemetryHeader {
             links_alive: heard.links_alive,
             tick: k,
             robot: self.id,
@@ -601,8 +601,9 @@ impl Robot {
             slot: [d.slot.x, d.slot.y],
             sigma_hat: d.sigma_hat,
             rejected_messages: self.inbox.rejected(),
-            links: self.inbox.stats(),
-        }
+            ..TelemetryHeader::default()
+        };
+        RobotTelemetry::new(head, self.inbox.stats())
     }
 
     /// Step 8 of model.md §16: p_i, ξ_i (and its history), λ_i.
@@ -674,27 +675,30 @@ impl Robot {
                 sent_ns: 0,
             },
             peer: None,
-            telemetry: RobotTelemetry {
-                tick: state.tick,
-                robot: self.id,
-                flags: if self.started { TELEMETRY_STARTED } else { 0 },
-                clock_s: heard.clock,
-                tau_s: heard.tau,
-                lambda_s: heard.tau - self.t_start,
-                x_ref: state.x,
-                y_ref: state.y,
-                theta_ref: state.theta,
-                u_kv: 0.0,
-                u_kw: 0.0,
-                u_v: 0.0,
-                u_w: 0.0,
-                xi: [state.x, state.y, state.theta],
-                slot: [state.x, state.y],
-                sigma_hat: self.dynamic.sigma_hat,
-                rejected_messages: self.inbox.rejected(),
-                links_alive: heard.links_alive,
-                links: self.inbox.stats(),
-            },
+            telemetry: RobotTelemetry::new(
+                TelemetryHeader {
+                    tick: state.tick,
+                    robot: self.id,
+                    flags: if self.started { TELEMETRY_STARTED } else { 0 },
+                    clock_s: heard.clock,
+                    tau_s: heard.tau,
+                    lambda_s: heard.tau - self.t_start,
+                    x_ref: state.x,
+                    y_ref: state.y,
+                    theta_ref: state.theta,
+                    u_kv: 0.0,
+                    u_kw: 0.0,
+                    u_v: 0.0,
+                    u_w: 0.0,
+                    xi: [state.x, state.y, state.theta],
+                    slot: [state.x, state.y],
+                    sigma_hat: self.dynamic.sigma_hat,
+                    rejected_messages: self.inbox.rejected(),
+                    links_alive: heard.links_alive,
+                    ..TelemetryHeader::default()
+                },
+                self.inbox.stats(),
+            ),
         }
     }
 }
@@ -781,9 +785,12 @@ slot_m = [0.0, 0.5]
         let mut r = Robot::new(&s, 2).unwrap();
         let out = r.step(&state(2, 0, 0.0, 0.5));
         assert!(out.peer.is_some(), "tick 0 has a peer message");
-        assert_eq!(out.telemetry.flags & TELEMETRY_STARTED, TELEMETRY_STARTED);
+        assert_eq!(
+            out.telemetry.head.flags & TELEMETRY_STARTED,
+            TELEMETRY_STARTED
+        );
         // on its slot, at rest, before the reference moves: the slot is where it stands
-        assert_eq!(out.telemetry.slot, [0.0, 0.5]);
+        assert_eq!(out.telemetry.head.slot, [0.0, 0.5]);
     }
 
     #[test]
@@ -801,12 +808,12 @@ slot_m = [0.0, 0.5]
             assert_eq!(out.cmd.tick, k);
             let t = out.telemetry;
             assert_eq!(
-                (t.x_ref, t.y_ref),
+                (t.head.x_ref, t.head.y_ref),
                 (0.3, 0.4),
                 "the reference is where it stands"
             );
-            assert_eq!(t.xi, [0.3, 0.4, 0.0]);
-            assert_eq!(t.links_alive, 0);
+            assert_eq!(t.head.xi, [0.3, 0.4, 0.0]);
+            assert_eq!(t.head.links_alive, 0);
         }
     }
 
@@ -826,19 +833,22 @@ slot_m = [0.0, 0.5]
             REJOINING,
             "it says it is on its way back"
         );
-        assert_eq!(out.telemetry.links_alive, 0b1);
+        assert_eq!(out.telemetry.head.links_alive, 0b1);
         // ξ_2 = ξ_1 + Δt ξ̇_1, Δt = τ_2 − τ_1(send) = one tick
-        let age = out.telemetry.tau_s - from_1.tau_s;
+        let age = out.telemetry.head.tau_s - from_1.tau_s;
         assert_relative_eq!(age, 0.01, epsilon = 1e-12);
         for c in 0..3 {
             assert_relative_eq!(
-                out.telemetry.xi[c],
+                out.telemetry.head.xi[c],
                 from_1.xi[c] + age * from_1.xi_dot[c],
                 epsilon = 1e-12
             );
         }
         // its reference point starts where it stands, not on its slot
-        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.3, 0.4));
+        assert_eq!(
+            (out.telemetry.head.x_ref, out.telemetry.head.y_ref),
+            (0.3, 0.4)
+        );
         assert!(out.cmd.u_v.is_finite() && out.cmd.u_w.is_finite());
     }
 
@@ -850,11 +860,11 @@ slot_m = [0.0, 0.5]
             let out = r.step(&state(2, 100, 0.1, 0.5));
             assert!(out.peer.is_some(), "{control}");
             // L2 tracks the robot's own clock-based slot at t = 1 s: (0.1, 0.5)
-            assert_relative_eq!(out.telemetry.x_ref, 0.1, epsilon = 1e-9);
-            assert_relative_eq!(out.telemetry.y_ref, 0.5, epsilon = 1e-9);
+            assert_relative_eq!(out.telemetry.head.x_ref, 0.1, epsilon = 1e-9);
+            assert_relative_eq!(out.telemetry.head.y_ref, 0.5, epsilon = 1e-9);
             assert_eq!(
-                (out.telemetry.x_ref, out.telemetry.y_ref),
-                (out.telemetry.slot[0], out.telemetry.slot[1]),
+                (out.telemetry.head.x_ref, out.telemetry.head.y_ref),
+                (out.telemetry.head.slot[0], out.telemetry.head.slot[1]),
                 "{control}: the target is the slot itself"
             );
         }
@@ -887,7 +897,10 @@ slot_m = [0.0, 0.5]
         let out = r2.step(&state(2, 101, 0.05, 0.5));
         let peer = out.peer.expect("rejoined");
         assert_eq!(peer.header.flags & REJOINING, REJOINING);
-        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.05, 0.5));
+        assert_eq!(
+            (out.telemetry.head.x_ref, out.telemetry.head.y_ref),
+            (0.05, 0.5)
+        );
     }
 
     #[test]
@@ -901,7 +914,7 @@ slot_m = [0.0, 0.5]
         for k in 0..50 {
             let mut st = state(2, k, 0.0002 * k as f64, 0.5);
             st.v = 0.02;
-            learned = r.step(&st).telemetry.sigma_hat;
+            learned = r.step(&st).telemetry.head.sigma_hat;
         }
         assert!(learned[2] > nominal[2], "{learned:?}");
         assert_eq!(learned[0], nominal[0], "Γ1 = 0 by default");
@@ -909,13 +922,13 @@ slot_m = [0.0, 0.5]
         braked.flags = WATCHDOG;
         let out = r.step(&braked);
         assert!(out.peer.is_none(), "it waits to rejoin");
-        let kept = out.telemetry.sigma_hat;
+        let kept = out.telemetry.head.sigma_hat;
         assert!(kept[2] >= learned[2], "{kept:?} against {learned:?}");
         // the braked tick may learn once more, but nothing is reset
         assert_relative_eq!(kept[2], learned[2], max_relative = 0.05);
         // a fresh process starts from the nominal model
         let fresh = Robot::new(&s, 2).unwrap().step(&state(2, 200, 0.01, 0.5));
-        assert_eq!(fresh.telemetry.sigma_hat, nominal);
+        assert_eq!(fresh.telemetry.head.sigma_hat, nominal);
     }
 
     #[test]
@@ -936,11 +949,14 @@ slot_m = [0.0, 0.5]
         let out = r.step(&state(2, 0, 0.02, 0.47));
         let peer = out.peer.unwrap();
         // ξ_2(0) is the reference's start pose, so the slot is (0, 0.5)
-        assert_eq!(out.telemetry.slot, [0.0, 0.5]);
+        assert_eq!(out.telemetry.head.slot, [0.0, 0.5]);
         assert_relative_eq!(peer.header.e[0], 0.02, epsilon = 1e-15);
         assert_relative_eq!(peer.header.e[1], -0.03, epsilon = 1e-15);
         // p_2(0) is the slot, and L2 tracks it
-        assert_eq!((out.telemetry.x_ref, out.telemetry.y_ref), (0.0, 0.5));
+        assert_eq!(
+            (out.telemetry.head.x_ref, out.telemetry.head.y_ref),
+            (0.0, 0.5)
+        );
     }
 
     #[test]

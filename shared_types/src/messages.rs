@@ -341,7 +341,8 @@ impl PeerMessage {
     }
 }
 
-/// Per directed link j → i, as counted by the receiver i.
+/// A directed link j → i as its receiver i counts it: one entry of a robot's
+/// telemetry, one per link the robot hears.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
@@ -350,30 +351,35 @@ impl PeerMessage {
     type_name("formation::LinkStats")
 )]
 pub struct LinkStats {
+    /// The sender j.
+    pub from: u32,
     /// Messages j sent that reached i's hold queue.
     pub sent: u32,
     /// Of those, how many the link model dropped.
     pub dropped: u32,
+    /// Zero.
+    pub reserved: u32,
     /// The largest measured age Δt_ij of a delivered message, s.
     pub age_max_s: f64,
 }
 
-/// `RobotTelemetry::flags`: the robot has started its reference.
+/// `TelemetryHeader::flags`: the robot has started its reference.
 pub const TELEMETRY_STARTED: u32 = 1 << 0;
-/// `RobotTelemetry::flags`: this tick's command was [`COMMAND_INVALID`] (the controller
+/// `TelemetryHeader::flags`: this tick's command was [`COMMAND_INVALID`] (the controller
 /// yielded a non-finite value; the base got a zero command instead).
 pub const TELEMETRY_INVALID_COMMAND: u32 = 1 << 1;
 
-/// What robot i reports to the supervisor every tick (service `telemetry/robot/i`).
-/// Used for metrics and logs only, never for control.
+/// The fixed part of what robot i reports to the supervisor every tick (service
+/// `telemetry/robot/i`, with a [`LinkStats`] per link it hears as the slice). Used for
+/// metrics and logs only, never for control.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
-    type_name("formation::RobotTelemetry")
+    type_name("formation::TelemetryHeader")
 )]
-pub struct RobotTelemetry {
+pub struct TelemetryHeader {
     /// Tick index k.
     pub tick: u64,
     /// Robot id (1-based).
@@ -411,34 +417,55 @@ pub struct RobotTelemetry {
     pub rejected_messages: u64,
     /// Bit j − 1 set: the link j → i is alive (g_ij = 1).
     pub links_alive: u64,
-    /// Per neighbour j (index j − 1): the link j → i as this robot saw it.
-    pub links: [LinkStats; MAX_ROBOTS],
+    /// How many [`LinkStats`] follow (the robot's links, at most [`MAX_ROBOTS`]).
+    pub link_entries: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+/// What robot i reports to the supervisor every tick: the fixed part and its links.
+/// It travels as a header and a slice, sized to the robot's neighbourhood.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RobotTelemetry {
+    /// The fixed part; `link_entries` counts the links.
+    pub head: TelemetryHeader,
+    /// Per link j → i the robot hears: its counters, in the robot's order of its links.
+    pub links: Vec<LinkStats>,
 }
 
 impl RobotTelemetry {
-    /// An all-zero record of robot `robot` (the starting point for filling one in).
+    /// An all-zero record of robot `robot` without links (the starting point for
+    /// filling one in).
     pub fn empty(robot: u32) -> Self {
         Self {
-            tick: 0,
-            robot,
-            flags: 0,
-            clock_s: 0.0,
-            tau_s: 0.0,
-            lambda_s: 0.0,
-            x_ref: 0.0,
-            y_ref: 0.0,
-            theta_ref: 0.0,
-            u_kv: 0.0,
-            u_kw: 0.0,
-            u_v: 0.0,
-            u_w: 0.0,
-            xi: [0.0; 3],
-            slot: [0.0; 2],
-            sigma_hat: [0.0; 4],
-            rejected_messages: 0,
-            links_alive: 0,
-            links: [LinkStats::default(); MAX_ROBOTS],
+            head: TelemetryHeader {
+                robot,
+                ..TelemetryHeader::default()
+            },
+            links: Vec::new(),
         }
+    }
+
+    /// A record of `head` and `links`; the header's count is set to them.
+    pub fn new(mut head: TelemetryHeader, links: Vec<LinkStats>) -> Self {
+        head.link_entries = links.len() as u32;
+        Self { head, links }
+    }
+
+    /// The counters of link `from` → this robot, if it has that link.
+    pub fn link(&self, from: u32) -> Option<&LinkStats> {
+        self.links.iter().find(|l| l.from == from)
+    }
+
+    /// Whether the slice is what the header says: as many entries as it counts (at
+    /// most [`MAX_ROBOTS`]), each about a robot id a group can have, reserved zero.
+    pub fn check_shape(head: &TelemetryHeader, links: &[LinkStats]) -> bool {
+        let robots = 1..=MAX_ROBOTS as u32;
+        links.len() <= MAX_ROBOTS
+            && head.link_entries as usize == links.len()
+            && links
+                .iter()
+                .all(|l| robots.contains(&l.from) && l.reserved == 0)
     }
 }
 

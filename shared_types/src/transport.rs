@@ -9,7 +9,9 @@
 //! is paired with an event service (`services::*_event`): the sender notifies after it
 //! sends, the receiver blocks on its listener with a timeout.
 
-use crate::messages::{PeerEntry, PeerHeader, PeerView};
+use crate::messages::{
+    LinkStats, PeerEntry, PeerHeader, PeerView, RobotTelemetry, TelemetryHeader,
+};
 use crate::services::RunPrefix;
 use crate::MAX_ROBOTS;
 use core::fmt::Debug;
@@ -44,6 +46,10 @@ pub const PEER_BUFFER: usize = 16;
 pub type PeerPub = SlicePub<PeerHeader, PeerEntry>;
 /// A neighbour's peer messages, received.
 pub type PeerSub = SliceSub<PeerHeader, PeerEntry>;
+/// Robot i's telemetry, sent: a [`TelemetryHeader`] and a [`LinkStats`] per link.
+pub type TelemetryPub = SlicePub<TelemetryHeader, LinkStats>;
+/// Robot i's telemetry, received.
+pub type TelemetrySub = SliceSub<TelemetryHeader, LinkStats>;
 /// An event notifier, named.
 pub type Notify = Port<Notifier<Ipc>>;
 /// An event listener, named.
@@ -509,21 +515,7 @@ impl Transport {
         wait_when_full: bool,
     ) -> Result<Pub<T>, IpcError> {
         let service = self.pubsub::<T>(name, qos)?;
-        let mut builder = service.publisher_builder().max_loaned_samples(2);
-        if !qos.overflow && !wait_when_full {
-            builder = builder.backpressure_strategy(BackpressureStrategy::DiscardData);
-        } else if !qos.overflow {
-            builder = builder
-                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
-                    if info.elapsed_time < BACKPRESSURE_LIMIT {
-                        BackpressureAction::Retry
-                    } else {
-                        BackpressureAction::DiscardDataAndFail
-                    }
-                });
-        }
-        builder
+        backpressure(service.publisher_builder(), qos, wait_when_full)
             .create()
             .map(|p| Port::new(p, name))
             .map_err(|e| IpcError::Service {
@@ -549,9 +541,10 @@ impl Transport {
             })
     }
 
-    /// A publisher of header `H` and slices of at most `max_len` entries on `name`, on
-    /// a service that overwrites (the peer messages): its shared memory is sized to
-    /// `max_len`, so a sender's memory grows with what it sends, not with [`MAX_ROBOTS`].
+    /// A publisher of header `H` and slices of at most `max_len` entries on `name`: its
+    /// shared memory is sized to `max_len`, so a sender's memory grows with what it
+    /// sends, not with [`MAX_ROBOTS`]. On a service that does not overwrite, a full
+    /// subscriber makes `send` wait as [`Transport::publisher`]'s does.
     pub fn sliced_publisher<
         H: Debug + ZeroCopySend + 'static,
         E: Debug + ZeroCopySend + 'static,
@@ -561,9 +554,35 @@ impl Transport {
         qos: Qos,
         max_len: usize,
     ) -> Result<SlicePub<H, E>, IpcError> {
-        self.sliced::<H, E>(name, qos)?
-            .publisher_builder()
-            .max_loaned_samples(2)
+        self.sliced_publisher_with(name, qos, max_len, true)
+    }
+
+    /// Like [`Transport::sliced_publisher`], but never waits, as
+    /// [`Transport::publisher_dropping`].
+    pub fn sliced_publisher_dropping<
+        H: Debug + ZeroCopySend + 'static,
+        E: Debug + ZeroCopySend + 'static,
+    >(
+        &self,
+        name: &str,
+        qos: Qos,
+        max_len: usize,
+    ) -> Result<SlicePub<H, E>, IpcError> {
+        self.sliced_publisher_with(name, qos, max_len, false)
+    }
+
+    fn sliced_publisher_with<
+        H: Debug + ZeroCopySend + 'static,
+        E: Debug + ZeroCopySend + 'static,
+    >(
+        &self,
+        name: &str,
+        qos: Qos,
+        max_len: usize,
+        wait_when_full: bool,
+    ) -> Result<SlicePub<H, E>, IpcError> {
+        let service = self.sliced::<H, E>(name, qos)?;
+        backpressure(service.publisher_builder(), qos, wait_when_full)
             // iceoryx2 cannot loan an empty slice's worth of memory for none at all
             .initial_max_slice_len(max_len.max(1))
             .create()
@@ -671,6 +690,37 @@ impl Transport {
     }
 }
 
+/// A publisher builder with room for two loans and, on a service that does not
+/// overwrite, what a full subscriber does: `wait_when_full`, the publisher waits
+/// (iceoryx2's adaptive wait: spin briefly, then sleep) for at most
+/// [`BACKPRESSURE_LIMIT`], then fails; otherwise that subscriber misses the sample.
+fn backpressure<'f, P, H>(
+    builder: iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'f, Ipc, P, H>,
+    qos: Qos,
+    wait_when_full: bool,
+) -> iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'f, Ipc, P, H>
+where
+    P: iceoryx2::prelude::IceoryxSend + Debug + ?Sized,
+    H: Debug + ZeroCopySend,
+{
+    let builder = builder.max_loaned_samples(2);
+    if qos.overflow {
+        builder
+    } else if !wait_when_full {
+        builder.backpressure_strategy(BackpressureStrategy::DiscardData)
+    } else {
+        builder
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(|info: &iceoryx2::port::BackpressureInfo| {
+                if info.elapsed_time < BACKPRESSURE_LIMIT {
+                    BackpressureAction::Retry
+                } else {
+                    BackpressureAction::DiscardDataAndFail
+                }
+            })
+    }
+}
+
 impl<T: Debug + ZeroCopySend + Copy + 'static> Pub<T> {
     /// Sends `value`.
     pub fn send(&self, value: T) -> Result<(), IpcError> {
@@ -736,6 +786,13 @@ impl PeerPub {
     /// Sends a peer message.
     pub fn send_peer(&self, msg: &PeerView<'_>) -> Result<(), IpcError> {
         self.send(msg.header, msg.entries)
+    }
+}
+
+impl TelemetryPub {
+    /// Sends a robot's telemetry: its header and its links.
+    pub fn send_telemetry(&self, t: &RobotTelemetry) -> Result<(), IpcError> {
+        self.send(&t.head, &t.links)
     }
 }
 

@@ -7,21 +7,22 @@
 //! counters), the sending bridge's CLOCK_MONOTONIC — and the payload, every field
 //! written little-endian in declaration order (the payload's `#[repr(C)]` layout on a
 //! little-endian machine, without padding, so a payload is as long as its struct; a
-//! peer message is its header's fields, then each of the entries it counts). A
-//! received frame is decoded field by field, never copied in as raw memory, and then
-//! checked: size, magic, version, type against the key, the robot against the key's
-//! (the bridge listens only on keys of the scenario's robots) and the payload's own,
-//! every float finite (but in the telemetry of a robot that reports its controller
-//! diverged), flags and reserved fields in range, a peer message's entries as many
-//! as its header counts; the bridge adds the tick's range and, for a peer message, no
-//! more entries than its sender's publisher takes. A frame that fails any check is dropped and counted by the bridge.
+//! peer message or a robot's telemetry is its header's fields, then each of the entries
+//! it counts). A received frame is decoded field by field, never copied in as raw
+//! memory, and then checked: size, magic, version, type against the key, the robot
+//! against the key's (the bridge listens only on keys of the scenario's robots) and the
+//! payload's own, every float finite (but in the telemetry header of a robot that
+//! reports its controller diverged), flags and reserved fields in range, the entries of
+//! a peer message or telemetry as many as its header counts; the bridge adds the tick's
+//! range and no more entries than the sender's publisher takes. A frame that fails any
+//! check is dropped and counted by the bridge.
 //!
 //! Each payload is described once, as the list of its fields with the rule each must
 //! keep ([`Fields`]); writing, reading and checking all walk that list.
 
 use crate::messages::{
     BenchCmd, BenchState, BridgeHostStatus, ControlMessage, LinkStats, PeerEntry, PeerHeader,
-    PeerMessage, PeerView, PlantState, RobotTelemetry, VelocityCommand,
+    PeerMessage, PeerView, PlantState, RobotTelemetry, TelemetryHeader, VelocityCommand,
 };
 use crate::MAX_ROBOTS;
 
@@ -42,7 +43,8 @@ pub enum Kind {
     Cmd = 2,
     /// A peer message ([`PeerHeader`] and its [`PeerEntry`]s), robot → neighbours.
     Peer = 3,
-    /// [`RobotTelemetry`], robot → supervisor.
+    /// A robot's telemetry ([`TelemetryHeader`] and its [`LinkStats`]), robot →
+    /// supervisor.
     Telemetry = 4,
     /// [`ControlMessage`], supervisor → everyone.
     Control = 5,
@@ -554,15 +556,18 @@ impl Fields for LinkStats {
         Self::default()
     }
     fn fields(&mut self, v: &mut impl Visit) {
+        let robots = Rule::Within(1, MAX_ROBOTS as u64);
+        v.u32("link sender", &mut self.from, robots);
         v.u32("link sent", &mut self.sent, Rule::Any);
         v.u32("link dropped", &mut self.dropped, Rule::Any);
+        v.u32("link reserved", &mut self.reserved, Rule::AtMost(0));
         v.f64("telemetry link age", &mut self.age_max_s, Rule::Finite);
     }
 }
 
-impl Fields for RobotTelemetry {
+impl Fields for TelemetryHeader {
     fn blank() -> Self {
-        Self::empty(0)
+        Self::default()
     }
     fn fields(&mut self, v: &mut impl Visit) {
         v.u64("telemetry tick", &mut self.tick, Rule::Any);
@@ -583,13 +588,13 @@ impl Fields for RobotTelemetry {
         v.f64s("telemetry sigma_hat", &mut self.sigma_hat, Rule::Finite);
         v.u64("telemetry rejected", &mut self.rejected_messages, Rule::Any);
         v.u64("telemetry links alive", &mut self.links_alive, Rule::Any);
-        for l in &mut self.links {
-            l.fields(v);
-        }
+        let robots = Rule::AtMost(MAX_ROBOTS as u64);
+        v.u32("telemetry links", &mut self.link_entries, robots);
+        v.u32("telemetry reserved", &mut self.reserved, Rule::AtMost(0));
     }
 }
 
-impl Payload for RobotTelemetry {
+impl Payload for TelemetryHeader {
     const KIND: Kind = Kind::Telemetry;
     fn robot(&self) -> u32 {
         self.robot
@@ -603,6 +608,30 @@ impl Payload for RobotTelemetry {
         }
         check_fields(self)
     }
+}
+
+impl Sliced for TelemetryHeader {
+    type Entry = LinkStats;
+    fn entries(&self) -> u64 {
+        u64::from(self.link_entries)
+    }
+}
+
+/// A robot's telemetry as a frame from `sender`, stamped `sent_ns`: its header, then
+/// its links.
+pub fn encode_telemetry(
+    head: &TelemetryHeader,
+    links: &[LinkStats],
+    sender: u32,
+    sent_ns: u64,
+) -> Vec<u8> {
+    encode_sliced(head, links, sender, sent_ns)
+}
+
+/// Decodes and checks a frame that should carry the telemetry of robot `robot`.
+pub fn decode_telemetry(bytes: &[u8], robot: u32) -> Result<(Header, RobotTelemetry), Reject> {
+    let (h, head, links) = decode_sliced::<TelemetryHeader>(bytes, robot)?;
+    Ok((h, RobotTelemetry { head, links }))
 }
 
 impl Fields for ControlMessage {
@@ -840,32 +869,84 @@ mod tests {
     }
 
     #[test]
+    fn a_telemetry_frame_is_as_long_as_its_links_and_carries_only_what_it_counts() {
+        let links = [
+            LinkStats {
+                from: 1,
+                sent: 5,
+                dropped: 1,
+                reserved: 0,
+                age_max_s: 0.02,
+            },
+            LinkStats {
+                from: 3,
+                sent: 4,
+                ..LinkStats::default()
+            },
+        ];
+        let head = TelemetryHeader {
+            tick: 7,
+            robot: 2,
+            ..TelemetryHeader::default()
+        };
+        let t = RobotTelemetry::new(head, links.to_vec());
+        let good = encode_telemetry(&t.head, &t.links, 2, 0);
+        let size = std::mem::size_of::<TelemetryHeader>() + 2 * std::mem::size_of::<LinkStats>();
+        assert_eq!(good.len(), HEADER_LEN + size);
+        assert_eq!(decode_telemetry(&good, 2).expect("decodes").1, t);
+        assert!(matches!(decode_telemetry(&good, 3), Err(Reject::Sender(2))));
+        // counted three, carries two
+        let mut more = t.head;
+        more.link_entries = 3;
+        let err = decode_telemetry(&encode_telemetry(&more, &links, 2, 0), 2);
+        assert!(matches!(err, Err(Reject::Size(_))), "{err:?}");
+        // an entry about no robot, or with its reserved field set
+        for bad in [
+            LinkStats {
+                from: 0,
+                ..links[0]
+            },
+            LinkStats {
+                from: 65,
+                ..links[0]
+            },
+            LinkStats {
+                reserved: 1,
+                ..links[0]
+            },
+        ] {
+            let err = decode_telemetry(&encode_telemetry(&t.head, &[links[1], bad], 2, 0), 2);
+            assert!(matches!(err, Err(Reject::Field(_))), "{bad:?}: {err:?}");
+            assert!(!RobotTelemetry::check_shape(&t.head, &[links[1], bad]));
+        }
+        assert!(RobotTelemetry::check_shape(&t.head, &links));
+        assert!(!RobotTelemetry::check_shape(&more, &links));
+    }
+
+    #[test]
     fn only_a_robot_that_reports_its_divergence_may_send_non_finite_telemetry() {
-        let mut t = RobotTelemetry {
+        let mut t = TelemetryHeader {
             tick: 3,
             robot: 2,
-            flags: 0,
             clock_s: 0.03,
             tau_s: 0.03,
             lambda_s: 0.03,
             x_ref: f64::NAN,
-            y_ref: 0.0,
-            theta_ref: 0.0,
-            u_kv: 0.0,
-            u_kw: 0.0,
-            u_v: 0.0,
-            u_w: 0.0,
             xi: [f64::NAN; 3],
-            slot: [0.0; 2],
             sigma_hat: [1.0; 4],
-            rejected_messages: 0,
-            links_alive: 0,
-            links: [LinkStats::default(); crate::MAX_ROBOTS],
+            ..TelemetryHeader::default()
         };
-        assert!(decode::<RobotTelemetry>(&encode(&t, 2, 0), 2).is_err());
+        let links = [LinkStats {
+            from: 1,
+            sent: 3,
+            ..LinkStats::default()
+        }];
+        t.link_entries = 1;
+        assert!(decode_telemetry(&encode_telemetry(&t, &links, 2, 0), 2).is_err());
         t.flags = crate::messages::TELEMETRY_INVALID_COMMAND;
-        let (_, back) = decode::<RobotTelemetry>(&encode(&t, 2, 0), 2).expect("decodes");
-        assert!(back.x_ref.is_nan() && back.flags == t.flags);
+        let (_, back) = decode_telemetry(&encode_telemetry(&t, &links, 2, 0), 2).expect("decodes");
+        assert!(back.head.x_ref.is_nan() && back.head.flags == t.flags);
+        assert_eq!(back.links, links);
         // a command may carry its invalid mark, no other bit
         let mut c = VelocityCommand {
             tick: 3,
@@ -988,8 +1069,8 @@ mod tests {
         assert_eq!(every_float_is_checked(PlantState::default(), 0), 6);
         assert_eq!(every_float_is_checked(VelocityCommand::default(), 0), 2);
         assert_eq!(
-            every_float_is_checked(RobotTelemetry::empty(2), 2),
-            10 + 3 + 2 + 4 + crate::MAX_ROBOTS
+            every_float_is_checked(RobotTelemetry::empty(2).head, 2),
+            10 + 3 + 2 + 4
         );
         assert_eq!(every_float_is_checked(BridgeHostStatus::default(), 0), 4);
     }

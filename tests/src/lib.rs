@@ -272,7 +272,7 @@ impl group_proc::running::record::TelemetrySink for Capture {
         Ok(())
     }
     fn robot(&mut self, t: &shared_types::messages::RobotTelemetry) -> std::io::Result<()> {
-        self.robots.insert((t.tick, t.robot), *t);
+        self.robots.insert((t.head.tick, t.head.robot), t.clone());
         Ok(())
     }
 }

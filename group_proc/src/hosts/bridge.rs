@@ -28,13 +28,14 @@
 use crate::hosts::seal;
 use shared_types::child::RunContext;
 use shared_types::messages::{
-    BridgeHostStatus, BridgeStatus, ControlMessage, PlantState, RobotTelemetry, VelocityCommand,
+    BridgeHostStatus, BridgeStatus, ControlMessage, LinkStats, PeerEntry, PeerHeader, PlantState,
+    TelemetryHeader, VelocityCommand,
 };
 use shared_types::placement::{try_host_prefix, Placement, MAX_HOSTS};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, Transport, ZeroCopySend,
+    self, IpcError, Listen, Notify, Pub, Qos, SlicePub, SliceSub, Sub, Transport, ZeroCopySend,
     WAIT_SLICE, WAIT_TIMEOUT,
 };
 use shared_types::wire;
@@ -364,22 +365,29 @@ fn publisher(
 trait Side {
     /// The port on a service of payload `T`.
     type Port<T: Debug + ZeroCopySend + Copy + 'static>;
-    /// The port on a peer-message service (a header and a slice).
-    type Peer;
+    /// The port on a service of header `H` and a slice of `E` (peer messages,
+    /// telemetry).
+    type Sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    >;
     /// Opens that port on service `name`.
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
         qos: Qos,
     ) -> Result<Self::Port<T>, IpcError>;
-    /// Opens the peer-message port on service `name`, whose messages have at most
-    /// `max_len` entries.
-    fn open_peer(
+    /// Opens the sliced port on service `name`, whose samples have at most `max_len`
+    /// entries.
+    fn open_sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    >(
         t: &Transport,
         name: &str,
         qos: Qos,
         max_len: usize,
-    ) -> Result<Self::Peer, IpcError>;
+    ) -> Result<Self::Sliced<H, E>, IpcError>;
 }
 
 /// iceoryx2 → Zenoh: the bridge subscribes what is published here.
@@ -387,7 +395,10 @@ struct Taking;
 
 impl Side for Taking {
     type Port<T: Debug + ZeroCopySend + Copy + 'static> = Sub<T>;
-    type Peer = PeerSub;
+    type Sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    > = SliceSub<H, E>;
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
@@ -395,7 +406,15 @@ impl Side for Taking {
     ) -> Result<Sub<T>, IpcError> {
         t.subscriber(name, qos)
     }
-    fn open_peer(t: &Transport, name: &str, qos: Qos, _: usize) -> Result<PeerSub, IpcError> {
+    fn open_sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    >(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+        _: usize,
+    ) -> Result<SliceSub<H, E>, IpcError> {
         t.sliced_subscriber(name, qos)
     }
 }
@@ -405,7 +424,10 @@ struct Giving;
 
 impl Side for Giving {
     type Port<T: Debug + ZeroCopySend + Copy + 'static> = Pub<T>;
-    type Peer = PeerPub;
+    type Sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    > = SlicePub<H, E>;
     fn open<T: Debug + ZeroCopySend + Copy + 'static>(
         t: &Transport,
         name: &str,
@@ -413,7 +435,15 @@ impl Side for Giving {
     ) -> Result<Pub<T>, IpcError> {
         t.publisher(name, qos)
     }
-    fn open_peer(t: &Transport, name: &str, qos: Qos, max_len: usize) -> Result<PeerPub, IpcError> {
+    fn open_sliced<
+        H: Debug + ZeroCopySend + Copy + Default + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    >(
+        t: &Transport,
+        name: &str,
+        qos: Qos,
+        max_len: usize,
+    ) -> Result<SlicePub<H, E>, IpcError> {
         t.sliced_publisher(name, qos, max_len)
     }
 }
@@ -423,8 +453,8 @@ impl Side for Giving {
 enum RoutePort<S: Side> {
     State(S::Port<PlantState>),
     Cmd(S::Port<VelocityCommand>),
-    Peer(S::Peer),
-    Telemetry(S::Port<RobotTelemetry>),
+    Peer(S::Sliced<PeerHeader, PeerEntry>),
+    Telemetry(S::Sliced<TelemetryHeader, LinkStats>),
     Control(S::Port<ControlMessage>),
     /// A ready call: an event id, no port.
     Ready,
@@ -444,8 +474,10 @@ impl<S: Side> RoutePort<S> {
         Ok(match route {
             Route::State(_) => RoutePort::State(S::open(t, &name, qos)?),
             Route::Cmd(_) => RoutePort::Cmd(S::open(t, &name, qos)?),
-            Route::Peer(j) => RoutePort::Peer(S::open_peer(t, &name, qos, s.peer_entries(j))?),
-            Route::Telemetry(_) => RoutePort::Telemetry(S::open(t, &name, qos)?),
+            Route::Peer(j) => RoutePort::Peer(S::open_sliced(t, &name, qos, s.peer_entries(j))?),
+            Route::Telemetry(i) => {
+                RoutePort::Telemetry(S::open_sliced(t, &name, qos, s.neighbours(i).len())?)
+            }
             Route::Control => RoutePort::Control(S::open(t, &name, qos)?),
             Route::Ready(_) => RoutePort::Ready,
         })
@@ -774,7 +806,9 @@ impl OutRoute {
             })?,
             // read in place: the frame is the message's own length
             RoutePort::Peer(s) => s.drain_peers(|p| frame(wire::encode_peer(&p, id, now)))?,
-            RoutePort::Telemetry(s) => s.drain(|p| frame(wire::encode(&p, id, now)))?,
+            RoutePort::Telemetry(s) => {
+                s.drain_in_place(|head, links| frame(wire::encode_telemetry(head, links, id, now)))?
+            }
             RoutePort::Control(s) => s.drain(|p| {
                 note_fresh_start(link, &p);
                 frame(wire::encode(&p, 0, now))
@@ -1517,11 +1551,15 @@ impl RoutePort<Giving> {
                 p.send_peer(&m.view())?;
             }
             RoutePort::Telemetry(p) => {
-                let (_, m) = wire::decode::<RobotTelemetry>(bytes, id)?;
-                if !d.fresh(route, last, m.tick)? {
+                let (_, m) = wire::decode_telemetry(bytes, id)?;
+                // more links than robot i hears fit no sample of this host's service
+                if m.links.len() > p.max_len() {
+                    return Err(Delivery::Rejected(wire::Reject::Size(bytes.len())));
+                }
+                if !d.fresh(route, last, m.head.tick)? {
                     return Ok(false);
                 }
-                p.send(m)?;
+                p.send_telemetry(&m)?;
             }
             RoutePort::Control(p) => {
                 let (_, m) = wire::decode::<ControlMessage>(bytes, 0)?;

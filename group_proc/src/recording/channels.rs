@@ -270,9 +270,9 @@ impl Catalogue {
             };
             push(self.robot(i, PerRobot::Pose), ns, &pose(p.x, p.y, p.theta));
             if let Some(r) = &row.robots[i] {
-                let slot = pose(r.slot[0], r.slot[1], r.xi[2]);
+                let slot = pose(r.head.slot[0], r.head.slot[1], r.head.xi[2]);
                 push(self.robot(i, PerRobot::Slot), ns, &slot);
-                let reference = pose(r.x_ref, r.y_ref, r.theta_ref);
+                let reference = pose(r.head.x_ref, r.head.y_ref, r.head.theta_ref);
                 push(self.robot(i, PerRobot::Reference), ns, &reference);
             }
             let state = RobotStateJson {

@@ -468,32 +468,33 @@ pub struct TelemetryJson {
 
 impl TelemetryJson {
     pub(crate) fn of(r: &RobotTelemetry, hears: &[u32]) -> Self {
-        let bit = |j: u32| r.links_alive & (1u64 << (j - 1)) != 0;
+        let bit = |j: u32| r.head.links_alive & (1u64 << (j - 1)) != 0;
         Self {
-            tick: r.tick,
-            flags: r.flags,
-            started: r.flags & TELEMETRY_STARTED != 0,
-            invalid_command: r.flags & TELEMETRY_INVALID_COMMAND != 0,
-            clock_s: r.clock_s,
-            tau_s: r.tau_s,
-            clock_correction_s: r.tau_s - r.clock_s,
-            lambda_s: r.lambda_s,
-            x_ref: r.x_ref,
-            y_ref: r.y_ref,
-            theta_ref: r.theta_ref,
-            u_kv: r.u_kv,
-            u_kw: r.u_kw,
-            u_v: r.u_v,
-            u_w: r.u_w,
-            xi: r.xi,
-            slot: r.slot,
-            sigma_hat: r.sigma_hat,
-            rejected_messages: r.rejected_messages,
-            links_alive: r.links_alive.count_ones(),
+            tick: r.head.tick,
+            flags: r.head.flags,
+            started: r.head.flags & TELEMETRY_STARTED != 0,
+            invalid_command: r.head.flags & TELEMETRY_INVALID_COMMAND != 0,
+            clock_s: r.head.clock_s,
+            tau_s: r.head.tau_s,
+            clock_correction_s: r.head.tau_s - r.head.clock_s,
+            lambda_s: r.head.lambda_s,
+            x_ref: r.head.x_ref,
+            y_ref: r.head.y_ref,
+            theta_ref: r.head.theta_ref,
+            u_kv: r.head.u_kv,
+            u_kw: r.head.u_kw,
+            u_v: r.head.u_v,
+            u_w: r.head.u_w,
+            xi: r.head.xi,
+            slot: r.head.slot,
+            sigma_hat: r.head.sigma_hat,
+            rejected_messages: r.head.rejected_messages,
+            links_alive: r.head.links_alive.count_ones(),
             links: hears
                 .iter()
                 .map(|&j| {
-                    let l = &r.links[j as usize - 1];
+                    // (a link the robot did not report: nothing counted)
+                    let l = r.link(j).copied().unwrap_or_default();
                     LinkJson {
                         from: j,
                         alive: bit(j),

@@ -283,7 +283,7 @@ fn spread(ticks: &[Option<u64>]) -> u64 {
 
 /// The sync error of one tick, max_ij |τ_i − τ_j| over the robots that reported, s.
 pub fn sync_spread(robots: &[Option<RobotTelemetry>]) -> Option<f64> {
-    let taus = robots.iter().flatten().map(|r| r.tau_s);
+    let taus = robots.iter().flatten().map(|r| r.head.tau_s);
     let lo = taus.clone().reduce(f64::min)?;
     let hi = taus.reduce(f64::max)?;
     Some(hi - lo)
@@ -475,7 +475,7 @@ impl Metrics {
                 self.motion_tick[i] = Some(plant.tick);
             }
         }
-        let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.lambda_s).collect();
+        let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.head.lambda_s).collect();
         let lambda_bar = if lambdas.is_empty() {
             t - self.t_start
         } else {
@@ -509,13 +509,13 @@ impl Metrics {
         ));
         for (i, r) in robots.iter().enumerate() {
             let Some(r) = r else { continue };
-            self.rejected_robots[i] = r.rejected_messages;
+            self.rejected_robots[i] = r.head.rejected_messages;
             self.link_events(i, r);
             self.invalid_command_event(i, r);
-            self.clock_error[i] = r.tau_s - t;
-            self.u_kv[i] = self.u_kv[i].max(r.u_kv.abs());
-            if r.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
-                self.start_tick[i] = Some(r.tick);
+            self.clock_error[i] = r.head.tau_s - t;
+            self.u_kv[i] = self.u_kv[i].max(r.head.u_kv.abs());
+            if r.head.flags & TELEMETRY_STARTED != 0 && self.start_tick[i].is_none() {
+                self.start_tick[i] = Some(r.head.tick);
             }
         }
         if let Some(spread) = sync_spread(robots) {
@@ -525,14 +525,14 @@ impl Metrics {
             }
         }
         for r in robots.iter().flatten() {
-            for (k, l) in r.links.iter().enumerate() {
+            for l in &r.links {
                 if l.sent > 0 {
-                    let from = k as u32 + 1;
+                    let from = l.from;
                     self.link_stats.insert(
-                        (from, r.robot),
+                        (from, r.head.robot),
                         LinkSummary {
                             from,
-                            to: r.robot,
+                            to: r.head.robot,
                             sent: l.sent,
                             dropped: l.dropped,
                             age_max_s: l.age_max_s,
@@ -671,9 +671,9 @@ impl Metrics {
     /// `invalid-command` when robot i's controller starts yielding non-finite commands
     /// (once per onset, as `watchdog`: a diverged controller stays diverged).
     fn invalid_command_event(&mut self, i: usize, r: &RobotTelemetry) {
-        let invalid = r.flags & TELEMETRY_INVALID_COMMAND != 0;
+        let invalid = r.head.flags & TELEMETRY_INVALID_COMMAND != 0;
         if invalid && !self.invalid_command[i] {
-            self.event(r.tick, EventKind::InvalidCommand, r.robot, None);
+            self.event(r.head.tick, EventKind::InvalidCommand, r.head.robot, None);
         }
         self.invalid_command[i] = invalid;
     }
@@ -681,21 +681,26 @@ impl Metrics {
     /// Link-down and link-up as robot i sees its incoming links (a link's first coming
     /// up at the start is not an event).
     fn link_events(&mut self, i: usize, r: &RobotTelemetry) {
-        let now = r.links_alive;
+        let now = r.head.links_alive;
         if let Some(prev) = self.links_prev[i] {
             let down = prev & !now;
             let up = now & !prev & self.links_down[i];
             for bit in 0..64u32 {
                 if down & (1 << bit) != 0 {
                     self.event(
-                        r.tick,
+                        r.head.tick,
                         EventKind::LinkDown,
-                        r.robot,
-                        Some((bit + 1, r.robot)),
+                        r.head.robot,
+                        Some((bit + 1, r.head.robot)),
                     );
                 }
                 if up & (1 << bit) != 0 {
-                    self.event(r.tick, EventKind::LinkUp, r.robot, Some((bit + 1, r.robot)));
+                    self.event(
+                        r.head.tick,
+                        EventKind::LinkUp,
+                        r.head.robot,
+                        Some((bit + 1, r.head.robot)),
+                    );
                 }
             }
             self.links_down[i] = (self.links_down[i] | down) & !up;

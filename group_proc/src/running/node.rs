@@ -7,19 +7,21 @@
 
 use crate::running::record::TelemetrySink;
 use shared_types::messages::{
-    BridgeStatus, ControlKind, ControlMessage, PeerEntry, PeerHeader, PlantState, PlantTelemetry,
-    RecordAck, RobotTelemetry, VelocityCommand,
+    BridgeStatus, ControlKind, ControlMessage, LinkStats, PeerEntry, PeerHeader, PlantState,
+    PlantTelemetry, RecordAck, RobotTelemetry, TelemetryHeader, VelocityCommand,
 };
 use shared_types::services::wake::SupervisorWake;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
-use shared_types::transport::{self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport};
+use shared_types::transport::{
+    self, IpcError, Listen, Notify, Pub, Qos, Sub, TelemetrySub, Transport,
+};
 use std::time::Duration;
 
 /// The supervisor's side of a run.
 pub struct SupervisorNode {
     transport: Transport,
     plant: Sub<PlantTelemetry>,
-    robots: Vec<Sub<RobotTelemetry>>,
+    robots: Vec<TelemetrySub>,
     control: Pub<ControlMessage>,
     plant_event: Notify,
     wake: Listen,
@@ -84,7 +86,7 @@ impl HeldServices {
         let t = Transport::join(prefix, node_names::AGENT, false)?;
         let mut held = hold_robot_services(&t, prefix, ids, max_neighbours)?;
         for &id in ids {
-            held.push(t.hold_service::<RobotTelemetry>(
+            held.push(t.hold_sliced_service::<TelemetryHeader, LinkStats>(
                 &services::robot_telemetry(prefix, id),
                 Qos::TELEMETRY,
             )?);
@@ -119,7 +121,9 @@ impl SupervisorNode {
         let held = hold_robot_services(&transport, prefix, ids, max_neighbours)?;
         let robots = ids
             .iter()
-            .map(|&id| transport.subscriber(&services::robot_telemetry(prefix, id), Qos::TELEMETRY))
+            .map(|&id| {
+                transport.sliced_subscriber(&services::robot_telemetry(prefix, id), Qos::TELEMETRY)
+            })
             .collect::<Result<_, _>>()?;
         let bridge = if bridge {
             Some(transport.subscriber(&services::bridge_status(prefix), Qos::STATUS)?)
@@ -155,9 +159,14 @@ impl SupervisorNode {
         let mut io: std::io::Result<()> = Ok(());
         let mut n = 0;
         for sub in &self.robots {
-            n += sub.drain(|t| {
-                if io.is_ok() {
-                    io = sink.robot(&t);
+            n += sub.drain_in_place(|head, links| {
+                // a sample whose slice is not what its header says is not a robot's
+                // (every robot sends its links, counted): someone else's, dropped
+                if io.is_ok() && RobotTelemetry::check_shape(head, links) {
+                    io = sink.robot(&RobotTelemetry {
+                        head: *head,
+                        links: links.to_vec(),
+                    });
                 }
             })?;
         }

@@ -555,7 +555,9 @@ impl Recorder {
                 tr.x[i].push(p.x);
                 tr.y[i].push(p.y);
                 tr.v[i].push(p.v);
-                let sigma_hat = robots[i].map_or([f64::NAN; 4], |r| r.sigma_hat);
+                let sigma_hat = robots[i]
+                    .as_ref()
+                    .map_or([f64::NAN; 4], |r| r.head.sigma_hat);
                 for (series, value) in tr.sigma_hat[i].iter_mut().zip(sigma_hat) {
                     series.push(value);
                 }
@@ -574,7 +576,7 @@ impl Recorder {
             let p = &plant.records[*id as usize - 1];
             line.push_str(&format!(",{},{},{},{},{}", p.x, p.y, p.theta, p.v, p.omega));
             match &robots[i] {
-                Some(r) => line.push_str(&format!(",{},{}", r.x_ref, r.y_ref)),
+                Some(r) => line.push_str(&format!(",{},{}", r.head.x_ref, r.head.y_ref)),
                 None => line.push_str(",,"),
             }
             let alive = p.flags & GONE == 0;
@@ -586,7 +588,7 @@ impl Recorder {
         for r in robots {
             match r {
                 Some(r) => {
-                    for s in r.sigma_hat {
+                    for s in r.head.sigma_hat {
                         line.push_str(&format!(",{s}"));
                     }
                 }
@@ -653,15 +655,16 @@ impl TelemetrySink for Recorder {
     }
 
     fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
-        let Some(i) = self.ids.iter().position(|&id| id == t.robot) else {
+        let Some(i) = self.ids.iter().position(|&id| id == t.head.robot) else {
             return Ok(());
         };
-        self.newest_robot[i] = Some(self.newest_robot[i].map_or(t.tick, |k| k.max(t.tick)));
-        if t.tick < self.next_tick {
+        self.newest_robot[i] =
+            Some(self.newest_robot[i].map_or(t.head.tick, |k| k.max(t.head.tick)));
+        if t.head.tick < self.next_tick {
             // real time: a robot that reported after the plant closed the tick without it
             return Ok(());
         }
-        self.slot(t.tick).robots[i] = Some(*t);
+        self.slot(t.head.tick).robots[i] = Some(t.clone());
         self.write_ready(false)
     }
 
@@ -720,7 +723,7 @@ mod tests {
             Ok(())
         }
         fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
-            self.robots.push(*t);
+            self.robots.push(t.clone());
             Ok(())
         }
     }
@@ -772,7 +775,7 @@ mod tests {
         assert!(done.first_row_at.is_some());
         // one row has no rate
         let mut r = Recorder::new(&s, None).unwrap();
-        for x in t.robots.iter().filter(|x| x.tick == 0) {
+        for x in t.robots.iter().filter(|x| x.head.tick == 0) {
             r.robot(x).unwrap();
         }
         r.plant(&t.plant[0]).unwrap();
@@ -786,7 +789,11 @@ mod tests {
         let t = tape(&s);
         let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
         // robot 2's records from tick 20 on were lost; every other record is in
-        for x in t.robots.iter().filter(|x| x.robot != 2 || x.tick < 20) {
+        for x in t
+            .robots
+            .iter()
+            .filter(|x| x.head.robot != 2 || x.head.tick < 20)
+        {
             r.robot(x).unwrap();
         }
         for p in &t.plant {
@@ -824,7 +831,7 @@ mod tests {
         let t = tape(&s);
         let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
         for tick in 0..400u64 {
-            for x in t.robots.iter().filter(|x| x.tick == tick) {
+            for x in t.robots.iter().filter(|x| x.head.tick == tick) {
                 r.robot(x).unwrap();
             }
             if !(100..130).contains(&tick) {
@@ -848,10 +855,11 @@ mod tests {
         let csv = dir.join("timeseries.csv");
         let mut r = Recorder::new(&s, Some(&csv)).unwrap().closing_late_rows();
         let of = |tick: u64, id: u32| {
-            *t.robots
+            t.robots
                 .iter()
-                .find(|x| x.tick == tick && x.robot == id)
+                .find(|x| x.head.tick == tick && x.head.robot == id)
                 .unwrap()
+                .clone()
         };
         // robot 3's command missed ticks 10..15 (the plant says so), and its records of
         // them come five ticks late, after the plant's
@@ -889,10 +897,11 @@ mod tests {
         let t = tape(&s);
         let mut r = Recorder::new(&s, None).unwrap();
         let of = |tick: u64, id: u32| {
-            *t.robots
+            t.robots
                 .iter()
-                .find(|x| x.tick == tick && x.robot == id)
+                .find(|x| x.head.tick == tick && x.head.robot == id)
                 .unwrap()
+                .clone()
         };
         assert_eq!(r.waiting_for(), None);
         assert!(r.reported_next().is_empty());
@@ -915,7 +924,11 @@ mod tests {
         let t = tape(&s);
         let mut r = Recorder::new(&s, None).unwrap();
         for tick in 0..5u64 {
-            for x in t.robots.iter().filter(|x| x.tick == tick && x.robot != 2) {
+            for x in t
+                .robots
+                .iter()
+                .filter(|x| x.head.tick == tick && x.head.robot != 2)
+            {
                 r.robot(x).unwrap();
             }
             r.plant(&t.plant[tick as usize]).unwrap();
@@ -926,7 +939,11 @@ mod tests {
         assert_eq!(r.rows(), 5);
         // later ticks are waited for again (a fresh process would report them)
         for tick in [5, 6] {
-            for x in t.robots.iter().filter(|x| x.tick == tick && x.robot != 2) {
+            for x in t
+                .robots
+                .iter()
+                .filter(|x| x.head.tick == tick && x.head.robot != 2)
+            {
                 r.robot(x).unwrap();
             }
             r.plant(&t.plant[tick as usize]).unwrap();
@@ -958,7 +975,11 @@ mod tests {
             let mut r = Recorder::new(&s, None).unwrap().closing_late_rows();
             r.bridge(&report(true)).unwrap();
             // robot 2's records from tick 20 on come late: rows wait at 20
-            for x in t.robots.iter().filter(|x| x.robot != 2 || x.tick < 20) {
+            for x in t
+                .robots
+                .iter()
+                .filter(|x| x.head.robot != 2 || x.head.tick < 20)
+            {
                 r.robot(x).unwrap();
             }
             for p in t.plant.iter().filter(|p| p.tick <= plant_through) {
@@ -966,7 +987,11 @@ mod tests {
             }
             assert_eq!(r.written(), 20);
             r.bridge(&report(b_up_at_end)).unwrap();
-            for x in t.robots.iter().filter(|x| x.robot == 2 && x.tick >= 20) {
+            for x in t
+                .robots
+                .iter()
+                .filter(|x| x.head.robot == 2 && x.head.tick >= 20)
+            {
                 r.robot(x).unwrap();
             }
             for p in t.plant.iter().filter(|p| p.tick > plant_through) {
