@@ -146,7 +146,7 @@ struct Laps {
 
 impl TelemetrySink for Laps {
     fn plant(&mut self, t: &PlantTelemetry) -> std::io::Result<()> {
-        let time = t.tick as f64 * self.dt;
+        let time = t.head.tick as f64 * self.dt;
         let lap = (time / self.lap_s) as usize;
         let worst = self
             .metrics
@@ -290,7 +290,7 @@ impl Worst {
 
 impl TelemetrySink for Worst {
     fn plant(&mut self, t: &PlantTelemetry) -> std::io::Result<()> {
-        let time = t.tick as f64 * self.dt;
+        let time = t.head.tick as f64 * self.dt;
         if time >= self.from {
             let e = self.metrics.tracking_errors(time, t);
             self.worst = e.into_iter().fold(self.worst, f64::max);

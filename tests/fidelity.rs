@@ -18,7 +18,7 @@ fn compare(scenario: &str, control: ControlMode, golden: &str) -> (f64, u64) {
         let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
         let tick = v[0] as u64;
         let ours = &cap.plant[&tick];
-        for id in 1..=ours.robots as usize {
+        for id in 1..=ours.head.robots as usize {
             let r = &ours.records[id - 1];
             let dx = r.x - v[col(&format!("x{id}"))];
             let dy = r.y - v[col(&format!("y{id}"))];

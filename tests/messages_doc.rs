@@ -53,11 +53,10 @@ fn layouts() -> Vec<Layout> {
         layout!(LinkStats, "formation::LinkStats", [
             from: "u32", sent: "u32", dropped: "u32", reserved: "u32", age_max_s: "f64",
         ]),
-        layout!(PlantTelemetry, "formation::PlantTelemetry", [
+        layout!(PlantHeader, "formation::PlantHeader", [
             tick: "u64", t_s: "f64", robots: "u32", stalls: "u32",
             rejected_commands: "u64", deadline_misses: "u64", cycle_p50_us: "f64",
             cycle_p99_us: "f64", cycle_max_us: "f64", published_ns: "u64",
-            records: "[PlantRobotRecord; 64]",
         ]),
         layout!(PlantRobotRecord, "formation::PlantRobotRecord", [
             flags: "u32", incarnation: "u32", x: "f64", y: "f64", theta: "f64", v: "f64",

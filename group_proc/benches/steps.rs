@@ -46,7 +46,7 @@ fn plant_step(c: &mut Criterion) {
                 let _ = plant.command(&cmd);
             }
             plant.advance();
-            black_box(plant.telemetry().tick)
+            black_box(plant.telemetry().head.tick)
         })
     });
 }

@@ -16,12 +16,13 @@ pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::lockstep::Words;
 use shared_types::messages::{
-    ControlKind, ControlMessage, PlantState, PlantTelemetry, RecordAck, VelocityCommand,
+    ControlKind, ControlMessage, PlantHeader, PlantState, RecordAck, VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, Transport, Waiter, WAIT_SLICE, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, PlantRecordPub, Pub, Qos, Sub, Transport, Waiter, WAIT_SLICE,
+    WAIT_TIMEOUT,
 };
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -75,7 +76,8 @@ struct RobotPorts {
 /// The plant's ports.
 struct Ports {
     robots: Vec<RobotPorts>,
-    telemetry: Pub<PlantTelemetry>,
+    /// The plant's records, in shared memory sized to the run's robot ids.
+    telemetry: PlantRecordPub,
     tick: Notify,
     cmd_event: Listen,
     supervisor: Notify,
@@ -102,15 +104,16 @@ impl Ports {
             });
         }
         let telemetry = services::plant_telemetry(prefix);
+        let records = plant.robot_ids().max().map_or(0, |id| id as usize);
         Ok(Self {
             robots,
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             // lockstep waits for room (it never has to: see RECORD_WINDOW); real time
             // never waits
             telemetry: if realtime {
-                t.publisher_dropping(&telemetry, Qos::TELEMETRY)?
+                t.sliced_publisher_dropping(&telemetry, Qos::TELEMETRY, records)?
             } else {
-                t.publisher(&telemetry, Qos::TELEMETRY)?
+                t.sliced_publisher(&telemetry, Qos::TELEMETRY, records)?
             },
             tick: t.notifier(&services::tick_event(prefix))?,
             cmd_event: t.listener(&services::cmd_event(prefix))?,
@@ -189,7 +192,7 @@ impl Latency {
         }
     }
 
-    fn fill(&self, t: &mut PlantTelemetry) {
+    fn fill(&self, t: &mut PlantHeader) {
         [t.cycle_p50_us, t.cycle_p99_us, t.cycle_max_us] = self.percentiles;
     }
 }
@@ -599,19 +602,19 @@ impl<'a> Node<'a> {
     /// does. Returns whether to stop.
     fn record(&mut self, plant: &mut Plant, k: u64, last: bool) -> Result<bool, NodeError> {
         let mut record = plant.telemetry();
-        record.deadline_misses = self.misses;
-        record.stalls = self.clock.stalls;
-        record.published_ns = shared_types::transport::monotonic_ns();
+        record.head.deadline_misses = self.misses;
+        record.head.stalls = self.clock.stalls;
+        record.head.published_ns = shared_types::transport::monotonic_ns();
         // percentiles walk the histogram: refreshed now and then, and on the last tick
         if k.is_multiple_of(128) || last {
             self.latency.refresh();
         }
-        self.latency.fill(&mut record);
+        self.latency.fill(&mut record.head);
         if self.make_room(plant, last || !self.ctx.realtime)? {
             return Ok(true);
         }
         if self.heard.in_flight.len() < RECORD_WINDOW as usize {
-            self.ports.telemetry.send(record)?;
+            self.ports.telemetry.send_record(&record)?;
             self.heard.in_flight.push_back(k);
         }
         Ok(false)

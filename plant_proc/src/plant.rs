@@ -8,11 +8,10 @@
 
 use crate::model::{BaseParams, BaseState};
 use shared_types::messages::{
-    PlantRobotRecord, PlantState, PlantTelemetry, VelocityCommand, GONE, LIMITED_ANGULAR,
-    LIMITED_LINEAR, NO_COMMAND, WATCHDOG,
+    PlantHeader, PlantRobotRecord, PlantState, PlantTelemetry, VelocityCommand, GONE,
+    LIMITED_ANGULAR, LIMITED_LINEAR, NO_COMMAND, WATCHDOG,
 };
 use shared_types::scenario::{Event, Scenario};
-use shared_types::MAX_ROBOTS;
 
 /// A plant that cannot be built from the scenario.
 #[derive(Debug, thiserror::Error)]
@@ -222,7 +221,8 @@ impl Plant {
 
     /// Every robot's state at the current tick, for the supervisor.
     pub fn telemetry(&self) -> PlantTelemetry {
-        let mut records = [PlantRobotRecord::default(); MAX_ROBOTS];
+        let ids = self.bases.iter().map(|b| b.id as usize).max().unwrap_or(0);
+        let mut records = vec![PlantRobotRecord::default(); ids];
         for b in &self.bases {
             let fresh = b.pending.is_some_and(|(t, _, _)| t == self.tick);
             records[b.id as usize - 1] = PlantRobotRecord {
@@ -241,16 +241,18 @@ impl Plant {
             };
         }
         PlantTelemetry {
-            tick: self.tick,
-            t_s: self.t_s(),
-            robots: self.bases.len() as u32,
-            stalls: 0,
-            rejected_commands: self.rejected,
-            deadline_misses: 0,
-            cycle_p50_us: 0.0,
-            cycle_p99_us: 0.0,
-            cycle_max_us: 0.0,
-            published_ns: 0,
+            head: PlantHeader {
+                tick: self.tick,
+                t_s: self.t_s(),
+                robots: self.bases.len() as u32,
+                stalls: 0,
+                rejected_commands: self.rejected,
+                deadline_misses: 0,
+                cycle_p50_us: 0.0,
+                cycle_p99_us: 0.0,
+                cycle_max_us: 0.0,
+                published_ns: 0,
+            },
             records,
         }
     }

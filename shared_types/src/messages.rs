@@ -496,22 +496,21 @@ pub struct PlantRobotRecord {
     pub omega: f64,
 }
 
-/// The plant's record of tick k: every robot's state at t = k·dt, published once the
-/// tick's commands are in, so [`GONE`] says exactly which robots took part in tick k
-/// (service `telemetry/plant`).
+/// The fixed part of the plant's record of tick k (service `telemetry/plant`, with a
+/// [`PlantRobotRecord`] per robot id as the slice).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(
     feature = "ipc",
     derive(ZeroCopySend),
-    type_name("formation::PlantTelemetry")
+    type_name("formation::PlantHeader")
 )]
-pub struct PlantTelemetry {
+pub struct PlantHeader {
     /// Tick index k.
     pub tick: u64,
     /// Simulated time k·dt, s.
     pub t_s: f64,
-    /// Robots in the run; entries past it are unused.
+    /// Robots in the run.
     pub robots: u32,
     /// Real time: how often so far the plant found itself far behind its deadlines (it
     /// was stopped or starved) and re-anchored them rather than run the overdue ticks
@@ -532,8 +531,18 @@ pub struct PlantTelemetry {
     /// ([`crate::transport::monotonic_ns`]); 0 in process. Tells the run's tick rate once
     /// running (the supervisor reads records in bursts); never part of the results.
     pub published_ns: u64,
-    /// Entry i − 1 is robot i.
-    pub records: [PlantRobotRecord; MAX_ROBOTS],
+}
+
+/// The plant's record of tick k: every robot's state at t = k·dt, published once the
+/// tick's commands are in, so [`GONE`] says exactly which robots took part in tick k.
+/// It travels as a header and a slice, as long as the run's largest robot id.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlantTelemetry {
+    /// The fixed part.
+    pub head: PlantHeader,
+    /// Entry i − 1 is robot i, up to the run's largest id (ids a run does not have are
+    /// all zero).
+    pub records: Vec<PlantRobotRecord>,
 }
 
 /// What a [`ControlMessage`] asks for; on the wire its `kind` is the code (1..=4).

@@ -10,7 +10,8 @@
 //! sends, the receiver blocks on its listener with a timeout.
 
 use crate::messages::{
-    LinkStats, PeerEntry, PeerHeader, PeerView, RobotTelemetry, TelemetryHeader,
+    LinkStats, PeerEntry, PeerHeader, PeerView, PlantHeader, PlantRobotRecord, PlantTelemetry,
+    RobotTelemetry, TelemetryHeader,
 };
 use crate::services::RunPrefix;
 use crate::MAX_ROBOTS;
@@ -50,6 +51,11 @@ pub type PeerSub = SliceSub<PeerHeader, PeerEntry>;
 pub type TelemetryPub = SlicePub<TelemetryHeader, LinkStats>;
 /// Robot i's telemetry, received.
 pub type TelemetrySub = SliceSub<TelemetryHeader, LinkStats>;
+/// The plant's record of a tick, sent: a [`PlantHeader`] and a [`PlantRobotRecord`] per
+/// robot id.
+pub type PlantRecordPub = SlicePub<PlantHeader, PlantRobotRecord>;
+/// The plant's record of a tick, received.
+pub type PlantRecordSub = SliceSub<PlantHeader, PlantRobotRecord>;
 /// An event notifier, named.
 pub type Notify = Port<Notifier<Ipc>>;
 /// An event listener, named.
@@ -793,6 +799,13 @@ impl TelemetryPub {
     /// Sends a robot's telemetry: its header and its links.
     pub fn send_telemetry(&self, t: &RobotTelemetry) -> Result<(), IpcError> {
         self.send(&t.head, &t.links)
+    }
+}
+
+impl PlantRecordPub {
+    /// Sends the plant's record of a tick: its header and its robots' records.
+    pub fn send_record(&self, t: &PlantTelemetry) -> Result<(), IpcError> {
+        self.send(&t.head, &t.records)
     }
 }
 

@@ -268,7 +268,7 @@ pub struct Capture {
 
 impl group_proc::running::record::TelemetrySink for Capture {
     fn plant(&mut self, t: &shared_types::messages::PlantTelemetry) -> std::io::Result<()> {
-        self.plant.insert(t.tick, *t);
+        self.plant.insert(t.head.tick, t.clone());
         Ok(())
     }
     fn robot(&mut self, t: &shared_types::messages::RobotTelemetry) -> std::io::Result<()> {

@@ -189,7 +189,7 @@ impl Catalogue {
     /// next to its neighbours and the order the tests and replay rely on is visible.
     pub fn messages(&mut self, row: &Row, out: &mut Vec<Outgoing>) {
         let plant = row.plant;
-        let ns = nanos(plant.tick as f64 * self.dt);
+        let ns = nanos(plant.head.tick as f64 * self.dt);
         let stamp = Time::from_nanos(ns);
         let mut push = |channel: usize, log_time_ns: u64, value: &dyn erased::Json| {
             out.push(Outgoing {
@@ -204,7 +204,7 @@ impl Catalogue {
             self.global(Global::Metrics),
             ns,
             &MetricsJson {
-                tick: plant.tick,
+                tick: plant.head.tick,
                 sync_error_ms: row.sync_spread_s.map(|s| s * 1e3),
                 pairs: self
                     .pairs
@@ -218,7 +218,7 @@ impl Catalogue {
                     .collect(),
             },
         );
-        let t = plant.tick as f64 * self.dt;
+        let t = plant.head.tick as f64 * self.dt;
         let truth = self.reference.sample(t - self.t_start).xi;
         let mut transforms = vec![FrameTransform {
             timestamp: stamp,
@@ -276,7 +276,7 @@ impl Catalogue {
                 push(self.robot(i, PerRobot::Reference), ns, &reference);
             }
             let state = RobotStateJson {
-                tick: plant.tick,
+                tick: plant.head.tick,
                 x: p.x,
                 y: p.y,
                 theta: p.theta,

@@ -310,10 +310,10 @@ pub struct PlantJson {
 impl PlantJson {
     pub(crate) fn of(p: &PlantTelemetry) -> Self {
         Self {
-            tick: p.tick,
-            t_s: p.t_s,
-            robots: p.robots,
-            rejected_commands: p.rejected_commands,
+            tick: p.head.tick,
+            t_s: p.head.t_s,
+            robots: p.head.robots,
+            rejected_commands: p.head.rejected_commands,
         }
     }
 }
@@ -339,12 +339,12 @@ pub struct TimingJson {
 impl TimingJson {
     pub(crate) fn of(p: &PlantTelemetry) -> Self {
         Self {
-            tick: p.tick,
-            stalls: p.stalls,
-            deadline_misses: p.deadline_misses,
-            cycle_p50_us: p.cycle_p50_us,
-            cycle_p99_us: p.cycle_p99_us,
-            cycle_max_us: p.cycle_max_us,
+            tick: p.head.tick,
+            stalls: p.head.stalls,
+            deadline_misses: p.head.deadline_misses,
+            cycle_p50_us: p.head.cycle_p50_us,
+            cycle_p99_us: p.head.cycle_p99_us,
+            cycle_max_us: p.head.cycle_max_us,
         }
     }
 }

@@ -462,7 +462,7 @@ impl Metrics {
         e_r: &[f64],
         e_d: &[f64],
     ) {
-        let t = plant.tick as f64 * self.dt;
+        let t = plant.head.tick as f64 * self.dt;
         self.lifecycle(plant);
         for (i, e) in e_r.iter().enumerate() {
             if self.alive[i] {
@@ -472,7 +472,7 @@ impl Metrics {
         for (i, &id) in self.ids.iter().enumerate() {
             let moving = plant.records[id as usize - 1].v.abs() > MOVING_MPS;
             if moving && self.motion_tick[i].is_none() {
-                self.motion_tick[i] = Some(plant.tick);
+                self.motion_tick[i] = Some(plant.head.tick);
             }
         }
         let lambdas: Vec<f64> = robots.iter().flatten().map(|r| r.head.lambda_s).collect();
@@ -497,14 +497,14 @@ impl Metrics {
                 p.shape_cruise.push(es);
             }
         }
-        self.rejected_plant = plant.rejected_commands;
+        self.rejected_plant = plant.head.rejected_commands;
         self.last_plant = Some((
-            plant.tick,
-            plant.deadline_misses,
+            plant.head.tick,
+            plant.head.deadline_misses,
             CycleLatency {
-                p50: plant.cycle_p50_us,
-                p99: plant.cycle_p99_us,
-                max: plant.cycle_max_us,
+                p50: plant.head.cycle_p50_us,
+                p99: plant.head.cycle_p99_us,
+                max: plant.head.cycle_max_us,
             },
         ));
         for (i, r) in robots.iter().enumerate() {
@@ -635,7 +635,7 @@ impl Metrics {
     /// between two rows (before the first, say) shows only in its incarnation: that is a
     /// death and a restart.
     fn lifecycle(&mut self, plant: &PlantTelemetry) {
-        let tick = plant.tick;
+        let tick = plant.head.tick;
         for i in 0..self.ids.len() {
             let id = self.ids[i];
             let record = &plant.records[id as usize - 1];
@@ -662,10 +662,10 @@ impl Metrics {
             }
             self.watchdog[i] = braking;
         }
-        if plant.stalls > self.plant_stalls {
+        if plant.head.stalls > self.plant_stalls {
             self.event(tick, EventKind::PlantStall, 0, None);
         }
-        self.plant_stalls = plant.stalls;
+        self.plant_stalls = plant.head.stalls;
     }
 
     /// `invalid-command` when robot i's controller starts yielding non-finite commands

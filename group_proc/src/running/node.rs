@@ -13,14 +13,16 @@ use shared_types::messages::{
 use shared_types::services::wake::SupervisorWake;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, Sub, TelemetrySub, Transport,
+    self, IpcError, Listen, Notify, PlantRecordSub, Pub, Qos, Sub, TelemetrySub, Transport,
 };
 use std::time::Duration;
 
 /// The supervisor's side of a run.
 pub struct SupervisorNode {
     transport: Transport,
-    plant: Sub<PlantTelemetry>,
+    plant: PlantRecordSub,
+    /// How many records the plant's carry: the run's largest robot id.
+    plant_records: usize,
     robots: Vec<TelemetrySub>,
     control: Pub<ControlMessage>,
     plant_event: Notify,
@@ -142,7 +144,9 @@ impl SupervisorNode {
             ack: transport.publisher(&services::record_ack(prefix), Qos::ACK)?,
             tick_event: transport.notifier(&services::tick_event(prefix))?,
             _services: held,
-            plant: transport.subscriber(&services::plant_telemetry(prefix), Qos::TELEMETRY)?,
+            plant: transport
+                .sliced_subscriber(&services::plant_telemetry(prefix), Qos::TELEMETRY)?,
+            plant_records: ids.iter().max().map_or(0, |&id| id as usize),
             control: transport.publisher(&services::control(prefix), Qos::CONTROL)?,
             plant_event: transport.notifier(&services::cmd_event(prefix))?,
             wake: transport.listener(&services::supervisor_event(prefix))?,
@@ -170,9 +174,13 @@ impl SupervisorNode {
                 }
             })?;
         }
-        n += self.plant.drain(|t| {
-            if io.is_ok() {
-                io = sink.plant(&t);
+        n += self.plant.drain_in_place(|head, records| {
+            // (the plant's has a record per robot id; one of another length is not)
+            if io.is_ok() && records.len() == self.plant_records {
+                io = sink.plant(&PlantTelemetry {
+                    head: *head,
+                    records: records.to_vec(),
+                });
             }
         })?;
         if let Some(sub) = &self.bridge {

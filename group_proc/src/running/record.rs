@@ -435,7 +435,7 @@ impl Recorder {
         late: bool,
     ) -> bool {
         Self::missing(ids, plant, robots, late)
-            .all(|i| excused[i].is_some_and(|through| plant.tick <= through))
+            .all(|i| excused[i].is_some_and(|through| plant.head.tick <= through))
     }
 
     /// Robot `id`'s process died: the records it did not send (or that went with it,
@@ -520,14 +520,14 @@ impl Recorder {
         plant: &PlantTelemetry,
         robots: &[Option<RobotTelemetry>],
     ) -> io::Result<()> {
-        let t = plant.tick as f64 * self.dt;
+        let t = plant.head.tick as f64 * self.dt;
         let e_r = self.metrics.tracking_errors(t, plant);
         let e_d = self.metrics.distance_errors(plant);
         self.metrics.push(plant, robots, &e_r, &e_d);
         self.written += 1;
         let now = Instant::now();
         self.row_times = Some(self.row_times.map_or((now, now), |(first, _)| (first, now)));
-        let stamp = (plant.tick, plant.published_ns);
+        let stamp = (plant.head.tick, plant.head.published_ns);
         self.plant_stamps = Some(
             self.plant_stamps
                 .map_or((stamp, stamp), |(first, _)| (first, stamp)),
@@ -649,8 +649,11 @@ impl Recorder {
 
 impl TelemetrySink for Recorder {
     fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
-        self.newest_plant = Some(self.newest_plant.map_or(t.tick, |k| k.max(t.tick)));
-        self.slot(t.tick).plant = Some(*t);
+        self.newest_plant = Some(
+            self.newest_plant
+                .map_or(t.head.tick, |k| k.max(t.head.tick)),
+        );
+        self.slot(t.head.tick).plant = Some(t.clone());
         self.write_ready(false)
     }
 
@@ -719,7 +722,7 @@ mod tests {
 
     impl TelemetrySink for Tape {
         fn plant(&mut self, t: &PlantTelemetry) -> io::Result<()> {
-            self.plant.push(*t);
+            self.plant.push(t.clone());
             Ok(())
         }
         fn robot(&mut self, t: &RobotTelemetry) -> io::Result<()> {
@@ -763,10 +766,8 @@ mod tests {
         }
         // the plant stamped its records 1 ms apart; the recorder reads them all at once
         for p in &t.plant {
-            let stamped = PlantTelemetry {
-                published_ns: 5_000_000_000 + p.tick * 1_000_000,
-                ..*p
-            };
+            let mut stamped = p.clone();
+            stamped.head.published_ns = 5_000_000_000 + p.head.tick * 1_000_000;
             r.plant(&stamped).unwrap();
         }
         let done = r.finish().unwrap();
@@ -867,7 +868,7 @@ mod tests {
             for id in [1, 2] {
                 r.robot(&of(tick, id)).unwrap();
             }
-            let mut plant = t.plant[tick as usize];
+            let mut plant = t.plant[tick as usize].clone();
             if (10..15).contains(&tick) {
                 plant.records[2].flags |= NO_COMMAND;
             } else {
@@ -982,7 +983,7 @@ mod tests {
             {
                 r.robot(x).unwrap();
             }
-            for p in t.plant.iter().filter(|p| p.tick <= plant_through) {
+            for p in t.plant.iter().filter(|p| p.head.tick <= plant_through) {
                 r.plant(p).unwrap();
             }
             assert_eq!(r.written(), 20);
@@ -994,7 +995,7 @@ mod tests {
             {
                 r.robot(x).unwrap();
             }
-            for p in t.plant.iter().filter(|p| p.tick > plant_through) {
+            for p in t.plant.iter().filter(|p| p.head.tick > plant_through) {
                 r.plant(p).unwrap();
             }
             r.finish().unwrap().figures
