@@ -72,14 +72,14 @@ impl Governor {
         &self,
         state: &mut GovernorState,
         e: &Vec2,
-        e_hat: &[Vec2],
+        e_hat: impl IntoIterator<Item = Vec2>,
         slot: &Vec2,
         slot_rate: &Vec2,
         limited: bool,
     ) -> Vec2 {
         if !limited {
             state.coupling = e_hat
-                .iter()
+                .into_iter()
                 .fold(Vec2::zeros(), |acc, ej| acc + (e - ej) * self.k_ij);
         }
         let u = slot_rate - (state.p - slot) * self.alpha - state.coupling;
@@ -213,7 +213,7 @@ mod tests {
         let mut slot = Vec2::zeros();
         for _ in 0..20_000 {
             let e = s.p - slot;
-            let u = G.velocity(&mut s, &e, &[lag], &slot, &slot_rate, false);
+            let u = G.velocity(&mut s, &e, [lag], &slot, &slot_rate, false);
             s.p += u * dt;
             slot += slot_rate * dt;
         }
@@ -227,10 +227,10 @@ mod tests {
     fn coupling_is_frozen_while_the_base_limits() {
         let mut s = GovernorState::at(Vec2::zeros());
         let z = Vec2::zeros();
-        let before = G.velocity(&mut s, &Vec2::new(0.1, 0.0), &[z], &z, &z, false);
-        let frozen = G.velocity(&mut s, &Vec2::new(0.25, 0.0), &[z], &z, &z, true);
+        let before = G.velocity(&mut s, &Vec2::new(0.1, 0.0), [z], &z, &z, false);
+        let frozen = G.velocity(&mut s, &Vec2::new(0.25, 0.0), [z], &z, &z, true);
         assert_eq!(before, frozen);
-        let after = G.velocity(&mut s, &Vec2::new(0.25, 0.0), &[z], &z, &z, false);
+        let after = G.velocity(&mut s, &Vec2::new(0.25, 0.0), [z], &z, &z, false);
         assert_relative_eq!(after.x, -0.5);
     }
 
@@ -261,7 +261,7 @@ mod tests {
         let u = G.velocity(
             &mut s,
             &far,
-            &[Vec2::zeros()],
+            [Vec2::zeros()],
             &Vec2::zeros(),
             &Vec2::zeros(),
             false,

@@ -29,12 +29,18 @@ pub struct Estimator {
 
 impl Estimator {
     /// ξ̇_i from the current ξ_i, the reference at τ_i and the live neighbours' ξ̂_j.
-    pub fn rate(&self, xi: &Xi, reference: &RefSample, neighbours: &[Xi]) -> Xi {
+    pub fn rate(
+        &self,
+        xi: &Xi,
+        reference: &RefSample,
+        neighbours: impl IntoIterator<Item = Xi>,
+    ) -> Xi {
         let mut pull = xi.diff(&reference.xi);
+        let mut n = 0.0;
         for xj in neighbours {
-            pull = pull.plus(&xi.diff(xj));
+            pull = pull.plus(&xi.diff(&xj));
+            n += 1.0;
         }
-        let n = neighbours.len() as f64;
         reference.xi_dot.plus(&pull.scale(-self.gamma / (1.0 + n)))
     }
 }
@@ -102,9 +108,9 @@ mod tests {
         let xi = Xi::new(1.0, 0.0, 0.0);
         let r = still(Xi::new(0.0, 0.0, 0.0));
         // alone: −γ (ξ − ξ_d)
-        assert_relative_eq!(e.rate(&xi, &r, &[]).x, -2.0);
+        assert_relative_eq!(e.rate(&xi, &r, []).x, -2.0);
         // with a neighbour that agrees with ξ_i the pull is shared: −γ (1 + 0) / 2
-        assert_relative_eq!(e.rate(&xi, &r, &[xi]).x, -1.0);
+        assert_relative_eq!(e.rate(&xi, &r, [xi]).x, -1.0);
     }
 
     #[test]
@@ -119,7 +125,7 @@ mod tests {
                 xi_dot: Xi::new(0.1, 0.0, 0.0),
                 v: 0.1,
             };
-            let rate = e.rate(&xi, &r, &[]);
+            let rate = e.rate(&xi, &r, []);
             xi = xi.add_wrapped(&rate.scale(dt));
         }
         assert_relative_eq!(xi.x, 0.1 * 20.0, epsilon = 1e-3);
@@ -132,7 +138,7 @@ mod tests {
         let e = Estimator { gamma: 1.0 };
         let xi = Xi::new(0.0, 0.0, 3.1);
         let r = still(Xi::new(0.0, 0.0, -3.1));
-        assert!(e.rate(&xi, &r, &[]).theta > 0.0);
+        assert!(e.rate(&xi, &r, []).theta > 0.0);
     }
 
     #[test]

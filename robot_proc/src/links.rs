@@ -311,7 +311,15 @@ impl Inbox {
 
     /// Counters per link, in the order of the links.
     pub fn stats(&self) -> Vec<LinkStats> {
-        self.links.iter().map(|l| l.stats).collect()
+        let mut all = Vec::with_capacity(self.links.len());
+        self.stats_into(&mut all);
+        all
+    }
+
+    /// [`Inbox::stats`] into `all` (emptied first), in the room it has.
+    pub fn stats_into(&self, all: &mut Vec<LinkStats>) {
+        all.clear();
+        all.extend(self.links.iter().map(|l| l.stats));
     }
 
     /// Messages refused so far.

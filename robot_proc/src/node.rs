@@ -240,6 +240,7 @@ impl Node<'_> {
             sent_ns: transport::monotonic_ns(),
             ..out.cmd
         })?;
+        robot.recycle(out);
         // in lockstep the plant waits for this; in real time it takes what has come at
         // its deadline, so no wake-up is owed (but to a bridge)
         if self.notify_cmd {

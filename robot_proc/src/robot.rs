@@ -16,7 +16,7 @@ use crate::structure::{slot, slot_rate};
 use crate::timesync::{ClockSync, HardwareClock};
 use shared_types::geometry::{Vec2, Xi};
 use shared_types::messages::{
-    Echo, PeerEntry, PeerHeader, PeerMessage, PeerView, PlantState, RobotTelemetry,
+    Echo, LinkStats, PeerEntry, PeerHeader, PeerMessage, PeerView, PlantState, RobotTelemetry,
     TelemetryHeader, VelocityCommand, COMMAND_INVALID, LIMITED_ANGULAR, LIMITED_LINEAR, REJOINING,
     STARTED, TELEMETRY_INVALID_COMMAND, TELEMETRY_STARTED, WATCHDOG,
 };
@@ -131,23 +131,23 @@ impl Laws {
     ) -> Decision {
         let pos = Vec2::new(state.x, state.y);
         let limited = state.flags & LIMITED_LINEAR != 0;
-        let neighbours = self.neighbour_estimates(&run.history, heard);
-        let xi_dot = self.estimator.rate(&run.xi, r, &neighbours);
+        let xi_dot = self
+            .estimator
+            .rate(&run.xi, r, self.neighbour_estimates(&run.history, heard));
         let s = slot(&run.xi, &self.f);
         let s_rate = slot_rate(&run.xi, &xi_dot, &self.f);
         let e = pos - s;
         // a neighbour that is still driving back to its slot is not waited for
-        let e_hat: Vec<Vec2> = heard
+        let e_hat = heard
             .live
             .iter()
             .filter(|d| d.msg.flags & REJOINING == 0)
-            .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]))
-            .collect();
+            .map(|d| Vec2::new(d.msg.e[0], d.msg.e[1]));
         let u = if run.governor.returning {
             self.governor.returning(&mut run.governor, &e, &s, &s_rate)
         } else {
             self.governor
-                .velocity(&mut run.governor, &e, &e_hat, &s, &s_rate, limited)
+                .velocity(&mut run.governor, &e, e_hat, &s, &s_rate, limited)
         };
         let track = run
             .heading
@@ -170,20 +170,20 @@ impl Laws {
 
     /// ξ̂_j of every live neighbour: its newest estimate, compared at the instant it
     /// was sent when delay compensation is on (model.md §6).
-    fn neighbour_estimates(&self, history: &History, heard: &Heard) -> Vec<Xi> {
-        heard
-            .live
-            .iter()
-            .map(|d| {
-                let xj = Xi::from_array(d.msg.xi);
-                if self.compensation {
-                    let age = (heard.tau - d.msg.tau_s).clamp(0.0, self.link_timeout_s);
-                    history.compensate(&xj, age / self.dt)
-                } else {
-                    xj
-                }
-            })
-            .collect()
+    fn neighbour_estimates<'a>(
+        &'a self,
+        history: &'a History,
+        heard: &'a Heard,
+    ) -> impl Iterator<Item = Xi> + 'a {
+        heard.live.iter().map(move |d| {
+            let xj = Xi::from_array(d.msg.xi);
+            if self.compensation {
+                let age = (heard.tau - d.msg.tau_s).clamp(0.0, self.link_timeout_s);
+                history.compensate(&xj, age / self.dt)
+            } else {
+                xj
+            }
+        })
     }
 
     /// L2 alone on the robot's own clock-based slot, no neighbours (`tracking-only`), or
@@ -273,6 +273,19 @@ pub struct Robot {
     last_tick: Option<u64>,
     /// The tick at which the test hook [`POISON_VAR`] makes this robot's estimate NaN.
     poison_at: Option<u64>,
+    /// Last tick's vectors, for this tick's.
+    spare: Spare,
+}
+
+/// The vectors a tick fills, kept from the last (see [`Robot::recycle`]).
+#[derive(Debug, Clone, Default)]
+struct Spare {
+    /// [`Heard::live`].
+    live: Vec<Delivered>,
+    /// [`TickOutput::peer`].
+    peer: Option<PeerMessage>,
+    /// [`TickOutput::telemetry`]'s link statistics.
+    links: Vec<LinkStats>,
 }
 
 /// A test hook: with `FORMATION_TEST_POISON=<robot>@<tick>` in the environment, that
@@ -370,6 +383,7 @@ impl Robot {
             running: None,
             last_tick: None,
             poison_at: poison_tick(id),
+            spare: Spare::default(),
         })
     }
 
@@ -428,6 +442,7 @@ impl Robot {
         // 8. advance the integrators
         self.advance(&mut run, &decision, r.rate);
         self.running = Some(run);
+        self.spare.live = heard.live;
         TickOutput {
             cmd,
             peer: Some(peer),
@@ -463,22 +478,23 @@ impl Robot {
                 f.merge(errors);
             }
         });
-        let heard: Vec<Delivered> = self.inbox.live(clock).copied().collect();
+        // (into last tick's vector: a tick allocates nothing here)
+        let mut heard = std::mem::take(&mut self.spare.live);
+        heard.clear();
+        heard.extend(self.inbox.live(clock).copied());
         let links_alive = heard
             .iter()
             .fold(0u64, |bits, d| bits | 1 << (d.msg.from - 1));
-        let offsets: Vec<(u32, f64)> = heard.iter().map(|d| (d.msg.from, d.msg.offset_s)).collect();
-        self.sync.step(&offsets, self.laws.dt);
-        let live = if self.mode == ControlMode::Full {
-            heard
-        } else {
-            Vec::new()
-        };
+        let offsets = heard.iter().map(|d| (d.msg.from, d.msg.offset_s));
+        self.sync.step(offsets, self.laws.dt);
+        if self.mode != ControlMode::Full {
+            heard.clear();
+        }
         Heard {
             clock,
             tau,
             links_alive,
-            live,
+            live: heard,
         }
     }
 
@@ -558,18 +574,24 @@ impl Robot {
             };
             PeerEntry::echo(j, echo)
         });
+        let mut peer = self
+            .spare
+            .peer
+            .take()
+            .unwrap_or_else(|| PeerMessage::empty(self.id));
         match self.feedback.as_mut() {
             Some(f) => {
                 f.refresh_own(self.id, heard.tau, d.e.norm());
-                PeerMessage::new(header, echoes, f.entries())
+                peer.refill(header, echoes, f.entries());
             }
-            None => PeerMessage::new(header, echoes, []),
+            None => peer.refill(header, echoes, []),
         }
+        peer
     }
 
     /// Telemetry k, for the supervisor's metrics.
     fn telemetry(
-        &self,
+        &mut self,
         k: u64,
         heard: &Heard,
         r: &RefNow,
@@ -603,7 +625,20 @@ impl Robot {
             rejected_messages: self.inbox.rejected(),
             ..TelemetryHeader::default()
         };
-        RobotTelemetry::new(head, self.inbox.stats())
+        let mut links = std::mem::take(&mut self.spare.links);
+        self.inbox.stats_into(&mut links);
+        RobotTelemetry::new(head, links)
+    }
+
+    /// Takes back a tick's output once it is sent, so that the next tick fills the same
+    /// vectors in the room they have (with [`Heard::live`], a robot's tick makes no
+    /// vector of its own once the first is done; an inbox with formation feedback still
+    /// copies each message's error entries).
+    pub fn recycle(&mut self, out: TickOutput) {
+        if out.peer.is_some() {
+            self.spare.peer = out.peer;
+        }
+        self.spare.links = out.telemetry.links;
     }
 
     /// Step 8 of model.md §16: p_i, ξ_i (and its history), λ_i.
@@ -777,6 +812,33 @@ slot_m = [0.0, 0.5]
             peer = r1.step(&state(1, k, 0.1 * k as f64 * 0.01, 0.0)).peer;
         }
         peer.unwrap()
+    }
+
+    #[test]
+    fn a_recycled_output_is_refilled_in_place_and_changes_nothing() {
+        let s = scenario("full");
+        let (mut kept, mut fresh) = (Robot::new(&s, 1).unwrap(), Robot::new(&s, 1).unwrap());
+        // robot 2's message of each tick reaches robot 1 (a link, an echo to send back)
+        let mut r2 = Robot::new(&s, 2).unwrap();
+        for k in 0..50 {
+            let st = state(1, k, 0.001 * k as f64, 0.0);
+            let (mut a, b) = (kept.step(&st), fresh.step(&st));
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "tick {k}");
+            if k > 0 {
+                // the room given back last tick is this tick's (a new vector's would be
+                // its length)
+                let peer = a.peer.as_ref().unwrap();
+                assert!(peer.entries.capacity() >= 100, "tick {k}");
+                assert!(a.telemetry.links.capacity() >= 100, "tick {k}");
+            }
+            a.peer.as_mut().unwrap().entries.reserve(100);
+            a.telemetry.links.reserve(100);
+            kept.recycle(a);
+            if let Some(m) = r2.step(&state(2, k, 0.0, 0.5)).peer {
+                kept.accept(m.view(), k + 1).unwrap();
+                fresh.accept(m.view(), k + 1).unwrap();
+            }
+        }
     }
 
     #[test]

@@ -150,12 +150,12 @@ impl ClockSync {
     }
 
     /// The consensus step for live neighbours given as (j, a_j); takes effect next tick.
-    pub fn step(&mut self, live: &[(u32, f64)], dt: f64) {
+    pub fn step(&mut self, live: impl IntoIterator<Item = (u32, f64)>, dt: f64) {
         if !self.enabled || self.reference {
             return;
         }
         let mut sum = 0.0;
-        for &(j, a_j) in live {
+        for (j, a_j) in live {
             if let Some(theta) = self.offset_to(j) {
                 sum += theta + a_j - self.correction_s;
             }
@@ -277,8 +277,8 @@ mod tests {
         });
         for _ in 0..1000 {
             let (a1, a2) = (one.correction_s(), two.correction_s());
-            one.step(&[(2, a2)], 0.01);
-            two.step(&[(1, a1)], 0.01);
+            one.step([(2, a2)], 0.01);
+            two.step([(1, a1)], 0.01);
         }
         assert_relative_eq!(one.correction_s(), 0.3, epsilon = 1e-6);
         assert_eq!(two.correction_s(), 0.0);
@@ -291,7 +291,7 @@ mod tests {
             offset_s: 0.3,
             round_trip_s: 0.0,
         });
-        s.step(&[(2, 0.0)], 0.01);
+        s.step([(2, 0.0)], 0.01);
         assert_eq!(s.tau(5.0), 5.0);
     }
 }

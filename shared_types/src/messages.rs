@@ -320,16 +320,30 @@ impl PeerMessage {
     /// A message of `header` with these echoes and error entries; the header's counts
     /// are set to them.
     pub fn new(
-        mut header: PeerHeader,
+        header: PeerHeader,
         echoes: impl IntoIterator<Item = PeerEntry>,
         errors: impl IntoIterator<Item = PeerEntry>,
     ) -> Self {
-        let mut entries: Vec<PeerEntry> = echoes.into_iter().collect();
-        let n_echoes = entries.len();
-        entries.extend(errors);
+        let mut m = Self::empty(header.from);
+        m.refill(header, echoes, errors);
+        m
+    }
+
+    /// Makes this the message [`PeerMessage::new`] would make, in the room its entries
+    /// already have (a robot reuses last tick's).
+    pub fn refill(
+        &mut self,
+        mut header: PeerHeader,
+        echoes: impl IntoIterator<Item = PeerEntry>,
+        errors: impl IntoIterator<Item = PeerEntry>,
+    ) {
+        self.entries.clear();
+        self.entries.extend(echoes);
+        let n_echoes = self.entries.len();
+        self.entries.extend(errors);
         header.echoes = n_echoes as u32;
-        header.errors = (entries.len() - n_echoes) as u32;
-        Self { header, entries }
+        header.errors = (self.entries.len() - n_echoes) as u32;
+        self.header = header;
     }
 
     /// The message as it travels.

@@ -188,7 +188,9 @@ pub fn peer(
         last_move = Instant::now();
         state.tick = u64::from(t);
         state.t_s = f64::from(t) * s.dt_s;
-        std::hint::black_box(robot.step(&state));
+        // (the work of a robot's tick, as a robot process does it)
+        let out = robot.step(&state);
+        robot.recycle(std::hint::black_box(out));
         finish(done, n * (t + 1));
     }
 }

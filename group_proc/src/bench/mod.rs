@@ -344,6 +344,7 @@ fn measure_in_process(n: u32, opts: &BenchOptions) -> BenchResult {
             let _ = plant.command(&out.cmd);
             let _ = one_way.record(received.saturating_sub(sent).max(1));
             let _ = cycle.record(now_ns().saturating_sub(sent).max(1));
+            r.recycle(out);
         }
         plant.advance();
     }
@@ -652,5 +653,6 @@ pub fn peer(
                 cmd: out.cmd,
             },
         )?;
+        robot.recycle(out);
     }
 }

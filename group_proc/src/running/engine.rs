@@ -74,10 +74,11 @@ pub fn run(
             let Some(state) = plant.state_of(robot.id()) else {
                 continue;
             };
-            let out = robot.step(&state);
+            let mut out = robot.step(&state);
             let _ = plant.command(&out.cmd);
             sink.robot(&out.telemetry)?;
-            outbox.extend(out.peer);
+            outbox.extend(out.peer.take());
+            robot.recycle(out);
         }
         sink.plant(&plant.telemetry())?;
         plant.advance();
