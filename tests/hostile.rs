@@ -8,7 +8,7 @@ use proptest::prelude::*;
 use shared_types::messages::{PeerEntry, PeerHeader, PeerMessage, VelocityCommand};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, RunPrefix};
-use shared_types::transport::{self, Qos, Transport};
+use shared_types::transport::{self, Qos, Transport, WhenFull};
 use std::process::Stdio;
 use std::time::Duration;
 
@@ -192,7 +192,12 @@ fn injected_malformed_messages_are_counted_and_change_nothing() {
     let t = Transport::join(&prefix, "injector", false).unwrap();
     // paper-circle: a complete graph of three, two neighbours each
     let peer = t
-        .sliced_publisher::<PeerHeader, PeerEntry>(&services::peer(&prefix, 1), Qos::peer(2), 4)
+        .sliced_publisher::<PeerHeader, PeerEntry>(
+            &services::peer(&prefix, 1),
+            Qos::peer(2),
+            4,
+            WhenFull::Wait,
+        )
         .unwrap();
     let cmd = t
         .publisher::<VelocityCommand>(&services::cmd(&prefix, 1), Qos::CMD)

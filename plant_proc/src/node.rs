@@ -21,8 +21,8 @@ use shared_types::messages::{
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, PlantRecordPub, Pub, Qos, Sub, Transport, Waiter, WAIT_SLICE,
-    WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, PlantRecordPub, Pub, Qos, Sub, Transport, Waiter, WhenFull,
+    WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -110,11 +110,16 @@ impl Ports {
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             // lockstep waits for room (it never has to: see RECORD_WINDOW); real time
             // never waits
-            telemetry: if realtime {
-                t.sliced_publisher_dropping(&telemetry, Qos::TELEMETRY, records)?
-            } else {
-                t.sliced_publisher(&telemetry, Qos::TELEMETRY, records)?
-            },
+            telemetry: t.sliced_publisher(
+                &telemetry,
+                Qos::TELEMETRY,
+                records,
+                if realtime {
+                    WhenFull::Drop
+                } else {
+                    WhenFull::Wait
+                },
+            )?,
             tick: t.notifier(&services::tick_event(prefix))?,
             cmd_event: t.listener(&services::cmd_event(prefix))?,
             supervisor: t.notifier(&services::supervisor_event(prefix))?,

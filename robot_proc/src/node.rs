@@ -21,7 +21,7 @@ use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
 use shared_types::transport::{
     self, IpcError, Listen, Notify, PeerPub, PeerSub, Pub, Qos, Sub, TelemetryPub, Transport,
-    WAIT_SLICE, WAIT_TIMEOUT,
+    WhenFull, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use std::time::{Duration, Instant};
 
@@ -83,15 +83,21 @@ impl Ports {
                 &services::peer(prefix, id),
                 qos,
                 scenario.peer_entries(id),
+                WhenFull::Wait,
             )?,
             // real time: a supervisor that lags never holds the robot up (the recorder
             // counts what it missed); lockstep never fills the buffer (the plant's
             // record window)
-            telemetry: if realtime {
-                t.sliced_publisher_dropping(&telemetry, Qos::TELEMETRY, links)?
-            } else {
-                t.sliced_publisher(&telemetry, Qos::TELEMETRY, links)?
-            },
+            telemetry: t.sliced_publisher(
+                &telemetry,
+                Qos::TELEMETRY,
+                links,
+                if realtime {
+                    WhenFull::Drop
+                } else {
+                    WhenFull::Wait
+                },
+            )?,
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
             control: t.subscriber(&services::control(prefix), Qos::CONTROL)?,
             words: transport::open_words(prefix)?,

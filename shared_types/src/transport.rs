@@ -500,7 +500,7 @@ impl Transport {
         name: &str,
         qos: Qos,
     ) -> Result<Pub<T>, IpcError> {
-        self.publisher_with(name, qos, true)
+        self.publisher_with(name, qos, WhenFull::Wait)
     }
 
     /// A publisher that never waits: on a non-overflowing service a sample a full
@@ -511,17 +511,17 @@ impl Transport {
         name: &str,
         qos: Qos,
     ) -> Result<Pub<T>, IpcError> {
-        self.publisher_with(name, qos, false)
+        self.publisher_with(name, qos, WhenFull::Drop)
     }
 
     fn publisher_with<T: Debug + ZeroCopySend + 'static>(
         &self,
         name: &str,
         qos: Qos,
-        wait_when_full: bool,
+        when_full: WhenFull,
     ) -> Result<Pub<T>, IpcError> {
         let service = self.pubsub::<T>(name, qos)?;
-        backpressure(service.publisher_builder(), qos, wait_when_full)
+        backpressure(service.publisher_builder(), qos, when_full)
             .create()
             .map(|p| Port::new(p, name))
             .map_err(|e| IpcError::Service {
@@ -550,7 +550,8 @@ impl Transport {
     /// A publisher of header `H` and slices of at most `max_len` entries on `name`: its
     /// shared memory is sized to `max_len`, so a sender's memory grows with what it
     /// sends, not with [`MAX_ROBOTS`]. On a service that does not overwrite, a full
-    /// subscriber makes `send` wait as [`Transport::publisher`]'s does.
+    /// subscriber makes `send` wait as [`Transport::publisher`]'s does, or miss the
+    /// sample as [`Transport::publisher_dropping`]'s does (`when_full`).
     pub fn sliced_publisher<
         H: Debug + ZeroCopySend + 'static,
         E: Debug + ZeroCopySend + 'static,
@@ -559,36 +560,10 @@ impl Transport {
         name: &str,
         qos: Qos,
         max_len: usize,
-    ) -> Result<SlicePub<H, E>, IpcError> {
-        self.sliced_publisher_with(name, qos, max_len, true)
-    }
-
-    /// Like [`Transport::sliced_publisher`], but never waits, as
-    /// [`Transport::publisher_dropping`].
-    pub fn sliced_publisher_dropping<
-        H: Debug + ZeroCopySend + 'static,
-        E: Debug + ZeroCopySend + 'static,
-    >(
-        &self,
-        name: &str,
-        qos: Qos,
-        max_len: usize,
-    ) -> Result<SlicePub<H, E>, IpcError> {
-        self.sliced_publisher_with(name, qos, max_len, false)
-    }
-
-    fn sliced_publisher_with<
-        H: Debug + ZeroCopySend + 'static,
-        E: Debug + ZeroCopySend + 'static,
-    >(
-        &self,
-        name: &str,
-        qos: Qos,
-        max_len: usize,
-        wait_when_full: bool,
+        when_full: WhenFull,
     ) -> Result<SlicePub<H, E>, IpcError> {
         let service = self.sliced::<H, E>(name, qos)?;
-        backpressure(service.publisher_builder(), qos, wait_when_full)
+        backpressure(service.publisher_builder(), qos, when_full)
             // iceoryx2 cannot loan an empty slice's worth of memory for none at all
             .initial_max_slice_len(max_len.max(1))
             .create()
@@ -696,14 +671,23 @@ impl Transport {
     }
 }
 
+/// What a publisher on a service that does not overwrite does when a subscriber's
+/// buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WhenFull {
+    /// Waits (iceoryx2's adaptive wait: spin briefly, then sleep) for at most
+    /// [`BACKPRESSURE_LIMIT`], then fails.
+    Wait,
+    /// Goes on: that subscriber misses the sample.
+    Drop,
+}
+
 /// A publisher builder with room for two loans and, on a service that does not
-/// overwrite, what a full subscriber does: `wait_when_full`, the publisher waits
-/// (iceoryx2's adaptive wait: spin briefly, then sleep) for at most
-/// [`BACKPRESSURE_LIMIT`], then fails; otherwise that subscriber misses the sample.
+/// overwrite, `when_full`.
 fn backpressure<'f, P, H>(
     builder: iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'f, Ipc, P, H>,
     qos: Qos,
-    wait_when_full: bool,
+    when_full: WhenFull,
 ) -> iceoryx2::service::port_factory::publisher::PortFactoryPublisher<'f, Ipc, P, H>
 where
     P: iceoryx2::prelude::IceoryxSend + Debug + ?Sized,
@@ -712,7 +696,7 @@ where
     let builder = builder.max_loaned_samples(2);
     if qos.overflow {
         builder
-    } else if !wait_when_full {
+    } else if when_full == WhenFull::Drop {
         builder.backpressure_strategy(BackpressureStrategy::DiscardData)
     } else {
         builder
@@ -1315,8 +1299,10 @@ mod tests {
             .sliced_subscriber::<PeerHeader, PeerEntry>(&service, Qos::peer(1))
             .unwrap();
         let (first, second) = (
-            t.sliced_publisher(&service, Qos::peer(1), 1).unwrap(),
-            t.sliced_publisher(&service, Qos::peer(1), 1).unwrap(),
+            t.sliced_publisher(&service, Qos::peer(1), 1, WhenFull::Wait)
+                .unwrap(),
+            t.sliced_publisher(&service, Qos::peer(1), 1, WhenFull::Wait)
+                .unwrap(),
         );
         let send = |p: &PeerPub, tick: u64| {
             let mut m = PeerMessage::empty(2);

@@ -35,8 +35,8 @@ use shared_types::placement::{try_host_prefix, Placement, MAX_HOSTS};
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, keys, RunPrefix};
 use shared_types::transport::{
-    self, IpcError, Listen, Notify, Pub, Qos, SlicePub, SliceSub, Sub, Transport, ZeroCopySend,
-    WAIT_SLICE, WAIT_TIMEOUT,
+    self, IpcError, Listen, Notify, Pub, Qos, SlicePub, SliceSub, Sub, Transport, WhenFull,
+    ZeroCopySend, WAIT_SLICE, WAIT_TIMEOUT,
 };
 use shared_types::wire;
 use std::fmt::Debug;
@@ -444,7 +444,7 @@ impl Side for Giving {
         qos: Qos,
         max_len: usize,
     ) -> Result<SlicePub<H, E>, IpcError> {
-        t.sliced_publisher(name, qos, max_len)
+        t.sliced_publisher(name, qos, max_len, WhenFull::Wait)
     }
 }
 
