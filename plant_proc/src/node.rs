@@ -16,7 +16,8 @@ pub use shared_types::child::Outcome;
 use shared_types::child::RunContext;
 use shared_types::lockstep::Words;
 use shared_types::messages::{
-    ControlKind, ControlMessage, PlantHeader, PlantState, RecordAck, VelocityCommand,
+    ControlKind, ControlMessage, PlantHeader, PlantState, PlantTelemetry, RecordAck,
+    VelocityCommand,
 };
 use shared_types::scenario::Scenario;
 use shared_types::services::{self, event_ids, node_names, RunPrefix};
@@ -104,7 +105,6 @@ impl Ports {
             });
         }
         let telemetry = services::plant_telemetry(prefix);
-        let records = plant.robot_ids().max().map_or(0, |id| id as usize);
         Ok(Self {
             robots,
             ack: t.subscriber(&services::record_ack(prefix), Qos::ACK)?,
@@ -113,7 +113,7 @@ impl Ports {
             telemetry: t.sliced_publisher(
                 &telemetry,
                 Qos::TELEMETRY,
-                records,
+                plant.record_len(),
                 if realtime {
                     WhenFull::Drop
                 } else {
@@ -370,6 +370,8 @@ struct Node<'a> {
     latency: Latency,
     /// Real time: deadlines missed so far.
     misses: u64,
+    /// The record of the tick, refilled every tick.
+    record: PlantTelemetry,
 }
 
 impl<'a> Node<'a> {
@@ -395,6 +397,7 @@ impl<'a> Node<'a> {
             clock: Deadlines::new(Duration::from_secs_f64(scenario.dt_s)),
             latency: Latency::new(),
             misses: 0,
+            record: PlantTelemetry::default(),
         })
     }
 
@@ -606,20 +609,21 @@ impl<'a> Node<'a> {
     /// record always goes (real time waits for room for it); in lockstep every record
     /// does. Returns whether to stop.
     fn record(&mut self, plant: &mut Plant, k: u64, last: bool) -> Result<bool, NodeError> {
-        let mut record = plant.telemetry();
-        record.head.deadline_misses = self.misses;
-        record.head.stalls = self.clock.stalls;
-        record.head.published_ns = shared_types::transport::monotonic_ns();
+        plant.telemetry_into(&mut self.record);
+        let head = &mut self.record.head;
+        head.deadline_misses = self.misses;
+        head.stalls = self.clock.stalls;
+        head.published_ns = shared_types::transport::monotonic_ns();
         // percentiles walk the histogram: refreshed now and then, and on the last tick
         if k.is_multiple_of(128) || last {
             self.latency.refresh();
         }
-        self.latency.fill(&mut record.head);
+        self.latency.fill(head);
         if self.make_room(plant, last || !self.ctx.realtime)? {
             return Ok(true);
         }
         if self.heard.in_flight.len() < RECORD_WINDOW as usize {
-            self.ports.telemetry.send_record(&record)?;
+            self.ports.telemetry.send_record(&self.record)?;
             self.heard.in_flight.push_back(k);
         }
         Ok(false)

@@ -219,10 +219,25 @@ impl Plant {
         })
     }
 
+    /// How many robot records a record of the plant carries: one per robot id up to
+    /// the run's largest.
+    pub fn record_len(&self) -> usize {
+        self.robot_ids().max().map_or(0, |id| id as usize)
+    }
+
     /// Every robot's state at the current tick, for the supervisor.
     pub fn telemetry(&self) -> PlantTelemetry {
-        let ids = self.bases.iter().map(|b| b.id as usize).max().unwrap_or(0);
-        let mut records = vec![PlantRobotRecord::default(); ids];
+        let mut t = PlantTelemetry::default();
+        self.telemetry_into(&mut t);
+        t
+    }
+
+    /// [`Plant::telemetry`] into `t`, in the room its records already have (the plant
+    /// process fills one record every tick).
+    pub fn telemetry_into(&self, t: &mut PlantTelemetry) {
+        let records = &mut t.records;
+        records.clear();
+        records.resize(self.record_len(), PlantRobotRecord::default());
         for b in &self.bases {
             let fresh = b.pending.is_some_and(|(t, _, _)| t == self.tick);
             records[b.id as usize - 1] = PlantRobotRecord {
@@ -240,21 +255,18 @@ impl Plant {
                 omega: b.state.omega,
             };
         }
-        PlantTelemetry {
-            head: PlantHeader {
-                tick: self.tick,
-                t_s: self.t_s(),
-                robots: self.bases.len() as u32,
-                stalls: 0,
-                rejected_commands: self.rejected,
-                deadline_misses: 0,
-                cycle_p50_us: 0.0,
-                cycle_p99_us: 0.0,
-                cycle_max_us: 0.0,
-                published_ns: 0,
-            },
-            records,
-        }
+        t.head = PlantHeader {
+            tick: self.tick,
+            t_s: self.t_s(),
+            robots: self.bases.len() as u32,
+            stalls: 0,
+            rejected_commands: self.rejected,
+            deadline_misses: 0,
+            cycle_p50_us: 0.0,
+            cycle_p99_us: 0.0,
+            cycle_max_us: 0.0,
+            published_ns: 0,
+        };
     }
 
     /// Takes a command that came on robot `service`'s command service: only robot
