@@ -15,7 +15,7 @@ fn a_minimal_bench_runs_and_reports_every_field() {
             "--samples",
             "200",
         ])
-        .args(["--lockstep-s", "0.3", "--realtime-s", "0"])
+        .args(["--lockstep-s", "0.3", "--realtime-s", "0", "--rounds", "2"])
         .output()
         .unwrap();
     assert!(
@@ -53,9 +53,17 @@ fn a_minimal_bench_runs_and_reports_every_field() {
         match r["transport"].as_str().unwrap() {
             "iceoryx2" | "in-process" => {
                 assert!(lockstep.as_f64().unwrap() > 0.0, "{r}");
-                assert!(of_floor.as_f64().unwrap() > 0.0, "{r}");
+                let of_floor = of_floor.as_f64().unwrap();
+                assert!(of_floor > 0.0, "{r}");
+                // the median of the two rounds' fractions lies within their spread
+                let range = &r["lockstep_of_floor_range"];
+                let (lo, hi) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());
+                assert!(lo <= of_floor && of_floor <= hi, "{r}");
             }
-            _ => assert!(lockstep.is_null() && of_floor.is_null(), "{r}"),
+            _ => assert!(
+                lockstep.is_null() && of_floor.is_null() && r["lockstep_of_floor_range"].is_null(),
+                "{r}"
+            ),
         }
     }
     // one floor row for N = 3 (paper-circle's N too), at least 100 barrier ticks
@@ -65,6 +73,17 @@ fn a_minimal_bench_runs_and_reports_every_field() {
     assert!(floor[0]["ticks"].as_u64().unwrap() >= 100);
     assert!(floor[0]["ticks_per_s"].as_f64().unwrap() > 0.0);
     assert!(floor[0]["tick_us"]["p50"].as_f64() <= floor[0]["tick_us"]["max"].as_f64());
+    // a floor run per round, and the row is one of them (the median of two: the lower)
+    let rounds: Vec<f64> = floor[0]["rounds_ticks_per_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r.as_f64().unwrap())
+        .collect();
+    assert_eq!(rounds.len(), 2, "{floor:?}");
+    let lower = rounds.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(floor[0]["ticks_per_s"].as_f64().unwrap(), lower);
     assert!(b["default_wait"].as_array().unwrap().len() == 2);
     assert!(b["default_wait_of_floor"].as_array().unwrap().len() == 2);
+    assert!(b["default_wait_of_floor_range"].as_array().unwrap().len() == 2);
 }

@@ -36,10 +36,26 @@ pub struct FloorResult {
     pub robots: u32,
     /// Ticks run.
     pub ticks: u32,
-    /// Ticks per second.
+    /// Ticks per second (with several rounds: the median round's).
     pub ticks_per_s: f64,
     /// One tick, µs: the plant's wake → the last robot done, seen by the plant.
     pub tick_us: Percentiles,
+    /// Ticks per second of every round, in the order they ran (one per lockstep round:
+    /// each lockstep figure is divided by the floor measured just before it).
+    pub rounds_ticks_per_s: Vec<f64>,
+}
+
+impl FloorResult {
+    /// One row for several rounds of the same N: the median round's figures, and every
+    /// round's ticks/s.
+    pub fn of_rounds(mut rounds: Vec<FloorResult>) -> Option<FloorResult> {
+        let all: Vec<f64> = rounds.iter().map(|r| r.ticks_per_s).collect();
+        rounds.sort_by(|a, b| a.ticks_per_s.total_cmp(&b.ticks_per_s));
+        let mid = rounds.len().checked_sub(1)? / 2;
+        let mut row = rounds.swap_remove(mid);
+        row.rounds_ticks_per_s = all;
+        Some(row)
+    }
 }
 
 /// Removes the mapping's file and reaps the robots, however the measurement ends.
@@ -141,6 +157,7 @@ pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
         ticks,
         ticks_per_s: ticks as f64 / wall.max(1e-9),
         tick_us: Percentiles::of(&tick_ns),
+        rounds_ticks_per_s: Vec::new(),
     })
 }
 

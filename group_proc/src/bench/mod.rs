@@ -55,6 +55,11 @@ pub struct BenchOptions {
     pub waits: Vec<WaitStrategy>,
     /// Spin budget of spin-then-block.
     pub spin: Duration,
+    /// Lockstep rounds per group size: each runs the floor, then every lockstep run of
+    /// that N, so that each figure is divided by a floor measured seconds before it
+    /// (on a busy VM the machine's speed drifts between minutes-apart runs by more than
+    /// the differences measured). Rows report the median over rounds.
+    pub rounds: u32,
 }
 
 impl BenchOptions {
@@ -72,6 +77,7 @@ impl BenchOptions {
                 WaitStrategy::Poll,
             ],
             spin: Duration::from_micros(30),
+            rounds: 3,
         }
     }
 
@@ -83,6 +89,7 @@ impl BenchOptions {
             budget: Duration::from_millis(800),
             lockstep_s: 5.0,
             realtime: (32, 4.0),
+            rounds: 1,
             ..Self::full()
         }
     }
@@ -142,9 +149,12 @@ pub struct BenchResult {
     pub lockstep_whole_run_ticks_per_s: Option<f64>,
     /// The lockstep run's start-up: processes launched to the first row, s.
     pub lockstep_startup_s: Option<f64>,
-    /// `lockstep_ticks_per_s` over the floor row's ticks/s for the same N (null where
-    /// either is missing).
+    /// `lockstep_ticks_per_s` over the floor's ticks/s for the same N: the median over
+    /// the rounds of each round's run over the floor measured just before it (null
+    /// where either is missing).
     pub lockstep_of_floor: Option<f64>,
+    /// The lowest and highest of those per-round fractions.
+    pub lockstep_of_floor_range: Option<[f64; 2]>,
 }
 
 /// The whole benchmark.
@@ -165,25 +175,61 @@ pub struct BenchReport {
     /// paper-circle lockstep ticks/s once running, for block and spin-then-block: what
     /// chose the default `--wait`.
     pub default_wait: Vec<(String, f64)>,
-    /// The same figures over the floor of paper-circle's group size.
+    /// The same figures over the floor of paper-circle's group size (median of the
+    /// rounds' fractions, as for the rows).
     pub default_wait_of_floor: Vec<(String, f64)>,
-}
-
-impl BenchReport {
-    /// The floor's ticks/s for `n` robots, if measured.
-    pub fn floor_of(&self, n: u32) -> Option<f64> {
-        self.floor
-            .iter()
-            .find(|f| f.robots == n)
-            .map(|f| f.ticks_per_s)
-    }
+    /// The lowest and highest of those per-round fractions.
+    pub default_wait_of_floor_range: Vec<(String, [f64; 2])>,
 }
 
 impl BenchResult {
-    fn set_lockstep(&mut self, l: throughput::Lockstep) {
+    fn set_lockstep(&mut self, p: &Paired) {
+        let Some(l) = p.median_run() else { return };
         self.lockstep_ticks_per_s = Some(l.running);
         self.lockstep_whole_run_ticks_per_s = Some(l.whole_run);
         self.lockstep_startup_s = Some(l.startup_s);
+        self.lockstep_of_floor = p.of_floor();
+        self.lockstep_of_floor_range = p.of_floor_range();
+    }
+}
+
+/// The lockstep runs of one kind across rounds, each with the floor's ticks/s measured
+/// just before it.
+#[derive(Debug, Default)]
+struct Paired(Vec<(throughput::Lockstep, f64)>);
+
+impl Paired {
+    fn push(&mut self, l: throughput::Lockstep, floor: Option<f64>) {
+        self.0.push((l, floor.unwrap_or(f64::NAN)));
+    }
+
+    /// The run of median throughput (the lower middle one of an even count).
+    fn median_run(&self) -> Option<throughput::Lockstep> {
+        let mut runs: Vec<_> = self.0.iter().map(|(l, _)| *l).collect();
+        runs.sort_by(|a, b| a.running.total_cmp(&b.running));
+        runs.get(runs.len().checked_sub(1)? / 2).copied()
+    }
+
+    /// Each round's run over its floor (rounds without a floor left out), sorted.
+    fn fractions(&self) -> Vec<f64> {
+        let mut f: Vec<f64> = self
+            .0
+            .iter()
+            .map(|(l, floor)| l.running / floor)
+            .filter(|f| f.is_finite())
+            .collect();
+        f.sort_by(f64::total_cmp);
+        f
+    }
+
+    fn of_floor(&self) -> Option<f64> {
+        let f = self.fractions();
+        f.get(f.len().checked_sub(1)? / 2).copied()
+    }
+
+    fn of_floor_range(&self) -> Option<[f64; 2]> {
+        let f = self.fractions();
+        Some([*f.first()?, *f.last()?])
     }
 }
 
@@ -324,6 +370,7 @@ fn measure_processes(
         lockstep_whole_run_ticks_per_s: None,
         lockstep_startup_s: None,
         lockstep_of_floor: None,
+        lockstep_of_floor_range: None,
     })
 }
 
@@ -359,6 +406,7 @@ fn measure_in_process(n: u32, opts: &BenchOptions) -> BenchResult {
         lockstep_whole_run_ticks_per_s: None,
         lockstep_startup_s: None,
         lockstep_of_floor: None,
+        lockstep_of_floor_range: None,
     }
 }
 
@@ -416,10 +464,10 @@ fn machine() -> String {
 
 /// Runs the benchmark; `progress` gets a line per measurement.
 ///
-/// The benchmark's protocol in the order it runs (latency per group size, transport and
-/// wait strategy; lockstep throughput; real-time CPU; the default run, the floor) — over
-/// 80 lines, kept together so the order of the measurements, which matters on a noisy
-/// 2-core machine, reads in one place.
+/// The benchmark's protocol in the order it runs (per group size: latency per transport
+/// and wait strategy, then rounds of the floor and every lockstep run; real-time CPU;
+/// rounds of the floor and the default run) — over 80 lines, kept together so the order
+/// of the measurements, which matters on a noisy 2-core machine, reads in one place.
 pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchReport, BenchError> {
     let (t0, cpu0) = (Instant::now(), throughput::cpu_time_s());
     let dir =
@@ -437,10 +485,8 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
     let mut floors = Vec::new();
     for &n in &opts.robots {
         let file = scenario_file(n)?;
-        if opts.lockstep_s > 0.0 {
-            progress(&format!("floor N={n}"));
-            floors.push(floor::measure(n, opts.budget)?);
-        }
+        // the rows that get a lockstep figure: (index in `results`, wait, in process)
+        let mut lockstep_rows = Vec::new();
         for &w in &opts.waits {
             let waiter = Waiter {
                 strategy: w,
@@ -448,31 +494,46 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             };
             for kind in [Kind::Iceoryx2, Kind::Iceoryx2Events, Kind::Udp, Kind::Uds] {
                 progress(&format!("{} {} N={n}", kind.as_str(), w.as_str()));
-                let mut r = measure_processes(kind, waiter, n, opts)?;
-                if kind == Kind::Iceoryx2 && opts.lockstep_s > 0.0 {
-                    // polling with more processes than cores crawls (each spins out its
-                    // time slice); a short run tells it as well as a long one
-                    let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
-                    let crowded = w == WaitStrategy::Poll && n as usize + 1 > cores;
-                    let sim_s = if crowded {
-                        opts.lockstep_s.min(0.5)
-                    } else {
-                        opts.lockstep_s
-                    };
-                    r.set_lockstep(throughput::lockstep(&file, sim_s, w, false).map_err(Box::new)?);
+                if kind == Kind::Iceoryx2 {
+                    lockstep_rows.push((results.len(), w, false));
                 }
-                results.push(r);
+                results.push(measure_processes(kind, waiter, n, opts)?);
             }
         }
         progress(&format!("in-process N={n}"));
-        let mut r = measure_in_process(n, opts);
-        if opts.lockstep_s > 0.0 {
-            r.set_lockstep(
-                throughput::lockstep(&file, opts.lockstep_s, WaitStrategy::Block, true)
-                    .map_err(Box::new)?,
-            );
+        lockstep_rows.push((results.len(), WaitStrategy::Block, true));
+        results.push(measure_in_process(n, opts));
+        if opts.lockstep_s == 0.0 {
+            continue;
         }
-        results.push(r);
+        let mut paired: Vec<Paired> = lockstep_rows.iter().map(|_| Paired::default()).collect();
+        let mut rounds = Vec::new();
+        for round in 1..=opts.rounds.max(1) {
+            let of = of_rounds(round, opts.rounds);
+            progress(&format!("floor N={n}{of}"));
+            let f = floor::measure(n, opts.budget)?;
+            let floor_tps = f.ticks_per_s;
+            rounds.push(f);
+            for (&(_, w, in_process), p) in lockstep_rows.iter().zip(&mut paired) {
+                let what = if in_process { "in-process" } else { w.as_str() };
+                progress(&format!("lockstep {what} N={n}{of}"));
+                // polling with more processes than cores crawls (each spins out its
+                // time slice); a short run tells it as well as a long one
+                let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
+                let crowded = w == WaitStrategy::Poll && n as usize + 1 > cores;
+                let sim_s = if crowded {
+                    opts.lockstep_s.min(0.5)
+                } else {
+                    opts.lockstep_s
+                };
+                let l = throughput::lockstep(&file, sim_s, w, in_process).map_err(Box::new)?;
+                p.push(l, Some(floor_tps));
+            }
+        }
+        floors.extend(floor::FloorResult::of_rounds(rounds));
+        for (&(i, ..), p) in lockstep_rows.iter().zip(&paired) {
+            results[i].set_lockstep(p);
+        }
     }
     let mut realtime_cost = Vec::new();
     let (rt_n, rt_s) = opts.realtime;
@@ -483,19 +544,14 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             realtime_cost.push(throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?);
         }
     }
-    let mut default_wait = Vec::new();
-    let mut paper_n = None;
+    let (mut default_wait, mut default_wait_of_floor, mut default_wait_of_floor_range) =
+        (Vec::new(), Vec::new(), Vec::new());
     if opts.lockstep_s > 0.0 {
         let paper = crate::running::scenarios::EMBEDDED[0].name;
         let file = dir.join("paper-circle.toml");
         let scenario =
             crate::running::scenarios::load(paper).map_err(|e| Box::new(RunError::from(e)))?;
         let n = scenario.robots.len() as u32;
-        paper_n = Some(n);
-        if !floors.iter().any(|f: &floor::FloorResult| f.robots == n) {
-            progress(&format!("floor N={n}"));
-            floors.push(floor::measure(n, opts.budget)?);
-        }
         let text = scenario
             .to_toml()
             .map_err(|e| BenchError::Peer(e.to_string()))?;
@@ -506,36 +562,58 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         } else {
             opts.lockstep_s
         };
-        for w in [WaitStrategy::Block, WaitStrategy::SpinThenBlock] {
-            progress(&format!("paper-circle lockstep, {}", w.as_str()));
-            let l = throughput::lockstep(&file, sim_s, w, false).map_err(Box::new)?;
-            default_wait.push((w.as_str().to_owned(), l.running));
+        let waits = [WaitStrategy::Block, WaitStrategy::SpinThenBlock];
+        let mut paired = [Paired::default(), Paired::default()];
+        let mut rounds = Vec::new();
+        for round in 1..=opts.rounds.max(1) {
+            let of = of_rounds(round, opts.rounds);
+            progress(&format!("floor N={n} for paper-circle{of}"));
+            let f = floor::measure(n, opts.budget)?;
+            let floor_tps = f.ticks_per_s;
+            rounds.push(f);
+            for (w, p) in waits.iter().zip(&mut paired) {
+                progress(&format!("paper-circle lockstep, {}{of}", w.as_str()));
+                let l = throughput::lockstep(&file, sim_s, *w, false).map_err(Box::new)?;
+                p.push(l, Some(floor_tps));
+            }
+        }
+        // paper-circle's own floor rounds are a row only if its N had none
+        if !floors.iter().any(|f| f.robots == n) {
+            floors.extend(floor::FloorResult::of_rounds(rounds));
+        }
+        for (w, p) in waits.iter().zip(&paired) {
+            let w = w.as_str().to_owned();
+            if let Some(l) = p.median_run() {
+                default_wait.push((w.clone(), l.running));
+            }
+            if let (Some(f), Some(r)) = (p.of_floor(), p.of_floor_range()) {
+                default_wait_of_floor.push((w.clone(), f));
+                default_wait_of_floor_range.push((w, r));
+            }
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    let mut report = BenchReport {
+    let report = BenchReport {
         machine: machine(),
         wall_time_s: t0.elapsed().as_secs_f64(),
         cpu_time_s: throughput::cpu_time_s() - cpu0,
         results,
         floor: floors,
         realtime_cost,
-        default_wait_of_floor: Vec::new(),
         default_wait,
+        default_wait_of_floor,
+        default_wait_of_floor_range,
     };
-    for i in 0..report.results.len() {
-        let r = &report.results[i];
-        let of = r.lockstep_ticks_per_s.zip(report.floor_of(r.robots));
-        report.results[i].lockstep_of_floor = of.map(|(t, f)| t / f);
-    }
-    if let Some(f) = paper_n.and_then(|n| report.floor_of(n)) {
-        report.default_wait_of_floor = report
-            .default_wait
-            .iter()
-            .map(|(w, t)| (w.clone(), t / f))
-            .collect();
-    }
     Ok(report)
+}
+
+/// " (round r of R)" when there are several rounds.
+fn of_rounds(round: u32, rounds: u32) -> String {
+    if rounds > 1 {
+        format!(" (round {round} of {rounds})")
+    } else {
+        String::new()
+    }
 }
 
 /// The benchmark as tables.
@@ -544,13 +622,13 @@ pub fn table(r: &BenchReport) -> String {
     let _ = writeln!(out, "{}\n", r.machine);
     let _ = writeln!(
         out,
-        "{:<15} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7} {:>10} {:>7}",
-        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor", "whole run", "start"
+        "{:<15} {:<16} {:>3} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>8} {:>8} {:>8} {:>8} {:>8} │ {:>10} {:>7} {:>9} {:>10} {:>7}",
+        "transport", "wait", "N", "1-way p50", "p90", "p99", "p99.9", "max", "cycle p50", "p90", "p99", "p99.9", "max", "lockstep", "÷ floor", "rounds", "whole run", "start"
     );
     let _ = writeln!(
         out,
-        "{:<15} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7} {:>10} {:>7}",
-        "", "", "", "µs", "µs", "ticks/s", "", "ticks/s", "s"
+        "{:<15} {:<16} {:>3} │ {:^44} │ {:^44} │ {:>10} {:>7} {:>9} {:>10} {:>7}",
+        "", "", "", "µs", "µs", "ticks/s", "median", "÷ floor", "ticks/s", "s"
     );
     for x in &r.results {
         let p = |v: &Percentiles| {
@@ -561,7 +639,7 @@ pub fn table(r: &BenchReport) -> String {
         };
         let _ = writeln!(
             out,
-            "{:<15} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7} {:>10} {:>7}",
+            "{:<15} {:<16} {:>3} │ {} │ {} │ {:>10} {:>7} {:>9} {:>10} {:>7}",
             x.transport,
             x.wait,
             x.robots,
@@ -571,6 +649,9 @@ pub fn table(r: &BenchReport) -> String {
                 .map_or("—".to_owned(), |t| format!("{t:.0}")),
             x.lockstep_of_floor
                 .map_or("—".to_owned(), |f| format!("{f:.3}")),
+            x.lockstep_of_floor_range
+                .filter(|[lo, hi]| hi > lo)
+                .map_or(String::new(), |[lo, hi]| format!("{lo:.2}–{hi:.2}")),
             x.lockstep_whole_run_ticks_per_s
                 .map_or("—".to_owned(), |t| format!("{t:.0}")),
             x.lockstep_startup_s
@@ -587,8 +668,25 @@ pub fn table(r: &BenchReport) -> String {
         let t = &f.tick_us;
         let _ = writeln!(
             out,
-            "floor N={:<3} {:>10.0} ticks/s over {} ticks; tick µs p50 {:.1} p90 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}",
-            f.robots, f.ticks_per_s, f.ticks, t.p50, t.p90, t.p99, t.p999, t.max
+            "floor N={:<3} {:>10.0} ticks/s over {} ticks; tick µs p50 {:.1} p90 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}{}",
+            f.robots,
+            f.ticks_per_s,
+            f.ticks,
+            t.p50,
+            t.p90,
+            t.p99,
+            t.p999,
+            t.max,
+            if f.rounds_ticks_per_s.len() > 1 {
+                let all: Vec<String> = f
+                    .rounds_ticks_per_s
+                    .iter()
+                    .map(|r| format!("{r:.0}"))
+                    .collect();
+                format!(" (median of rounds {})", all.join(", "))
+            } else {
+                String::new()
+            }
         );
     }
     for c in &r.realtime_cost {
@@ -610,9 +708,17 @@ pub fn table(r: &BenchReport) -> String {
             .iter()
             .find(|(v, _)| v == w)
             .map_or(String::new(), |(_, f)| format!(" = {f:.3} of the floor"));
+        let range = r
+            .default_wait_of_floor_range
+            .iter()
+            .find(|(v, _)| v == w)
+            .filter(|(_, [lo, hi])| hi > lo)
+            .map_or(String::new(), |(_, [lo, hi])| {
+                format!(" (rounds {lo:.2}–{hi:.2})")
+            });
         let _ = writeln!(
             out,
-            "paper-circle lockstep, --wait {w}: {tps:.0} ticks/s{of}"
+            "paper-circle lockstep, --wait {w}: {tps:.0} ticks/s{of}{range}"
         );
     }
     let _ = writeln!(

@@ -32,6 +32,11 @@ pub struct BenchArgs {
     /// Seconds of each real-time run of 32 robots (default 10; quick 2; 0 skips them).
     #[arg(long)]
     pub realtime_s: Option<f64>,
+    /// Lockstep rounds per group size (default 3; quick 1): each measures the floor, then
+    /// every lockstep run of that N, and every "÷ floor" divides a run by the floor
+    /// measured just before it. Rows give the median round and the spread.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub rounds: Option<u32>,
     /// The spin budget of spin-then-block, µs.
     #[arg(long, default_value_t = 30)]
     pub spin_us: u64,
@@ -61,6 +66,9 @@ impl BenchArgs {
         }
         if let Some(s) = self.lockstep_s {
             opts.lockstep_s = s;
+        }
+        if let Some(r) = self.rounds {
+            opts.rounds = r;
         }
         if let Some(s) = self.realtime_s {
             opts.realtime.1 = s;
