@@ -790,7 +790,12 @@ fn a_remote_robots_record_is_kept_when_its_command_misses_the_tick() {
 #[test]
 fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let dir = temp_dir("hosts-no-agent");
-    let (file, [_, _, g], _ports) = on_loopback(&dir, "lab-alone");
+    let ports = [Port::reserve(), Port::reserve(), Port::reserve()];
+    let [a, b, g] = [0, 1, 2].map(|k| ports[k].endpoint());
+    // the supervisor asks for 2 s, not the default 15 (placement.agent_wait_s)
+    let section =
+        placement(&a, &b, &g).replacen("[placement]\n", "[placement]\nagent_wait_s = 2\n", 1);
+    let file = integration::scenario_file(&dir, "paper-lab", "lab-alone", &section);
     let certs = certs(&dir);
     let out = group_proc()
         .arg("run")
@@ -802,7 +807,7 @@ fn a_host_whose_agent_does_not_answer_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(
-        err.contains(&format!("host b: no agent answered at {g}"))
+        err.contains(&format!("host b: no agent answered at {g} within 2 s"))
             && err.contains("group_proc host --name b --listen"),
         "{err}"
     );

@@ -25,11 +25,23 @@ pub struct Placement {
     /// Default 1000.
     #[serde(default = "default_lease_ms")]
     pub lease_ms: u64,
+    /// How long the supervisor keeps asking each host's agent to start its part before
+    /// it gives up, s: room for agents that come up after `run` starts (a script that
+    /// starts them all at once) or for slow links. Default 15.
+    #[serde(default = "default_agent_wait_s")]
+    pub agent_wait_s: f64,
 }
 
 fn default_lease_ms() -> u64 {
     1000
 }
+
+fn default_agent_wait_s() -> f64 {
+    15.0
+}
+
+/// The range of [`Placement::agent_wait_s`], s.
+pub const AGENT_WAIT_S: std::ops::RangeInclusive<f64> = 1.0..=600.0;
 
 /// One host of a [`Placement`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,6 +106,15 @@ impl Placement {
             format!(
                 "placement.lease_ms = {}: must be within 100..=60000 ms",
                 self.lease_ms
+            ),
+        );
+        check(
+            AGENT_WAIT_S.contains(&self.agent_wait_s),
+            format!(
+                "placement.agent_wait_s = {}: must be within {}..={} s",
+                self.agent_wait_s,
+                AGENT_WAIT_S.start(),
+                AGENT_WAIT_S.end()
             ),
         );
         let mut names = BTreeSet::new();
@@ -200,6 +221,7 @@ mod tests {
                 },
             ],
             lease_ms: 1000,
+            agent_wait_s: 15.0,
         }
     }
 
@@ -237,6 +259,25 @@ mod tests {
             "bridge = \"tcp/10.0.0.1\"",
         ] {
             assert!(msgs.contains(needle), "{needle:?} missing from:\n{msgs}");
+        }
+    }
+
+    #[test]
+    fn the_agent_wait_is_a_finite_time_within_its_range() {
+        for bad in [0.5, 601.0, f64::NAN, f64::INFINITY, -3.0] {
+            let p = Placement {
+                agent_wait_s: bad,
+                ..two_hosts()
+            };
+            let msgs = problems(&p, &[1, 2, 3]).join("\n");
+            assert!(msgs.contains("placement.agent_wait_s"), "{bad}: {msgs}");
+        }
+        for good in [1.0, 15.0, 600.0] {
+            let p = Placement {
+                agent_wait_s: good,
+                ..two_hosts()
+            };
+            assert!(problems(&p, &[1, 2, 3]).is_empty(), "{good}");
         }
     }
 

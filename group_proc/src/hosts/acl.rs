@@ -322,6 +322,7 @@ mod tests {
         Placement {
             hosts: vec![host("a", 1, vec![1, 2]), host("b", 2, vec![3])],
             lease_ms: 1000,
+            agent_wait_s: 15.0,
         }
     }
 

@@ -42,6 +42,7 @@ pub(crate) fn lab_across_two_hosts() -> shared_types::scenario::Scenario {
             },
         ],
         lease_ms: 1000,
+        agent_wait_s: 15.0,
     });
     s
 }

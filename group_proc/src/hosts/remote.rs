@@ -14,9 +14,6 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// How long the supervisor tries to reach an agent before it gives up.
-pub const LAUNCH_LIMIT: Duration = Duration::from_secs(15);
-
 /// A remote host could not be started.
 #[derive(Debug, thiserror::Error)]
 pub enum RemoteError {
@@ -98,7 +95,8 @@ impl Remote {
                 host: h.name.clone(),
                 ..request.clone()
             };
-            if let Err(e) = ask(&session, h, &request, links) {
+            let limit = Duration::from_secs_f64(placement.agent_wait_s);
+            if let Err(e) = ask(&session, h, &request, links, limit) {
                 // the hosts already started stop at once rather than after their orphan
                 // timeout
                 for started in placement.hosts[1..].iter().take_while(|x| x.name != h.name) {
@@ -169,12 +167,13 @@ impl Drop for Remote {
 }
 
 /// Sends `request` to host `h`'s agent, again and again until it answers (the session
-/// may still be connecting) or [`LAUNCH_LIMIT`] passes.
+/// may still be connecting) or `limit` (the placement's `agent_wait_s`) passes.
 fn ask(
     session: &zenoh::Session,
     h: &shared_types::placement::Host,
     request: &LaunchRequest,
     links: &net::Links,
+    limit: Duration,
 ) -> Result<(), RemoteError> {
     let fail = |detail: String| RemoteError::Launch {
         host: h.name.clone(),
@@ -183,7 +182,7 @@ fn ask(
     let payload = serde_json::to_vec(request).map_err(|e| fail(e.to_string()))?;
     let started = Instant::now();
     let key = keys::agent(&h.name);
-    while started.elapsed() < LAUNCH_LIMIT {
+    while started.elapsed() < limit {
         let replies = session
             .get(key.clone())
             .payload(payload.clone())
@@ -213,8 +212,9 @@ fn ask(
         net::Links::Insecure => "--insecure, as this run",
     };
     Err(fail(format!(
-        "no agent answered at {} within {LAUNCH_LIMIT:?}; start `group_proc host --name {} --listen {}` there, with {how}",
+        "no agent answered at {} within {:.0} s (placement.agent_wait_s); start `group_proc host --name {} --listen {}` there, with {how}",
         h.agent.as_deref().unwrap_or("?"),
+        limit.as_secs_f64(),
         h.name,
         h.agent.as_deref().unwrap_or("<endpoint>")
     )))
