@@ -1,5 +1,6 @@
 //! The benchmark is not a test; this only checks that a minimal one runs and that its
-//! JSON has every field and row, the floor rows included (`group_proc bench --json`).
+//! JSON has every field and row, the floor rows included — the lockstep floor per group
+//! size and the real-time floor (`group_proc bench --json`).
 
 use integration::{group_proc, summary};
 
@@ -15,7 +16,7 @@ fn a_minimal_bench_runs_and_reports_every_field() {
             "--samples",
             "200",
         ])
-        .args(["--lockstep-s", "0.3", "--realtime-s", "0", "--rounds", "2"])
+        .args(["--lockstep-s", "0.3", "--realtime-s", "3", "--rounds", "2"])
         .output()
         .unwrap();
     assert!(
@@ -83,6 +84,27 @@ fn a_minimal_bench_runs_and_reports_every_field() {
     assert_eq!(rounds.len(), 2, "{floor:?}");
     let lower = rounds.iter().copied().fold(f64::INFINITY, f64::min);
     assert_eq!(floor[0]["ticks_per_s"].as_f64().unwrap(), lower);
+    // the real-time rows (32 robots, block and spin-then-block) and their floor
+    let rt = b["realtime_cost"].as_array().unwrap();
+    assert_eq!(rt.len(), 2, "{rt:?}");
+    let f = &b["realtime_floor"];
+    assert_eq!(f["robots"], 32, "{f}");
+    assert_eq!(f["rate_hz"].as_f64(), Some(100.0), "{f}");
+    let floor_cpu = f["cpu_over_wall"].as_f64().unwrap();
+    assert!(floor_cpu > 0.0 && floor_cpu <= 2.0, "{f}");
+    for c in rt {
+        assert!(c["cpu_over_wall"].as_f64().unwrap() > 0.0, "{c}");
+        // the fraction of the floor is the steady CPU over the floor's
+        let (steady, of) = (
+            c["steady_cpu_over_wall"].as_f64(),
+            c["steady_of_floor"].as_f64(),
+        );
+        let (steady, of) = (steady.unwrap(), of.unwrap());
+        assert!(
+            (of - steady / floor_cpu).abs() <= 1e-9 * of.abs().max(1.0),
+            "{c}"
+        );
+    }
     assert!(b["default_wait"].as_array().unwrap().len() == 2);
     assert!(b["default_wait_of_floor"].as_array().unwrap().len() == 2);
     assert!(b["default_wait_of_floor_range"].as_array().unwrap().len() == 2);

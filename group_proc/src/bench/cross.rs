@@ -167,6 +167,7 @@ pub fn run(run_s: f64, mut progress: impl FnMut(&str)) -> Result<CrossHostReport
             },
         ],
         lease_ms: 1000,
+        agent_wait_s: 15.0,
     });
     let write = |name: &str, s: &shared_types::scenario::Scenario| -> Result<PathBuf, BenchError> {
         let path = dir.join(name);

@@ -109,8 +109,9 @@ impl Drop for Floor {
     }
 }
 
-/// The floor for `n` robot processes: ticks for `budget` of wall time (at least 100).
-pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
+/// Starts the floor's `n` robot processes on a fresh mapping and waits until each has
+/// said it is ready.
+fn start(n: u32) -> Result<Floor, BenchError> {
     let prefix = shared_types::services::RunPrefix::unique();
     let path = Path::new("/dev/shm").join(format!("{prefix}floor"));
     let map =
@@ -136,6 +137,22 @@ pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
     }
     // every robot counts itself once when it is ready
     floor.await_done(n)?;
+    Ok(floor)
+}
+
+impl Floor {
+    /// Tick `ticks` (the count so far, from 1): publish it, wake every robot, wait for
+    /// all `n` to have run it.
+    fn tick(&mut self, n: u32, ticks: u32) -> Result<(), BenchError> {
+        self.map.word(TICK).store(ticks, Ordering::Release);
+        shm_barrier::wake(self.map.word(TICK), u32::MAX);
+        self.await_done(n * (ticks + 1))
+    }
+}
+
+/// The floor for `n` robot processes: ticks for `budget` of wall time (at least 100).
+pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
+    let mut floor = start(n)?;
     let mut plant = plant_proc::plant::Plant::new(&bench_scenario(n))
         .map_err(|e| BenchError::Peer(e.to_string()))?;
     let mut tick_ns = histogram();
@@ -145,9 +162,7 @@ pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
         plant.advance();
         ticks += 1;
         let t0 = super::now_ns();
-        floor.map.word(TICK).store(ticks, Ordering::Release);
-        shm_barrier::wake(floor.map.word(TICK), u32::MAX);
-        floor.await_done(n * (ticks + 1))?;
+        floor.tick(n, ticks)?;
         let _ = tick_ns.record(super::now_ns().saturating_sub(t0).max(1));
     }
     let wall = start.elapsed().as_secs_f64();
@@ -158,6 +173,56 @@ pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
         ticks_per_s: ticks as f64 / wall.max(1e-9),
         tick_us: Percentiles::of(&tick_ns),
         rounds_ticks_per_s: Vec::new(),
+    })
+}
+
+/// The floor of a real-time run: `n` robot processes ticked through the barrier at
+/// `rate_hz` on the wall clock for `seconds` (the plant sleeps to each deadline, as the
+/// runtime's does), and what that costs.
+#[derive(Debug, Clone, Serialize)]
+pub struct PacedFloor {
+    /// Robot processes (plus the plant).
+    pub robots: u32,
+    /// Ticks per second asked for.
+    pub rate_hz: f64,
+    /// Seconds measured.
+    pub seconds: f64,
+    /// CPU time of the plant (this process) and the robots over wall time, measured
+    /// once they have all started (2 cores: at most 2).
+    pub cpu_over_wall: f64,
+    /// Ticks that started late: the one before had not finished by their deadline.
+    pub late_ticks: u32,
+}
+
+/// The floor of `n` robot processes at `rate_hz` for `seconds`: see [`PacedFloor`].
+pub fn measure_paced(n: u32, rate_hz: f64, seconds: f64) -> Result<PacedFloor, BenchError> {
+    let mut floor = start(n)?;
+    let mut plant = plant_proc::plant::Plant::new(&bench_scenario(n))
+        .map_err(|e| BenchError::Peer(e.to_string()))?;
+    let dt = Duration::from_secs_f64(1.0 / rate_hz);
+    let (cpu0, start) = (super::throughput::family_cpu_s(), Instant::now());
+    let (mut ticks, mut late_ticks) = (0u32, 0u32);
+    while start.elapsed().as_secs_f64() < seconds {
+        ticks += 1;
+        // each deadline from the start, so that the rate holds over the run
+        let due = start + dt * ticks;
+        if let Some(left) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(left);
+        } else {
+            late_ticks += 1;
+        }
+        plant.advance();
+        floor.tick(n, ticks)?;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = super::throughput::family_cpu_s() - cpu0;
+    floor.stop();
+    Ok(PacedFloor {
+        robots: n,
+        rate_hz,
+        seconds: wall,
+        cpu_over_wall: cpu / wall.max(1e-9),
+        late_ticks,
     })
 }
 

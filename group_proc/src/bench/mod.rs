@@ -172,6 +172,9 @@ pub struct BenchReport {
     pub floor: Vec<floor::FloorResult>,
     /// Real-time runs of a large group, per wait strategy.
     pub realtime_cost: Vec<RealtimeCost>,
+    /// The floor of those runs: as many processes through the minimal barrier at the
+    /// same rate, measured just before them (null when they were skipped).
+    pub realtime_floor: Option<floor::PacedFloor>,
     /// paper-circle lockstep ticks/s once running, for block and spin-then-block: what
     /// chose the default `--wait`.
     pub default_wait: Vec<(String, f64)>,
@@ -535,14 +538,22 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             results[i].set_lockstep(p);
         }
     }
-    let mut realtime_cost = Vec::new();
+    let (mut realtime_cost, mut realtime_floor) = (Vec::new(), None);
     let (rt_n, rt_s) = opts.realtime;
     if rt_s > 0.0 {
         let file = scenario_file(rt_n)?;
+        let rate_hz = 1.0 / bench_scenario(rt_n).dt_s;
+        progress(&format!(
+            "real-time floor, {rt_n} processes at {rate_hz:.0} Hz"
+        ));
+        let f = floor::measure_paced(rt_n, rate_hz, rt_s)?;
         for w in [WaitStrategy::Block, WaitStrategy::SpinThenBlock] {
             progress(&format!("real time, {rt_n} robots, {}", w.as_str()));
-            realtime_cost.push(throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?);
+            let mut c = throughput::realtime_cost(&file, rt_n, rt_s, w).map_err(Box::new)?;
+            c.steady_of_floor = c.steady_cpu_over_wall.map(|v| v / f.cpu_over_wall);
+            realtime_cost.push(c);
         }
+        realtime_floor = Some(f);
     }
     let (mut default_wait, mut default_wait_of_floor, mut default_wait_of_floor_range) =
         (Vec::new(), Vec::new(), Vec::new());
@@ -600,6 +611,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         results,
         floor: floors,
         realtime_cost,
+        realtime_floor,
         default_wait,
         default_wait_of_floor,
         default_wait_of_floor_range,
@@ -689,16 +701,25 @@ pub fn table(r: &BenchReport) -> String {
             }
         );
     }
+    if let Some(f) = &r.realtime_floor {
+        let _ = writeln!(
+            out,
+            "\nreal-time floor, {} processes through the barrier at {:.0} Hz: CPU {:.3} of one core over {:.1} s ({} ticks late)",
+            f.robots, f.rate_hz, f.cpu_over_wall, f.seconds, f.late_ticks
+        );
+    }
     for c in &r.realtime_cost {
         let _ = writeln!(
             out,
-            "\nreal time, {} robot processes at 100 Hz, {}: CPU {:.2} s over {:.2} s wall = {:.3} of one core with start-up, {} once running ({} deadline misses)",
+            "real time, {} robot processes at 100 Hz, {}: CPU {:.2} s over {:.2} s wall = {:.3} of one core with start-up, {} once running{} ({} deadline misses)",
             c.robots,
             c.wait,
             c.cpu_time_s,
             c.wall_time_s,
             c.cpu_over_wall,
             c.steady_cpu_over_wall.map_or("—".to_owned(), |v| format!("{v:.3}")),
+            c.steady_of_floor
+                .map_or(String::new(), |f| format!(" = {f:.2} × the floor")),
             c.deadline_misses
         );
     }

@@ -20,18 +20,26 @@ pub fn cpu_time_s() -> f64 {
     secs(UsageWho::RUSAGE_SELF) + secs(UsageWho::RUSAGE_CHILDREN)
 }
 
-/// CPU time, s, of this process and its live children, from /proc.
-fn family_cpu_s() -> f64 {
+/// CPU time, s, of this process and its live children: every thread's time on a CPU,
+/// in nanoseconds from `/proc/<pid>/task/<tid>/schedstat` (`/proc/<pid>/stat` counts
+/// 10 ms clock ticks, too coarse for 33 processes that use a few ms a second each).
+pub(crate) fn family_cpu_s() -> f64 {
     let me = std::process::id();
-    let ticks = |stat: &str| -> Option<(u32, f64)> {
+    let parent = |stat: &str| -> Option<u32> {
         let close = stat.rfind(')')?;
-        let f: Vec<&str> = stat[close + 2..].split_whitespace().collect();
-        let ppid = f.get(1)?.parse().ok()?;
-        let t: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-        Some((ppid, t))
+        stat[close + 2..].split_whitespace().nth(1)?.parse().ok()
     };
-    let hz = 100.0; // USER_HZ on Linux
-    let mut total = 0.0;
+    let on_cpu_ns = |pid: &std::path::Path| -> u64 {
+        let Ok(tasks) = std::fs::read_dir(pid.join("task")) else {
+            return 0;
+        };
+        tasks
+            .flatten()
+            .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+            .filter_map(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+            .sum()
+    };
+    let mut total_ns = 0;
     if let Ok(entries) = std::fs::read_dir("/proc") {
         for e in entries.flatten() {
             let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
@@ -40,14 +48,12 @@ fn family_cpu_s() -> f64 {
             let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
                 continue;
             };
-            if let Some((ppid, t)) = ticks(&stat) {
-                if pid == me || ppid == me {
-                    total += t / hz;
-                }
+            if pid == me || parent(&stat) == Some(me) {
+                total_ns += on_cpu_ns(&e.path());
             }
         }
     }
-    total
+    total_ns as f64 * 1e-9
 }
 
 fn request(scenario: &Path, until_s: f64, wait: WaitStrategy) -> RunRequest {
@@ -111,6 +117,9 @@ pub struct RealtimeCost {
     pub steady_cpu_over_wall: Option<f64>,
     /// Deadline misses of the run.
     pub deadline_misses: u64,
+    /// `steady_cpu_over_wall` over the real-time floor's (set by the bench, which
+    /// measures that floor just before; null without it).
+    pub steady_of_floor: Option<f64>,
 }
 
 /// Runs `scenario` in real time for `until_s` and measures what it costs.
@@ -157,5 +166,6 @@ pub fn realtime_cost(
         cpu_over_wall: cpu / wall,
         steady_cpu_over_wall: steady,
         deadline_misses: o.summary.figures.deadline_misses,
+        steady_of_floor: None,
     })
 }
