@@ -625,6 +625,26 @@ fn bench_refuses_group_sizes_it_cannot_run() {
             "{err}"
         );
     }
+    for (flag, value) in [
+        ("--lockstep-s", "inf"),
+        ("--lockstep-s", "NaN"),
+        ("--realtime-s", "1e9"),
+        ("--lockstep-s=-1", ""),
+    ] {
+        let args: Vec<&str> = ["bench", flag]
+            .into_iter()
+            .chain((!value.is_empty()).then_some(value))
+            .collect();
+        let (code, err) = exits_with(&args);
+        assert_eq!(code, 2, "{flag} {value}: {err}");
+        assert!(
+            err.contains("give a number of seconds in [0, 86400]"),
+            "{err}"
+        );
+    }
+    let (code, err) = exits_with(&["bench", "--rounds", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--rounds"), "{err}");
 }
 
 /// A launch request whose run name leaves no room for the host suffix (38 characters)

@@ -202,8 +202,8 @@ impl BenchResult {
 struct Paired(Vec<(throughput::Lockstep, f64)>);
 
 impl Paired {
-    fn push(&mut self, l: throughput::Lockstep, floor: Option<f64>) {
-        self.0.push((l, floor.unwrap_or(f64::NAN)));
+    fn push(&mut self, l: throughput::Lockstep, floor_ticks_per_s: f64) {
+        self.0.push((l, floor_ticks_per_s));
     }
 
     /// The run of median throughput (the lower middle one of an even count).
@@ -213,7 +213,7 @@ impl Paired {
         runs.get(runs.len().checked_sub(1)? / 2).copied()
     }
 
-    /// Each round's run over its floor (rounds without a floor left out), sorted.
+    /// Each round's run over its floor (a floor of no ticks left out), sorted.
     fn fractions(&self) -> Vec<f64> {
         let mut f: Vec<f64> = self
             .0
@@ -506,7 +506,8 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         progress(&format!("in-process N={n}"));
         lockstep_rows.push((results.len(), WaitStrategy::Block, true));
         results.push(measure_in_process(n, opts));
-        if opts.lockstep_s == 0.0 {
+        // (as everywhere here: lockstep runs only for a positive --lockstep-s)
+        if !opts.lockstep_s.is_finite() || opts.lockstep_s <= 0.0 {
             continue;
         }
         let mut paired: Vec<Paired> = lockstep_rows.iter().map(|_| Paired::default()).collect();
@@ -530,7 +531,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
                     opts.lockstep_s
                 };
                 let l = throughput::lockstep(&file, sim_s, w, in_process).map_err(Box::new)?;
-                p.push(l, Some(floor_tps));
+                p.push(l, floor_tps);
             }
         }
         floors.extend(floor::FloorResult::of_rounds(rounds));
@@ -585,7 +586,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             for (w, p) in waits.iter().zip(&mut paired) {
                 progress(&format!("paper-circle lockstep, {}{of}", w.as_str()));
                 let l = throughput::lockstep(&file, sim_s, *w, false).map_err(Box::new)?;
-                p.push(l, Some(floor_tps));
+                p.push(l, floor_tps);
             }
         }
         // paper-circle's own floor rounds are a row only if its N had none

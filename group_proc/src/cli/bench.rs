@@ -26,11 +26,12 @@ pub struct BenchArgs {
     /// Skip the lockstep-throughput and real-time runs (latency only).
     #[arg(long)]
     pub latency_only: bool,
-    /// Simulated seconds of each lockstep-throughput run (default 20; quick 5).
-    #[arg(long)]
+    /// Simulated seconds of each lockstep-throughput run (default 20; quick 5; 0 skips
+    /// them).
+    #[arg(long, value_parser = bench_seconds)]
     pub lockstep_s: Option<f64>,
-    /// Seconds of each real-time run of 32 robots (default 10; quick 2; 0 skips them).
-    #[arg(long)]
+    /// Seconds of each real-time run of 32 robots (default 10; quick 4; 0 skips them).
+    #[arg(long, value_parser = bench_seconds)]
     pub realtime_s: Option<f64>,
     /// Lockstep rounds per group size (default 3; quick 1): each measures the floor, then
     /// every lockstep run of that N, and every "÷ floor" divides a run by the floor
@@ -48,6 +49,18 @@ pub struct BenchArgs {
     /// Seconds of each cross-host real-time run.
     #[arg(long, default_value_t = 20.0)]
     pub cross_host_s: f64,
+}
+
+/// A duration of a bench run: 0 (skip) up to a day.
+fn bench_seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if s.is_finite() && (0.0..=86_400.0).contains(&s) {
+        Ok(s)
+    } else {
+        Err(format!(
+            "{text} s: give a number of seconds in [0, 86400] (0 skips these runs)"
+        ))
+    }
 }
 
 impl BenchArgs {
