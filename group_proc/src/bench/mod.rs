@@ -510,30 +510,37 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         if !opts.lockstep_s.is_finite() || opts.lockstep_s <= 0.0 {
             continue;
         }
-        let mut paired: Vec<Paired> = lockstep_rows.iter().map(|_| Paired::default()).collect();
-        let mut rounds = Vec::new();
-        for round in 1..=opts.rounds.max(1) {
-            let of = of_rounds(round, opts.rounds);
-            progress(&format!("floor N={n}{of}"));
-            let f = floor::measure(n, opts.budget)?;
-            let floor_tps = f.ticks_per_s;
-            rounds.push(f);
-            for (&(_, w, in_process), p) in lockstep_rows.iter().zip(&mut paired) {
-                let what = if in_process { "in-process" } else { w.as_str() };
-                progress(&format!("lockstep {what} N={n}{of}"));
-                // polling with more processes than cores crawls (each spins out its
-                // time slice); a short run tells it as well as a long one
-                let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
-                let crowded = w == WaitStrategy::Poll && n as usize + 1 > cores;
-                let sim_s = if crowded {
-                    opts.lockstep_s.min(0.5)
-                } else {
-                    opts.lockstep_s
-                };
-                let l = throughput::lockstep(&file, sim_s, w, in_process).map_err(Box::new)?;
-                p.push(l, floor_tps);
-            }
-        }
+        // polling with more processes than cores crawls (each spins out its time
+        // slice); a short run tells it as well as a long one
+        let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
+        let runs: Vec<LockstepRun> = lockstep_rows
+            .iter()
+            .map(|&(_, wait, in_process)| {
+                let crowded = wait == WaitStrategy::Poll && n as usize + 1 > cores;
+                LockstepRun {
+                    what: if in_process {
+                        "in-process"
+                    } else {
+                        wait.as_str()
+                    },
+                    file: &file,
+                    sim_s: if crowded {
+                        opts.lockstep_s.min(0.5)
+                    } else {
+                        opts.lockstep_s
+                    },
+                    wait,
+                    in_process,
+                }
+            })
+            .collect();
+        let (rounds, paired) = in_rounds(
+            n,
+            opts,
+            &format!("lockstep {{}} N={n}"),
+            &runs,
+            &mut progress,
+        )?;
         floors.extend(floor::FloorResult::of_rounds(rounds));
         for (&(i, ..), p) in lockstep_rows.iter().zip(&paired) {
             results[i].set_lockstep(p);
@@ -575,20 +582,15 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             opts.lockstep_s
         };
         let waits = [WaitStrategy::Block, WaitStrategy::SpinThenBlock];
-        let mut paired = [Paired::default(), Paired::default()];
-        let mut rounds = Vec::new();
-        for round in 1..=opts.rounds.max(1) {
-            let of = of_rounds(round, opts.rounds);
-            progress(&format!("floor N={n} for paper-circle{of}"));
-            let f = floor::measure(n, opts.budget)?;
-            let floor_tps = f.ticks_per_s;
-            rounds.push(f);
-            for (w, p) in waits.iter().zip(&mut paired) {
-                progress(&format!("paper-circle lockstep, {}{of}", w.as_str()));
-                let l = throughput::lockstep(&file, sim_s, *w, false).map_err(Box::new)?;
-                p.push(l, floor_tps);
-            }
-        }
+        let runs = waits.map(|wait| LockstepRun {
+            what: wait.as_str(),
+            file: &file,
+            sim_s,
+            wait,
+            in_process: false,
+        });
+        let (rounds, paired) =
+            in_rounds(n, opts, "paper-circle lockstep, {}", &runs, &mut progress)?;
         // paper-circle's own floor rounds are a row only if its N had none
         if !floors.iter().any(|f| f.robots == n) {
             floors.extend(floor::FloorResult::of_rounds(rounds));
@@ -618,6 +620,43 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         default_wait_of_floor_range,
     };
     Ok(report)
+}
+
+/// One lockstep run of the bench, repeated in every round.
+struct LockstepRun<'a> {
+    /// What the progress calls it (in place of `{}` in the rounds' label).
+    what: &'static str,
+    file: &'a Path,
+    sim_s: f64,
+    wait: WaitStrategy,
+    in_process: bool,
+}
+
+/// `opts.rounds` rounds, each the floor of `n` processes, then every run of `runs`
+/// (`label` names them in the progress, `{}` standing for the run's `what`): the floor's
+/// rounds, and each run's results beside the floor of their round.
+fn in_rounds(
+    n: u32,
+    opts: &BenchOptions,
+    label: &str,
+    runs: &[LockstepRun<'_>],
+    progress: &mut impl FnMut(&str),
+) -> Result<(Vec<floor::FloorResult>, Vec<Paired>), BenchError> {
+    let mut paired: Vec<Paired> = runs.iter().map(|_| Paired::default()).collect();
+    let mut floors = Vec::new();
+    for round in 1..=opts.rounds.max(1) {
+        let of = of_rounds(round, opts.rounds);
+        progress(&format!("floor N={n}{of}"));
+        let f = floor::measure(n, opts.budget)?;
+        for (r, p) in runs.iter().zip(&mut paired) {
+            progress(&format!("{}{of}", label.replace("{}", r.what)));
+            let l =
+                throughput::lockstep(r.file, r.sim_s, r.wait, r.in_process).map_err(Box::new)?;
+            p.push(l, f.ticks_per_s);
+        }
+        floors.push(f);
+    }
+    Ok((floors, paired))
 }
 
 /// " (round r of R)" when there are several rounds.
