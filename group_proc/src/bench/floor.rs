@@ -7,6 +7,9 @@
 //! plant. As many processes as a lockstep run (plant + N robots), nothing else: what a
 //! tick of the runtime could cost at best on this machine. Every wait has a timeout,
 //! after which the waiter checks that the other side is still there.
+//!
+//! Paced at a real-time run's rate ([`measure_paced`]), the same barrier is the floor of
+//! what a real-time run's CPU could be.
 
 use super::{bench_scenario, histogram, idle_state, BenchError, Percentiles};
 use robot_proc::robot::Robot;
@@ -111,7 +114,7 @@ impl Drop for Floor {
 
 /// Starts the floor's `n` robot processes on a fresh mapping and waits until each has
 /// said it is ready.
-fn start(n: u32) -> Result<Floor, BenchError> {
+fn spawn_robots(n: u32) -> Result<Floor, BenchError> {
     let prefix = shared_types::services::RunPrefix::unique();
     let path = Path::new("/dev/shm").join(format!("{prefix}floor"));
     let map =
@@ -152,7 +155,7 @@ impl Floor {
 
 /// The floor for `n` robot processes: ticks for `budget` of wall time (at least 100).
 pub fn measure(n: u32, budget: Duration) -> Result<FloorResult, BenchError> {
-    let mut floor = start(n)?;
+    let mut floor = spawn_robots(n)?;
     let mut plant = plant_proc::plant::Plant::new(&bench_scenario(n))
         .map_err(|e| BenchError::Peer(e.to_string()))?;
     let mut tick_ns = histogram();
@@ -196,7 +199,7 @@ pub struct PacedFloor {
 
 /// The floor of `n` robot processes at `rate_hz` for `seconds`: see [`PacedFloor`].
 pub fn measure_paced(n: u32, rate_hz: f64, seconds: f64) -> Result<PacedFloor, BenchError> {
-    let mut floor = start(n)?;
+    let mut floor = spawn_robots(n)?;
     let mut plant = plant_proc::plant::Plant::new(&bench_scenario(n))
         .map_err(|e| BenchError::Peer(e.to_string()))?;
     let dt = Duration::from_secs_f64(1.0 / rate_hz);
