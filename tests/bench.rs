@@ -16,7 +16,10 @@ fn a_minimal_bench_runs_and_reports_every_field() {
             "--samples",
             "200",
         ])
-        .args(["--lockstep-s", "0.3", "--realtime-s", "3", "--rounds", "2"])
+        .args(["--lockstep-s", "0.3", "--rounds", "2"])
+        // real time with 3 robots, not 32: beside the other tests, 33 processes in real
+        // time starve them
+        .args(["--realtime-s", "3", "--realtime-robots", "3"])
         .output()
         .unwrap();
     assert!(
@@ -84,15 +87,16 @@ fn a_minimal_bench_runs_and_reports_every_field() {
     assert_eq!(rounds.len(), 2, "{floor:?}");
     let lower = rounds.iter().copied().fold(f64::INFINITY, f64::min);
     assert_eq!(floor[0]["ticks_per_s"].as_f64().unwrap(), lower);
-    // the real-time rows (32 robots, block and spin-then-block) and their floor
+    // the real-time rows (block and spin-then-block) and their floor, of 3 robots
     let rt = b["realtime_cost"].as_array().unwrap();
     assert_eq!(rt.len(), 2, "{rt:?}");
     let f = &b["realtime_floor"];
-    assert_eq!(f["robots"], 32, "{f}");
+    assert_eq!(f["robots"], 3, "{f}");
     assert_eq!(f["rate_hz"].as_f64(), Some(100.0), "{f}");
     let floor_cpu = f["cpu_over_wall"].as_f64().unwrap();
     assert!(floor_cpu > 0.0 && floor_cpu <= 2.0, "{f}");
     for c in rt {
+        assert_eq!(c["robots"], 3, "{c}");
         assert!(c["cpu_over_wall"].as_f64().unwrap() > 0.0, "{c}");
         // the fraction of the floor is the steady CPU over the floor's
         let (steady, of) = (

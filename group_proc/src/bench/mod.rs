@@ -11,7 +11,8 @@
 //! * lockstep throughput of the whole runtime (plant + N robot processes) for the same N,
 //!   beside its floor ([`floor`]: the same processes and controller step through the
 //!   minimal shared-memory barrier, one futex wake per tick), and as a fraction of it;
-//! * the CPU a real-time run of 32 robots takes, blocking and spinning.
+//! * the CPU a real-time run of a group (32 robots unless `--realtime-robots`) takes,
+//!   blocking and spinning, beside its floor (the same barrier paced at the run's rate).
 
 pub mod floor;
 mod link;

@@ -30,9 +30,14 @@ pub struct BenchArgs {
     /// them).
     #[arg(long, value_parser = bench_seconds)]
     pub lockstep_s: Option<f64>,
-    /// Seconds of each real-time run of 32 robots (default 10; quick 4; 0 skips them).
+    /// Seconds of each real-time run, and of their floor (default 10; quick 4; 0 skips
+    /// them).
     #[arg(long, value_parser = bench_seconds)]
     pub realtime_s: Option<f64>,
+    /// Robot processes of the real-time runs and their floor.
+    #[arg(long, default_value_t = 32,
+          value_parser = clap::value_parser!(u32).range(1..=shared_types::MAX_ROBOTS as i64))]
+    pub realtime_robots: u32,
     /// Lockstep rounds per group size (default 3; quick 1): each measures the floor, then
     /// every lockstep run of that N, and every "÷ floor" divides a run by the floor
     /// measured just before it. Rows give the median round and the spread.
@@ -86,6 +91,7 @@ impl BenchArgs {
         if let Some(s) = self.realtime_s {
             opts.realtime.1 = s;
         }
+        opts.realtime.0 = self.realtime_robots;
         if self.latency_only {
             opts.lockstep_s = 0.0;
             opts.realtime.1 = 0.0;

@@ -62,7 +62,9 @@ pub enum Command {
     Validate(scenarios::ValidateArgs),
     /// Measure latency (one-way and closed-loop cycle) over iceoryx2, UDP, Unix sockets and
     /// in process, for every wait strategy and group size, plus lockstep throughput and
-    /// the CPU of a real-time run (a benchmark, not a test; see BENCHMARKS.md).
+    /// the CPU of a real-time run, each also as a fraction of its floor (the bare
+    /// shared-memory barrier of as many processes) — a benchmark, not a test; see
+    /// BENCHMARKS.md.
     Bench(bench::BenchArgs),
     /// Run this host's part of runs across hosts: wait on a Zenoh endpoint for a
     /// supervisor's launch request, start this host's bridge and robots, report back.
