@@ -167,7 +167,10 @@ impl Drop for Remote {
 }
 
 /// Sends `request` to host `h`'s agent, again and again until it answers (the session
-/// may still be connecting) or `limit` (the placement's `agent_wait_s`) passes.
+/// may still be connecting) or `limit` (the placement's `agent_wait_s`) passes. Each
+/// request waits its full 2 s for the answer, the last one too: an agent that started
+/// the run is not taken for silent because the wait ran out (so `limit` may be
+/// overrun by up to 2 s).
 fn ask(
     session: &zenoh::Session,
     h: &shared_types::placement::Host,
@@ -212,7 +215,7 @@ fn ask(
         net::Links::Insecure => "--insecure, as this run",
     };
     Err(fail(format!(
-        "no agent answered at {} within {:.0} s (placement.agent_wait_s); start `group_proc host --name {} --listen {}` there, with {how}",
+        "no agent answered at {} within {} s (placement.agent_wait_s); start `group_proc host --name {} --listen {}` there, with {how}",
         h.agent.as_deref().unwrap_or("?"),
         limit.as_secs_f64(),
         h.name,
