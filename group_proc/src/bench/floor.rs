@@ -51,11 +51,9 @@ pub struct FloorResult {
 impl FloorResult {
     /// One row for several rounds of the same N: the median round's figures, and every
     /// round's ticks/s.
-    pub fn of_rounds(mut rounds: Vec<FloorResult>) -> Option<FloorResult> {
+    pub fn of_rounds(rounds: Vec<FloorResult>) -> Option<FloorResult> {
         let all: Vec<f64> = rounds.iter().map(|r| r.ticks_per_s).collect();
-        rounds.sort_by(|a, b| a.ticks_per_s.total_cmp(&b.ticks_per_s));
-        let mid = rounds.len().checked_sub(1)? / 2;
-        let mut row = rounds.swap_remove(mid);
+        let mut row = super::lower_median(rounds, |r| r.ticks_per_s)?;
         row.rounds_ticks_per_s = all;
         Some(row)
     }

@@ -207,34 +207,38 @@ impl Paired {
         self.0.push((l, floor_ticks_per_s));
     }
 
-    /// The run of median throughput (the lower middle one of an even count).
+    /// The run of median throughput.
     fn median_run(&self) -> Option<throughput::Lockstep> {
-        let mut runs: Vec<_> = self.0.iter().map(|(l, _)| *l).collect();
-        runs.sort_by(|a, b| a.running.total_cmp(&b.running));
-        runs.get(runs.len().checked_sub(1)? / 2).copied()
+        lower_median(self.0.iter().map(|(l, _)| *l).collect(), |l| l.running)
     }
 
-    /// Each round's run over its floor (a floor of no ticks left out), sorted.
+    /// Each round's run over its floor (a floor of no ticks left out).
     fn fractions(&self) -> Vec<f64> {
-        let mut f: Vec<f64> = self
-            .0
+        self.0
             .iter()
             .map(|(l, floor)| l.running / floor)
             .filter(|f| f.is_finite())
-            .collect();
-        f.sort_by(f64::total_cmp);
-        f
+            .collect()
     }
 
     fn of_floor(&self) -> Option<f64> {
-        let f = self.fractions();
-        f.get(f.len().checked_sub(1)? / 2).copied()
+        lower_median(self.fractions(), |f| *f)
     }
 
     fn of_floor_range(&self) -> Option<[f64; 2]> {
         let f = self.fractions();
-        Some([*f.first()?, *f.last()?])
+        let lo = f.iter().copied().reduce(f64::min)?;
+        let hi = f.iter().copied().reduce(f64::max)?;
+        Some([lo, hi])
     }
+}
+
+/// The median of `items` by `key`: the lower middle one of an even count (every figure
+/// is then one that was measured). None for none.
+pub(crate) fn lower_median<T>(mut items: Vec<T>, key: impl Fn(&T) -> f64) -> Option<T> {
+    items.sort_by(|a, b| key(a).total_cmp(&key(b)));
+    let mid = items.len().checked_sub(1)? / 2;
+    Some(items.swap_remove(mid))
 }
 
 /// A state for robot `id` when nothing else matters (the stop message).
@@ -489,8 +493,11 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
     let mut floors = Vec::new();
     for &n in &opts.robots {
         let file = scenario_file(n)?;
-        // the rows that get a lockstep figure: (index in `results`, wait, in process)
-        let mut lockstep_rows = Vec::new();
+        // the rows that get a lockstep figure (their index in `results`) and their runs
+        let (mut lockstep_rows, mut runs) = (Vec::new(), Vec::new());
+        // polling with more processes than cores crawls (each spins out its time
+        // slice); a short run tells it as well as a long one
+        let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
         for &w in &opts.waits {
             let waiter = Waiter {
                 strategy: w,
@@ -499,52 +506,45 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
             for kind in [Kind::Iceoryx2, Kind::Iceoryx2Events, Kind::Udp, Kind::Uds] {
                 progress(&format!("{} {} N={n}", kind.as_str(), w.as_str()));
                 if kind == Kind::Iceoryx2 {
-                    lockstep_rows.push((results.len(), w, false));
+                    let crowded = w == WaitStrategy::Poll && n as usize + 1 > cores;
+                    lockstep_rows.push(results.len());
+                    runs.push(LockstepRun {
+                        what: w.as_str(),
+                        file: &file,
+                        sim_s: if crowded {
+                            opts.lockstep_s.min(0.5)
+                        } else {
+                            opts.lockstep_s
+                        },
+                        wait: w,
+                        in_process: false,
+                    });
                 }
                 results.push(measure_processes(kind, waiter, n, opts)?);
             }
         }
         progress(&format!("in-process N={n}"));
-        lockstep_rows.push((results.len(), WaitStrategy::Block, true));
+        lockstep_rows.push(results.len());
+        runs.push(LockstepRun {
+            what: "in-process",
+            file: &file,
+            sim_s: opts.lockstep_s,
+            wait: WaitStrategy::Block,
+            in_process: true,
+        });
         results.push(measure_in_process(n, opts));
-        // (as everywhere here: lockstep runs only for a positive --lockstep-s)
-        if !opts.lockstep_s.is_finite() || opts.lockstep_s <= 0.0 {
-            continue;
-        }
-        // polling with more processes than cores crawls (each spins out its time
-        // slice); a short run tells it as well as a long one
-        let cores = std::thread::available_parallelism().map_or(2, |c| c.get());
-        let runs: Vec<LockstepRun> = lockstep_rows
-            .iter()
-            .map(|&(_, wait, in_process)| {
-                let crowded = wait == WaitStrategy::Poll && n as usize + 1 > cores;
-                LockstepRun {
-                    what: if in_process {
-                        "in-process"
-                    } else {
-                        wait.as_str()
-                    },
-                    file: &file,
-                    sim_s: if crowded {
-                        opts.lockstep_s.min(0.5)
-                    } else {
-                        opts.lockstep_s
-                    },
-                    wait,
-                    in_process,
-                }
-            })
-            .collect();
-        let (rounds, paired) = in_rounds(
-            n,
-            opts,
-            &format!("lockstep {{}} N={n}"),
-            &runs,
-            &mut progress,
-        )?;
-        floors.extend(floor::FloorResult::of_rounds(rounds));
-        for (&(i, ..), p) in lockstep_rows.iter().zip(&paired) {
-            results[i].set_lockstep(p);
+        if opts.lockstep_s > 0.0 {
+            let (rounds, paired) = in_rounds(
+                n,
+                opts,
+                &format!("lockstep {{}} N={n}"),
+                &runs,
+                &mut progress,
+            )?;
+            floors.extend(floor::FloorResult::of_rounds(rounds));
+            for (&i, p) in lockstep_rows.iter().zip(&paired) {
+                results[i].set_lockstep(p);
+            }
         }
     }
     let (mut realtime_cost, mut realtime_floor) = (Vec::new(), None);
@@ -608,7 +608,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    let report = BenchReport {
+    Ok(BenchReport {
         machine: machine(),
         wall_time_s: t0.elapsed().as_secs_f64(),
         cpu_time_s: throughput::cpu_time_s() - cpu0,
@@ -619,8 +619,7 @@ pub fn run(opts: &BenchOptions, mut progress: impl FnMut(&str)) -> Result<BenchR
         default_wait,
         default_wait_of_floor,
         default_wait_of_floor_range,
-    };
-    Ok(report)
+    })
 }
 
 /// One lockstep run of the bench, repeated in every round.
@@ -822,5 +821,21 @@ pub fn peer(
             },
         )?;
         robot.recycle(out);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lower_median;
+
+    #[test]
+    fn the_median_is_a_measured_value_the_lower_middle_of_an_even_count() {
+        assert_eq!(lower_median(vec![3.0, 1.0, 2.0], |v| *v), Some(2.0));
+        assert_eq!(lower_median(vec![4.0, 1.0, 3.0, 2.0], |v| *v), Some(2.0));
+        assert_eq!(lower_median(vec![7.0], |v| *v), Some(7.0));
+        assert_eq!(lower_median(Vec::<f64>::new(), |v| *v), None);
+        // by a key, returning the item itself
+        let rows = vec![("slow", 10.0), ("fast", 30.0), ("middle", 20.0)];
+        assert_eq!(lower_median(rows, |r| r.1).map(|r| r.0), Some("middle"));
     }
 }
