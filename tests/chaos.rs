@@ -1,6 +1,7 @@
 //! Faults at any moment: seeded random kills (SIGKILL, SIGTERM) and pauses (SIGSTOP, then
-//! SIGCONT) of a random process of a run — the supervisor, the plant, a robot, or two
-//! robots at once — at a random instant from launch to the end, start-up included,
+//! SIGCONT) of a random process of a run — the supervisor, the plant, a robot, two
+//! robots at once, or the plant and every robot together — at a random instant from
+//! launch to the end, start-up included,
 //! under both restart policies, in lockstep and in real time.
 //!
 //! Every run must end within 2 s of when its fault's consequence is knowable, either
@@ -30,6 +31,10 @@ enum Victim {
     Plant,
     Robot(u32),
     TwoRobots,
+    /// The plant and every robot at once (a run whose every child died before a row
+    /// was recorded once ended "completed", exit 0: the plant's death came between the
+    /// supervisor's look at it and its look at everyone).
+    Everyone,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -97,10 +102,11 @@ impl Case {
         // the four (mode, policy) pairs in turn, so every run of 4 covers them all
         let realtime = seed % 2 == 1;
         let on_failure = (seed / 2) % 2 == 1;
-        let victim = match rng.gen_range(0..10) {
+        let victim = match rng.gen_range(0..11) {
             0 | 1 => Victim::Supervisor,
             2 | 3 => Victim::Plant,
             4 => Victim::TwoRobots,
+            5 => Victim::Everyone,
             _ => Victim::Robot(rng.gen_range(1..=3)),
         };
         let fault = match rng.gen_range(0..3) {
@@ -143,6 +149,18 @@ fn victims(supervisor: u32, victim: Victim) -> Vec<u32> {
             let both: Vec<u32> = [1, 2].into_iter().filter_map(robot).collect();
             if both.len() == 2 {
                 both
+            } else {
+                Vec::new()
+            }
+        }
+        Victim::Everyone => {
+            let all: Vec<u32> = kids
+                .iter()
+                .filter(|(_, c)| c == "plant_proc" || c == "robot_proc")
+                .map(|(p, _)| *p)
+                .collect();
+            if all.len() == 4 {
+                all
             } else {
                 Vec::new()
             }
@@ -357,8 +375,8 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
         }
         _ => {}
     }
-    let plant_killed =
-        case.victim == Victim::Plant && matches!(case.fault, Fault::Kill | Fault::Term);
+    let plant_killed = matches!(case.victim, Victim::Plant | Victim::Everyone)
+        && matches!(case.fault, Fault::Kill | Fault::Term);
     match code {
         Some(0) => {}
         Some(1) if plant_killed && o.fault_done.is_some() => {
@@ -410,6 +428,7 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
     let robots_killed: Vec<u32> = match case.victim {
         Victim::Robot(id) => vec![id],
         Victim::TwoRobots => vec![1, 2],
+        Victim::Everyone => vec![1, 2, 3],
         _ => vec![],
     };
     match case.fault {

@@ -430,16 +430,8 @@ impl Supervision<'_> {
         // the plant first: without it the run cannot go on
         self.heartbeat.beat("looking at the processes");
         let plant = self.table.poll(Role::Plant);
-        // (a plant that dies once every row is recorded only waited to leave)
-        if plant.is_some_and(|s| !s.success()) && recorder.rows() < self.scenario.ticks() {
-            self.node.drain(recorder)?;
-            let tick = recorder.rows();
-            recorder.plant_died();
-            tracing::error!(
-                "plant_proc died at tick {tick} ({}); the run ends there",
-                plant.map(describe).unwrap_or_default()
-            );
-            return Ok(Some(Ending::PlantDied(tick)));
+        if let Some(died) = self.plant_death(plant, recorder)? {
+            return Ok(Some(died));
         }
         self.watch_robots(recorder, plant.is_some())?;
         if let Some(ending) = self.watch_bridge()? {
@@ -447,7 +439,11 @@ impl Supervision<'_> {
         }
         self.watch_remote(recorder, plant.is_some())?;
         if let Some(ending) = self.watch_end() {
-            return Ok(Some(ending));
+            // The plant may have ended since it was looked at above (while this round
+            // reported the deaths of every robot, say): its death is still one, not the
+            // end of a run that completed.
+            let plant = self.table.poll(Role::Plant);
+            return Ok(Some(self.plant_death(plant, recorder)?.unwrap_or(ending)));
         }
         if let Some(ending) = self.watch_hosts(recorder) {
             return Ok(Some(ending));
@@ -603,6 +599,27 @@ impl Supervision<'_> {
             }
         }
         Ok(())
+    }
+
+    /// `PlantDied` if the plant, which ended as `plant` says, failed before every row
+    /// was recorded (a plant that fails once every row is recorded only waited to
+    /// leave); its last telemetry is taken first.
+    fn plant_death(
+        &mut self,
+        plant: Option<ExitStatus>,
+        recorder: &mut Recorder,
+    ) -> Result<Option<Ending>, SupervisorError> {
+        if !failed_early(plant, recorder.rows(), self.scenario.ticks()) {
+            return Ok(None);
+        }
+        self.node.drain(recorder)?;
+        let tick = recorder.rows();
+        recorder.plant_died();
+        tracing::error!(
+            "plant_proc died at tick {tick} ({}); the run ends there",
+            plant.map(describe).unwrap_or_default()
+        );
+        Ok(Some(Ending::PlantDied(tick)))
     }
 
     /// Whether every process is done (across hosts: every host's part too).
@@ -763,6 +780,12 @@ impl Supervision<'_> {
     }
 }
 
+/// Whether a process that ended as `status` says (`None`: it has not) failed with fewer
+/// than `ticks` rows recorded.
+fn failed_early(status: Option<ExitStatus>, rows: u64, ticks: u64) -> bool {
+    status.is_some_and(|s| !s.success()) && rows < ticks
+}
+
 /// How a child ended, in words.
 fn describe(status: ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
@@ -904,6 +927,24 @@ mod tests {
         for rows in [0, 0, 1, 1, 1, 2] {
             assert_eq!(w.due(rows), None);
         }
+    }
+
+    #[test]
+    fn a_plant_that_failed_short_of_the_last_row_died_and_one_after_it_only_left() {
+        use std::os::unix::process::ExitStatusExt;
+        let (failed, killed, ok) = (
+            ExitStatus::from_raw(1 << 8),
+            ExitStatus::from_raw(9),
+            ExitStatus::from_raw(0),
+        );
+        assert!(failed_early(Some(failed), 0, 100));
+        assert!(failed_early(Some(killed), 99, 100));
+        assert!(!failed_early(Some(failed), 100, 100), "every row is in");
+        assert!(
+            !failed_early(Some(ok), 0, 100),
+            "a clean exit is the end's business"
+        );
+        assert!(!failed_early(None, 0, 100), "still running");
     }
 
     #[test]
