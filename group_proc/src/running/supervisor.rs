@@ -439,11 +439,15 @@ impl Supervision<'_> {
         }
         self.watch_remote(recorder, plant.is_some())?;
         if let Some(ending) = self.watch_end() {
-            // The plant may have ended since it was looked at above (while this round
-            // reported the deaths of every robot, say): its death is still one, not the
-            // end of a run that completed.
+            // Everyone may have ended since they were looked at above (the plant while
+            // this round reported the deaths of every robot, say): a death is still one,
+            // the plant's not the end of a run that completed, a robot's an event.
             let plant = self.table.poll(Role::Plant);
-            return Ok(Some(self.plant_death(plant, recorder)?.unwrap_or(ending)));
+            if let Some(died) = self.plant_death(plant, recorder)? {
+                return Ok(Some(died));
+            }
+            self.watch_robots(recorder, true)?;
+            return Ok(Some(ending));
         }
         if let Some(ending) = self.watch_hosts(recorder) {
             return Ok(Some(ending));
