@@ -22,6 +22,9 @@ use std::time::{Duration, Instant};
 /// How much later than its consequence a run may end (the promise).
 const ENDS_WITHIN: Duration = Duration::from_secs(2);
 
+/// The robots of the runs' scenario (paper-circle), ids 1 to ROBOTS.
+const ROBOTS: u32 = 3;
+
 /// The runs' `--stall-timeout-s`.
 const STALL_TIMEOUT_S: f64 = 0.25;
 
@@ -107,7 +110,7 @@ impl Case {
             2 | 3 => Victim::Plant,
             4 => Victim::TwoRobots,
             5 => Victim::Everyone,
-            _ => Victim::Robot(rng.gen_range(1..=3)),
+            _ => Victim::Robot(rng.gen_range(1..=ROBOTS)),
         };
         let fault = match rng.gen_range(0..3) {
             0 => Fault::Kill,
@@ -159,7 +162,7 @@ fn victims(supervisor: u32, victim: Victim) -> Vec<u32> {
                 .filter(|(_, c)| c == "plant_proc" || c == "robot_proc")
                 .map(|(p, _)| *p)
                 .collect();
-            if all.len() == 4 {
+            if all.len() == ROBOTS as usize + 1 {
                 all
             } else {
                 Vec::new()
@@ -428,7 +431,7 @@ fn check(case: &Case, o: &Outcome, base: &Baseline) -> Result<(), String> {
     let robots_killed: Vec<u32> = match case.victim {
         Victim::Robot(id) => vec![id],
         Victim::TwoRobots => vec![1, 2],
-        Victim::Everyone => vec![1, 2, 3],
+        Victim::Everyone => (1..=ROBOTS).collect(),
         _ => vec![],
     };
     match case.fault {
