@@ -351,11 +351,13 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
     let wall = started.elapsed().as_secs_f64();
     tracing::debug!("run ended: {ending:?} after {wall:.3} s wall");
     let (recorded, sinks) = recorder.finish_rows().map_err(output_error(&csv_path))?;
+    let owed = unrecorded_end(ending, s.ticks(), recorded.rows, recorded.lost_rows);
+    let lost_rows = recorded.lost_rows + owed;
     let facts = RunFacts {
         in_process: request.in_process,
         realtime: request.realtime,
         ticks: recorded.rows,
-        lost_rows: recorded.lost_rows,
+        lost_rows,
         incomplete_rows: recorded.incomplete_rows,
         wall_time_s: wall,
         startup_s: recorded
@@ -386,6 +388,25 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
         ))?;
     }
     Ok(RunOutcome { summary, ending })
+}
+
+/// The rows a run that completed owes after its last recorded one, of `ticks`, with
+/// `rows` written and `lost` lost (the recorder counts only the gaps before a row it
+/// wrote): none, unless the supervisor took a run whose
+/// rows stopped coming for complete — a last line of defence, so that such a run reports
+/// them lost (and exits 1) rather than "completed" with exit 0. A run that ended
+/// otherwise says so and owes nothing.
+fn unrecorded_end(ending: Ending, ticks: u64, rows: u64, lost: u64) -> u64 {
+    if ending != Ending::Completed {
+        return 0;
+    }
+    let owed = ticks.saturating_sub(rows + lost);
+    if owed > 0 {
+        tracing::error!(
+            "the run ended with {owed} of its {ticks} rows never recorded: counted as lost"
+        );
+    }
+    owed
 }
 
 /// The multi-process part of [`run`]: dead runs' leftovers removed, then the processes
@@ -544,6 +565,16 @@ mod tests {
         let e = r.scenario().unwrap_err();
         assert_eq!(e.exit_code(), 2);
         assert!(e.to_string().contains(scenarios::DEFAULT), "{e}");
+    }
+
+    #[test]
+    fn a_completed_run_owes_the_rows_that_never_came_and_an_ended_one_nothing() {
+        assert_eq!(unrecorded_end(Ending::Completed, 100, 100, 0), 0);
+        assert_eq!(unrecorded_end(Ending::Completed, 100, 90, 4), 6);
+        assert_eq!(unrecorded_end(Ending::Completed, 6000, 0, 0), 6000);
+        assert_eq!(unrecorded_end(Ending::PlantDied(0), 6000, 0, 0), 0);
+        assert_eq!(unrecorded_end(Ending::Interrupted, 100, 3, 0), 0);
+        assert_eq!(unrecorded_end(Ending::HostLost, 100, 3, 0), 0);
     }
 
     #[test]
