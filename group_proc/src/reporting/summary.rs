@@ -296,6 +296,8 @@ fn heading(out: &mut String, s: &Summary) {
         format!("{} robot processes + plant", s.robot_processes)
     };
     let ended = match s.ended {
+        // (the exit code says it too: 1)
+        Ended::Completed if s.lost_rows > 0 => format!(" · {} ROWS LOST", s.lost_rows),
         Ended::Completed => String::new(),
         other => format!(" · {}", other.as_str().to_uppercase()),
     };
@@ -459,5 +461,32 @@ mod tests {
         for m in [Mode::Lockstep, Mode::Realtime] {
             assert_eq!(serde_json::to_value(m).unwrap(), m.to_string());
         }
+    }
+
+    #[test]
+    fn a_completed_run_with_lost_rows_says_so_in_its_first_line() {
+        let s = crate::running::scenarios::load(crate::running::scenarios::DEFAULT).unwrap();
+        let first_line = |lost_rows, ending| {
+            let facts = RunFacts {
+                in_process: false,
+                realtime: false,
+                ticks: 10,
+                lost_rows,
+                incomplete_rows: 0,
+                wall_time_s: 1.0,
+                startup_s: None,
+                running_ticks_per_s: None,
+                ending,
+                service_prefix: String::new(),
+                shortened: true,
+                provenance: crate::recording::provenance::Provenance::now(""),
+            };
+            let figures = crate::reporting::metrics::Metrics::new(&s).figures();
+            let table = table(&Summary::new(&s, facts, figures));
+            table.lines().next().unwrap().to_owned()
+        };
+        assert!(first_line(6000, Ending::Completed).ends_with(" · 6000 ROWS LOST"));
+        assert!(first_line(0, Ending::Completed).ends_with("robot processes + plant"));
+        assert!(first_line(0, Ending::PlantDied(3)).ends_with(" · PLANT-DIED"));
     }
 }
