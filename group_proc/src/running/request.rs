@@ -392,10 +392,9 @@ pub fn run(request: &RunRequest, interrupt: Arc<AtomicBool>) -> Result<RunOutcom
 
 /// The rows a run that completed owes after its last recorded one, of `ticks`, with
 /// `rows` written and `lost` lost (the recorder counts only the gaps before a row it
-/// wrote): none, unless the supervisor took a run whose
-/// rows stopped coming for complete — a last line of defence, so that such a run reports
-/// them lost (and exits 1) rather than "completed" with exit 0. A run that ended
-/// otherwise says so and owes nothing.
+/// wrote): none, unless the supervisor took a run whose rows stopped coming for complete.
+/// A last line of defence, so that such a run reports them lost (and exits 1) rather
+/// than "completed" with exit 0; a run that ended otherwise says so and owes nothing.
 fn unrecorded_end(ending: Ending, ticks: u64, rows: u64, lost: u64) -> u64 {
     if ending != Ending::Completed {
         return 0;
