@@ -387,3 +387,64 @@ fn a_killed_supervisor_leaves_no_orphans_and_no_shared_memory() {
         "the run's folder is left"
     );
 }
+
+/// Scenario: every child fails at start-up — stand-ins for `plant_proc` and
+/// `robot_proc` beside a copy of `group_proc` (which runs the binaries beside it), the 32
+/// robots exiting 1 at once and the plant after a delay, swept from 0 to 80 ms so that
+/// its death lands anywhere in the supervisor's round of 32 robot deaths. Expected:
+/// every run ends `plant-died`, exit 1, and leaves nothing behind. A plant that died
+/// between the round's look at it and its look at everyone once made a run "completed",
+/// exit 0, 0 rows (6 of 12 runs at 40 ms); with that fix taken out, this test failed in
+/// 2 of 3 runs of it with two runs per delay, so it makes three.
+#[test]
+fn children_that_all_fail_at_start_up_end_the_run_as_a_dead_plant() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = temp_dir("all-fail");
+    let bin = dir.join("bin");
+    std::fs::create_dir(&bin).unwrap();
+    std::fs::copy(
+        integration::bin_dir().join("group_proc"),
+        bin.join("group_proc"),
+    )
+    .unwrap();
+    let stand_in = |name: &str, script: &str| {
+        let path = bin.join(name);
+        std::fs::write(&path, format!("#!/bin/sh\n{script}\n")).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    };
+    stand_in("robot_proc", "exit 1");
+    let scenario = dir.join("ring-32.toml");
+    let ring = group_proc::running::scenarios::EMBEDDED
+        .iter()
+        .find(|e| e.name == "ring-16")
+        .expect("embedded ring-16")
+        .text
+        .replacen("count = 16", "count = 32", 1);
+    std::fs::write(&scenario, ring).unwrap();
+    for delay_ms in [0, 5, 10, 20, 30, 40, 60, 80] {
+        for _ in 0..3 {
+            stand_in(
+                "plant_proc",
+                &format!("sleep {}\nexit 1", delay_ms as f64 / 1000.0),
+            );
+            let child = Command::new(bin.join("group_proc"))
+                .args(["run", "--json", "--until-s", "1", "--scenario"])
+                .arg(&scenario)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap();
+            let sup = child.id();
+            let out = child.wait_with_output().unwrap();
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            let s = summary(&out.stdout);
+            assert_eq!(
+                (out.status.code(), s["ended"].as_str()),
+                (Some(1), Some("plant-died")),
+                "plant after {delay_ms} ms: {s:#} {stderr}"
+            );
+            assert!(stderr.contains("plant_proc died"), "{stderr}");
+            assert_nothing_left(sup, s["service_prefix"].as_str().unwrap());
+        }
+    }
+}
