@@ -394,8 +394,8 @@ fn a_killed_supervisor_leaves_no_orphans_and_no_shared_memory() {
 /// its death lands anywhere in the supervisor's round of 32 robot deaths. Expected:
 /// every run ends `plant-died`, exit 1, and leaves nothing behind. A plant that died
 /// between the round's look at it and its look at everyone once made a run "completed",
-/// exit 0, 0 rows (6 of 12 runs at 40 ms); with that fix taken out, this test failed in
-/// 2 of 3 runs of it with two runs per delay, so it makes three.
+/// exit 0, 0 rows (6 of 12 runs at 40 ms); with that fix taken out, this test failed 3
+/// times in 4 (it is a sweep of a race, not a proof of its absence).
 #[test]
 fn children_that_all_fail_at_start_up_end_the_run_as_a_dead_plant() {
     use std::os::unix::fs::PermissionsExt;
