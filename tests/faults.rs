@@ -44,20 +44,27 @@ impl Run {
     }
 }
 
-/// Runs a scenario file to `out` and checks that nothing of the run is left.
-fn run(scenario: &Path, out: &Path, extra: &[&str]) -> Run {
-    let child = group_proc()
-        .args(["run", "--json", "--scenario"])
-        .arg(scenario)
-        .arg("--out")
-        .arg(out)
-        .args(extra)
+/// Runs `cmd` (a supervisor) to its end: its pid, and what it printed.
+fn run_to_end(cmd: &mut Command) -> (u32, std::process::Output) {
+    let child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let pid = child.id();
-    let output = child.wait_with_output().unwrap();
+    (pid, child.wait_with_output().unwrap())
+}
+
+/// Runs a scenario file to `out` and checks that nothing of the run is left.
+fn run(scenario: &Path, out: &Path, extra: &[&str]) -> Run {
+    let (pid, output) = run_to_end(
+        group_proc()
+            .args(["run", "--json", "--scenario"])
+            .arg(scenario)
+            .arg("--out")
+            .arg(out)
+            .args(extra),
+    );
     assert!(
         output.status.success(),
         "{:?}: {}",
@@ -427,15 +434,11 @@ fn children_that_all_fail_at_start_up_end_the_run_as_a_dead_plant() {
                 "plant_proc",
                 &format!("sleep {}\nexit 1", delay_ms as f64 / 1000.0),
             );
-            let child = Command::new(bin.join("group_proc"))
-                .args(["run", "--json", "--until-s", "1", "--scenario"])
-                .arg(&scenario)
-                .stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap();
-            let sup = child.id();
-            let out = child.wait_with_output().unwrap();
+            let (sup, out) = run_to_end(
+                Command::new(bin.join("group_proc"))
+                    .args(["run", "--json", "--until-s", "1", "--scenario"])
+                    .arg(&scenario),
+            );
             let stderr = String::from_utf8_lossy(&out.stderr);
             let s = summary(&out.stdout);
             assert_eq!(
