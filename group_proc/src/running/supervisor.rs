@@ -427,26 +427,31 @@ impl Supervision<'_> {
         self.node.drain(recorder)?;
         self.node.update_connections();
         self.acknowledge(recorder, false)?;
-        // the plant first: without it the run cannot go on
         self.heartbeat.beat("looking at the processes");
+        // Whether everyone has ended, looked at before each process is: the looks below
+        // then see every death that came before it, so a plant that dies during this
+        // round (while it reports the deaths of every robot, say) is never taken for
+        // the end of a run that completed, nor a robot's death left unreported.
+        let everyone_gone = self.table.all_exited();
+        // the plant first: without it the run cannot go on
         let plant = self.table.poll(Role::Plant);
-        if let Some(died) = self.plant_death(plant, recorder)? {
-            return Ok(Some(died));
+        // (a plant that dies once every row is recorded only waited to leave)
+        if failed_early(plant, recorder.rows(), self.scenario.ticks()) {
+            self.node.drain(recorder)?;
+            let tick = recorder.rows();
+            recorder.plant_died();
+            tracing::error!(
+                "plant_proc died at tick {tick} ({}); the run ends there",
+                plant.map(describe).unwrap_or_default()
+            );
+            return Ok(Some(Ending::PlantDied(tick)));
         }
         self.watch_robots(recorder, plant.is_some())?;
         if let Some(ending) = self.watch_bridge()? {
             return Ok(Some(ending));
         }
         self.watch_remote(recorder, plant.is_some())?;
-        if let Some(ending) = self.watch_end() {
-            // Everyone may have ended since they were looked at above (the plant while
-            // this round reported the deaths of every robot, say): a death is still one,
-            // the plant's not the end of a run that completed, a robot's an event.
-            let plant = self.table.poll(Role::Plant);
-            if let Some(died) = self.plant_death(plant, recorder)? {
-                return Ok(Some(died));
-            }
-            self.watch_robots(recorder, true)?;
+        if let Some(ending) = self.watch_end(everyone_gone) {
             return Ok(Some(ending));
         }
         if let Some(ending) = self.watch_hosts(recorder) {
@@ -605,30 +610,10 @@ impl Supervision<'_> {
         Ok(())
     }
 
-    /// `PlantDied` if the plant, which ended as `plant` says, failed before every row
-    /// was recorded (a plant that fails once every row is recorded only waited to
-    /// leave); its last telemetry is taken first.
-    fn plant_death(
-        &mut self,
-        plant: Option<ExitStatus>,
-        recorder: &mut Recorder,
-    ) -> Result<Option<Ending>, SupervisorError> {
-        if !failed_early(plant, recorder.rows(), self.scenario.ticks()) {
-            return Ok(None);
-        }
-        self.node.drain(recorder)?;
-        let tick = recorder.rows();
-        recorder.plant_died();
-        tracing::error!(
-            "plant_proc died at tick {tick} ({}); the run ends there",
-            plant.map(describe).unwrap_or_default()
-        );
-        Ok(Some(Ending::PlantDied(tick)))
-    }
-
-    /// Whether every process is done (across hosts: every host's part too).
-    fn watch_end(&mut self) -> Option<Ending> {
-        if !self.table.all_exited() {
+    /// Whether every process is done (`everyone_gone`: every local process but the
+    /// bridge had ended when this round began; across hosts, every host's part too).
+    fn watch_end(&mut self, everyone_gone: bool) -> Option<Ending> {
+        if !everyone_gone {
             return None;
         }
         let Some(r) = self.remote.as_ref() else {
